@@ -1,0 +1,1 @@
+"""Gradient-based calibration of contact parameters (see the calibrate issue)."""

@@ -1,0 +1,93 @@
+"""Hertz–Mindlin (no slip) normal and tangential laws, as EDEM defines them.
+
+Normal (Hertz, with EDEM's viscous damping)::
+
+    F_n   = 4/3 E* sqrt(R*) δ^{3/2}                    (elastic, repulsive > 0)
+    S_n   = 2 E* sqrt(R* δ)  = 2 E* a,  a = sqrt(R* δ)  (normal stiffness)
+    F_n^d = -2 sqrt(5/6) β sqrt(S_n m*) v_n            (v_n: overlap rate)
+
+The damping is not clamped: the total normal force may briefly become
+attractive while the bodies separate, as in EDEM and LIGGGHTS' defaults.
+
+Tangential (Mindlin no-slip with history)::
+
+    S_t   = 8 G* sqrt(R* δ) = 8 G* a
+    ξ    <- rotate(ξ) + v_t dt                          (per-contact history)
+    F_t   = -S_t ξ - 2 sqrt(5/6) β sqrt(S_t m*) v_t
+    |F_t| <= μ_s F_c                                    (Coulomb)
+
+``F_c`` is the normal load that limits friction: the elastic Hertz force, or
+the repulsive part of the JKR force. While sliding, ξ is rescaled so that the
+spring plus damping force equals the Coulomb limit (the LIGGGHTS rule). When the
+contact normal turns, ξ is projected onto the new tangent plane and rescaled to
+keep its length. References: Tsuji et al. (1992) Powder Technol. 71:239; EDEM
+Hertz–Mindlin (no slip) theory guide; Di Renzo & Di Maio (2004).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..safe_math import safe_divide, safe_norm, safe_pow, safe_sqrt
+from .geometry import ContactGeometry, PairConstants
+
+DAMPING_FACTOR = 2.0 * (5.0 / 6.0) ** 0.5
+
+
+class NormalResult(NamedTuple):
+    force: jax.Array  # [] total normal force on the pair, repulsive > 0 (elastic + damping)
+    coulomb_load: jax.Array  # [] load limiting friction and constant-torque rolling (>= 0)
+    contact_radius: jax.Array  # [] a
+    stiffness: jax.Array  # [] S_n
+    active: jax.Array  # [] bool: the contact exists
+
+
+def damping_coefficient(beta, stiffness, mass_eff):
+    """-2 sqrt(5/6) β sqrt(S m*) (non-negative since β <= 0)."""
+    return -DAMPING_FACTOR * beta * safe_sqrt(stiffness * mass_eff)
+
+
+def hertz_normal(g: ContactGeometry, c: PairConstants) -> NormalResult:
+    active = g.in_range & (g.overlap > 0)
+    delta = jnp.where(active, g.overlap, 0.0)
+    a = safe_sqrt(g.radius_eff * delta)
+    elastic = 4.0 / 3.0 * c.youngs_eff * jnp.sqrt(g.radius_eff) * safe_pow(delta, 1.5)
+    stiffness = 2.0 * c.youngs_eff * a
+    v_n = jnp.dot(g.rel_velocity, g.normal)
+    force = elastic + damping_coefficient(c.beta, stiffness, g.mass_eff) * v_n
+    zero = jnp.zeros_like(elastic)
+    return NormalResult(
+        force=jnp.where(active, force, zero),
+        coulomb_load=jnp.where(active, elastic, zero),
+        contact_radius=jnp.where(active, a, zero),
+        stiffness=jnp.where(active, stiffness, zero),
+        active=active,
+    )
+
+
+def project_history(xi, normal):
+    """Project a tangential vector onto the plane normal to ``normal``, keeping its length."""
+    length = safe_norm(xi)
+    projected = xi - jnp.dot(xi, normal) * normal
+    return projected * safe_divide(length, safe_norm(projected))
+
+
+def mindlin_tangential(g: ContactGeometry, c: PairConstants, normal: NormalResult, xi, dt):
+    """Tangential force on *i* and the new accumulated tangential displacement."""
+    v_t = g.rel_velocity - jnp.dot(g.rel_velocity, g.normal) * g.normal
+    xi = project_history(xi, g.normal) + v_t * dt
+    stiffness = 8.0 * c.shear_eff * normal.contact_radius
+    damping = damping_coefficient(c.beta, stiffness, g.mass_eff)
+    trial = -stiffness * xi - damping * v_t
+    limit = c.static_friction * normal.coulomb_load
+    magnitude = safe_norm(trial)
+    sliding = magnitude > limit
+    force = jnp.where(sliding, trial * safe_divide(limit, magnitude), trial)
+    # while sliding, the spring stores exactly what the Coulomb limit allows
+    xi_sliding = -safe_divide(force + damping * v_t, stiffness)
+    xi = jnp.where(sliding, xi_sliding, xi)
+    zero = jnp.zeros_like(xi)
+    return jnp.where(normal.active, force, zero), jnp.where(normal.active, xi, zero)

@@ -1,0 +1,99 @@
+"""Pluggable effects: extra force/torque terms with a strength that switches them off at 0.
+
+Contract: an effect is one function plus one registration::
+
+    @register_effect("air_drag", kind="body", parameters={"drag_coefficient": 0.0, "air_density": 1.2})
+    def air_drag(ctx, p):
+        speed = safe_norm(ctx.velocity, keepdims=True)
+        area = jnp.pi * ctx.radius[:, None] ** 2
+        return -0.5 * p["air_density"] * p["drag_coefficient"] * area * speed * ctx.velocity, None
+
+* ``kind="body"``: ``fn(ctx: BodyContext, params) -> (force [N,3], torque [N,3] or None)``,
+  acting on each particle alone (drag, buoyancy, a field force).
+* ``kind="pair"``: ``fn(geometry, constants, normal_result, params) -> (force [3], torque [3])``
+  for ONE pair, vmapped with the built-in laws (a user's own cohesion law).
+  ``geometry.in_range`` says whether the slot holds a partner; the result is
+  masked by it.
+
+``params`` is the effect's entry of ``Params.effects``: a dict of traced arrays
+named by ``parameters`` (their defaults fill missing entries). The first
+parameter is the strength; an effect must give exactly zero force when it is 0
+and be smooth there (so that the gradient with respect to it at 0 exists --
+what ``jaxdem diagnose`` uses). Effects are batched and differentiable like
+everything else because they are plain JAX functions of traced inputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .safe_math import safe_norm
+
+
+class BodyContext(NamedTuple):
+    position: jax.Array  # [N, 3]
+    velocity: jax.Array  # [N, 3]
+    angular_velocity: jax.Array  # [N, 3]
+    radius: jax.Array  # [N]
+    mass: jax.Array  # [N]
+    type_id: jax.Array  # [N]
+    active: jax.Array  # [N]
+
+
+@dataclasses.dataclass(frozen=True)
+class Effect:
+    name: str
+    kind: str
+    fn: Callable
+    parameters: dict
+
+    @property
+    def strength(self) -> str:
+        return next(iter(self.parameters))
+
+    def resolve(self, given: dict | None, dtype) -> dict:
+        """Fill defaults; unknown keys are an error."""
+        given = dict(given or {})
+        unknown = set(given) - set(self.parameters)
+        if unknown:
+            raise KeyError(f"effect '{self.name}' has no parameter(s) {sorted(unknown)}; it has {list(self.parameters)}")
+        return {k: jnp.asarray(given.get(k, v), dtype) for k, v in self.parameters.items()}
+
+
+REGISTRY: dict[str, Effect] = {}
+
+
+def register_effect(name: str, *, kind: str, parameters: dict, replace: bool = False):
+    """Decorator registering ``fn`` as effect ``name`` (see module docstring)."""
+    if kind not in ("body", "pair"):
+        raise ValueError(f"effect kind must be 'body' or 'pair', got '{kind}'")
+    if not parameters:
+        raise ValueError(f"effect '{name}' needs at least one parameter (its strength)")
+
+    def decorate(fn):
+        if name in REGISTRY and not replace:
+            raise ValueError(f"an effect named '{name}' is already registered (pass replace=True)")
+        REGISTRY[name] = Effect(name, kind, fn, dict(parameters))
+        return fn
+
+    return decorate
+
+
+def get_effect(name: str) -> Effect:
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise KeyError(f"unknown effect '{name}'; registered: {sorted(REGISTRY)}") from None
+
+
+@register_effect("air_drag", kind="body", parameters={"drag_coefficient": 0.0, "air_density": 1.2})
+def air_drag(ctx: BodyContext, p):
+    """Quadratic drag in still air, F = -1/2 ρ_air C_d π R² |v| v (light leaf fragments)."""
+    speed = safe_norm(ctx.velocity, keepdims=True)
+    area = jnp.pi * ctx.radius[:, None] ** 2
+    return -0.5 * p["air_density"] * p["drag_coefficient"] * area * speed * ctx.velocity, None

@@ -1,0 +1,94 @@
+"""Neighbour lists from ``jax_md.partition`` with one rebuild decision per batch.
+
+Contract:
+
+* The list holds every pair closer than ``cutoff + skin`` (cutoff = 2 R_max +
+  attraction margin), in jax-md's Dense format (idx [N, K], padding = N).
+* jax-md is built with ``dr_threshold = 0`` so that its ``update`` always
+  rebuilds; *we* decide when: a rebuild is needed once any particle of any batch
+  member has moved more than skin/2 since the last build. Under ``vmap`` this is
+  one scalar decision for the whole batch (``lax.cond`` outside the ``vmap``), so
+  a batch does not rebuild every step (a naive ``vmap`` of jax-md's own update
+  turns its ``cond`` into a ``select`` that rebuilds every member every step).
+* Positions given to the list carry ``stop_gradient``: the list is a discrete
+  choice; gradients flow through the forces, not through the list.
+* Allocation happens outside ``jit`` (:func:`allocate_batch`); overflow is a flag
+  (jax-md's error code) that the driver turns into a reallocation and a rerun.
+* :func:`remap_history` carries per-slot contact history across a rebuild by
+  matching partner ids, because jax-md reorders slots on every rebuild.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class NeighborSpec:
+    cutoff: float  # interaction reach without skin [m]
+    skin: float  # [m]
+    box_lower: tuple[float, float, float]  # the box the cell list covers
+    box_size: tuple[float, float, float]
+    cell_list: bool = True
+    capacity_multiplier: float = 1.25
+
+
+def make_neighbor_fns(spec: NeighborSpec):
+    from jax_md import partition, space  # heavy import, kept out of module import time
+
+    displacement, _ = space.free()
+    return partition.neighbor_list(
+        displacement,
+        np.asarray(spec.box_size, np.float32),
+        spec.cutoff + spec.skin,
+        dr_threshold=0.0,
+        capacity_multiplier=spec.capacity_multiplier,
+        disable_cell_list=not spec.cell_list,
+        format=partition.NeighborListFormat.Dense,
+    )
+
+
+def to_box(spec: NeighborSpec, position):
+    return jax.lax.stop_gradient(position) - jnp.asarray(spec.box_lower, position.dtype)
+
+
+def allocate_batch(fns, spec: NeighborSpec, positions, extra_capacity: int = 0):
+    """Allocate one list per member with a common capacity (host side, not jittable).
+
+    positions: [B, N, 3]. The member with the most neighbours sets the capacity,
+    and all others are built with *its* update function so that the static
+    fields agree and the lists stack into one batched pytree.
+    """
+    positions = jnp.asarray(positions)
+    boxed = [to_box(spec, p) for p in positions]
+    occupancy = [int(jnp.max(jnp.sum(fns.allocate(p).idx < p.shape[0], axis=1))) for p in boxed[:8]]
+    if len(boxed) > 8:  # counting all members of a large batch is slow; sample and rely on overflow checks
+        occupancy += [int(jnp.max(jnp.sum(fns.allocate(p).idx < p.shape[0], axis=1))) for p in boxed[-1:]]
+    worst = int(np.argmax(occupancy))
+    base = fns.allocate(boxed[worst], extra_capacity=extra_capacity)
+    update = jax.jit(lambda p, n: n.update(p))
+    lists = [update(p, base) for p in boxed]
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
+
+
+def remap_slots(old_idx, new_idx, values, pad: int):
+    """Carry per-slot values [N, K_old, ...] to the slots of ``new_idx`` [N, K_new].
+
+    A new slot takes the value of the old slot with the same partner id in the
+    same row, or zero if the pair is new. ``pad`` is the id of empty slots.
+    """
+    match = (new_idx[:, :, None] == old_idx[:, None, :]) & (new_idx[:, :, None] < pad)
+    return jnp.einsum("nkl,nl...->nk...", match.astype(values.dtype), values)
+
+
+def max_displacement(spec: NeighborSpec, position, nbrs, active):
+    disp = jnp.sum((to_box(spec, position) - nbrs.reference_position) ** 2, axis=-1)
+    return jnp.sqrt(jnp.max(jnp.where(active, disp, 0.0)))
+
+
+def overflowed(nbrs) -> jax.Array:
+    return nbrs.did_buffer_overflow != 0

@@ -1,0 +1,42 @@
+"""NaN-free elementary functions for gradients at zero overlap and zero velocity.
+
+Contract: each function equals its plain counterpart wherever that one is
+smooth, and has a finite (zero) derivative at the singular point instead of
+NaN/inf. This is the double-``where`` pattern: the unsafe branch never sees the
+singular input, so its derivative is never evaluated there.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+TINY = 1e-30
+
+
+def safe_sqrt(x):
+    """sqrt(max(x, 0)) with derivative 0 at x <= 0."""
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def safe_norm(v, axis=-1, keepdims=False):
+    """Euclidean norm with derivative 0 at v = 0."""
+    return safe_sqrt(jnp.sum(v * v, axis=axis, keepdims=keepdims))
+
+
+def safe_divide(a, b):
+    """a / b, and 0 where b == 0 (derivative 0 there)."""
+    nonzero = b != 0
+    return jnp.where(nonzero, a / jnp.where(nonzero, b, 1.0), 0.0)
+
+
+def safe_unit(v, axis=-1):
+    """v / |v|, and the zero vector where v = 0."""
+    n = safe_norm(v, axis=axis, keepdims=True)
+    return safe_divide(v, n)
+
+
+def safe_pow(x, p):
+    """max(x, 0) ** p for p > 0 with derivative 0 at x <= 0."""
+    positive = x > 0
+    return jnp.where(positive, jnp.where(positive, x, 1.0) ** p, 0.0)

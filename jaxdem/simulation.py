@@ -1,0 +1,404 @@
+"""Set-up, step, rollout and run of a (batched) simulation.
+
+Contract:
+
+* :class:`Simulation` binds a static :class:`~jaxdem.model.Model` to a particle
+  set (N radii and types, which fix the neighbour cutoff). All its functions
+  work on a *batch*: every State/Params leaf has a leading axis B (B = 1 for a
+  single run); the same compiled step serves every B.
+* ``step(params, state)``: one rebuild decision for the whole batch, then each
+  member advances by one semi-implicit Euler step::
+
+      v <- v + dt F(x, v, ω)/m,   ω <- ω + dt τ/I,   x <- x + dt v
+
+  (symplectic Euler: one force evaluation per step, velocity-dependent damping
+  evaluated at the current velocity, as in EDEM/LIGGGHTS-class codes).
+* ``run(params, state, n_steps)``: host loop over jitted chunks with error checks,
+  neighbour-list overflow recovery (reallocate, rerun the chunk) and a progress
+  callback. Errors raise :class:`~jaxdem.errors.SimulationError` naming the
+  step, particle, batch member and cause.
+* ``rollout(params, state, n_steps, segment)``: a pure, differentiable function
+  (reverse mode through ``jax.checkpoint`` on segments of steps; forward mode
+  works too). No reallocation inside: call ``prepare_for_gradient`` first.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import forces as forces_mod
+from . import neighbors
+from .contact.geometry import ContactHistory
+from .contact.jkr import jkr_separation_overlap
+from .contact.geometry import pair_constants
+from .errors import ErrorCode, ParameterError, SimulationError, describe
+from .model import Model
+from .params import Params, batch_size, broadcast_batch, validate
+from .state import State, WallState
+from .timestep import check_time_step
+
+
+def _tree_where(pred, a, b):
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+class Simulation:
+    def __init__(self, model: Model, radius, type_id, n_types: int | None = None):
+        radius = np.asarray(radius, float)
+        type_id = np.asarray(type_id, np.int32)
+        if radius.ndim != 1 or type_id.shape != radius.shape:
+            raise ParameterError(f"radius and type_id must be [N] arrays, got {radius.shape} and {type_id.shape}")
+        if not np.all(np.isfinite(radius)) or np.any(radius <= 0):
+            bad = int(np.argmax(~np.isfinite(radius) | (radius <= 0)))
+            raise ParameterError(f"particle {bad} has a non-positive radius {radius[bad]}")
+        if np.any(type_id < 0):
+            raise ParameterError("particle type ids must be >= 0")
+        self.model = model
+        self.n_particles = int(radius.shape[0])
+        self.n_types = int(n_types if n_types is not None else type_id.max() + 1)
+        if type_id.max() >= self.n_types:
+            raise ParameterError(f"type id {type_id.max()} >= number of types {self.n_types}")
+        self.radius = radius
+        self.type_id = type_id
+        self.dtype = jnp.dtype(model.dtype)
+        self.max_radius = float(radius.max())
+        self.skin = float(model.skin if model.skin is not None else 0.3 * self.max_radius)
+        cutoff = 2.0 * self.max_radius + model.attraction_margin
+        self.parking = self._parking_positions(cutoff + self.skin)
+        lower = np.minimum(np.asarray(model.domain_lower), self.parking.min(0)) - cutoff
+        upper = np.asarray(model.domain_upper) + cutoff
+        self.spec = neighbors.NeighborSpec(
+            cutoff=cutoff,
+            skin=self.skin,
+            box_lower=tuple(lower.tolist()),
+            box_size=tuple((upper - lower).tolist()),
+            cell_list=model.cell_list,
+            capacity_multiplier=model.capacity_multiplier,
+        )
+        self._nbr_fns = neighbors.make_neighbor_fns(self.spec)
+        self.wall_aux = tuple(
+            w.device_arrays(self.dtype) if hasattr(w, "device_arrays") else None for w in model.walls
+        )
+        self._jit_step = jax.jit(self.step)
+        self._jit_chunk = jax.jit(self._chunk)
+        self._jit_rebuild = jax.jit(jax.vmap(self._rebuild))
+
+    # ------------------------------------------------------------------ set-up
+    def _parking_positions(self, spacing: float) -> np.ndarray:
+        """Spots below the domain, one per particle, farther apart than the cutoff."""
+        lo, hi = np.asarray(self.model.domain_lower), np.asarray(self.model.domain_upper)
+        per_side = max(1, int((hi[0] - lo[0]) // spacing))
+        n = self.n_particles
+        k = np.arange(n)
+        layers = int(math.ceil(n / per_side**2))
+        x = lo[0] + spacing * (0.5 + k % per_side)
+        y = lo[1] + spacing * (0.5 + (k // per_side) % per_side)
+        z = lo[2] - spacing * (1.5 + k // per_side**2)
+        assert layers >= 1
+        return np.stack([x, y, z], axis=1)
+
+    def init(self, params: Params, position, velocity=None, angular_velocity=None, batch: int | None = None,
+             overlap_tolerance: float = 0.05) -> State:
+        """Initial batched state. ``position`` is [N,3] (shared) or [B,N,3]."""
+        position = np.asarray(position, float)
+        B = batch or (position.shape[0] if position.ndim == 3 else batch_size(params) or 1)
+        if position.ndim == 2:
+            position = np.broadcast_to(position, (B,) + position.shape)
+        if position.shape != (B, self.n_particles, 3):
+            raise ParameterError(f"positions must be [{self.n_particles}, 3] or [B, N, 3], got {position.shape}")
+        if not np.all(np.isfinite(position)):
+            raise ParameterError("initial positions contain NaN or inf")
+        lo, hi = np.asarray(self.model.domain_lower), np.asarray(self.model.domain_upper)
+        outside = np.any((position < lo) | (position > hi), axis=-1)
+        if np.any(outside):
+            b, i = np.argwhere(outside)[0]
+            raise ParameterError(f"particle {i} (member {b}) starts outside the domain at {position[b, i].tolist()}")
+        zeros = np.zeros_like(position)
+        velocity = zeros if velocity is None else np.broadcast_to(np.asarray(velocity, float), position.shape)
+        angular_velocity = zeros if angular_velocity is None else np.broadcast_to(np.asarray(angular_velocity, float), position.shape)
+        dt = self.dtype
+        nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, jnp.asarray(position, dt))
+        self._check_initial_overlaps(position, nbrs, overlap_tolerance)
+        K = nbrs.idx.shape[-1]
+        N = self.n_particles
+        walls = []
+        for wall in self.model.walls:
+            S = wall.n_slots
+            M = S if hasattr(wall, "candidates") else 0
+            walls.append(WallState(
+                enabled=jnp.ones((B,), dt),
+                offset=jnp.zeros((B, 3), dt),
+                velocity=jnp.zeros((B, 3), dt),
+                offset_at_build=jnp.zeros((B, 3), dt),
+                history=ContactHistory.zeros((B, N, S), dt),
+                candidates=jnp.zeros((B, N, M), jnp.int32),
+            ))
+        state = State(
+            position=jnp.asarray(position, dt),
+            velocity=jnp.asarray(velocity, dt),
+            angular_velocity=jnp.asarray(angular_velocity, dt),
+            radius=jnp.broadcast_to(jnp.asarray(self.radius, dt), (B, N)),
+            type_id=jnp.broadcast_to(jnp.asarray(self.type_id), (B, N)),
+            active=jnp.ones((B, N), bool),
+            nbrs=nbrs,
+            history=ContactHistory.zeros((B, N, K), dt),
+            walls=tuple(walls),
+            step=jnp.zeros((B,), jnp.int32),
+            error=jnp.zeros((B,), jnp.int32),
+            error_step=jnp.full((B,), -1, jnp.int32),
+            error_particle=jnp.full((B,), -1, jnp.int32),
+            n_rebuilds=jnp.zeros((B,), jnp.int32),
+        )
+        return self._jit_rebuild(state)  # chooses mesh candidates, keeps the fresh list
+
+    def _check_initial_overlaps(self, position, nbrs, tolerance):
+        idx = np.asarray(nbrs.idx)
+        N = self.n_particles
+        for b in range(position.shape[0]):
+            j = np.minimum(idx[b], N - 1)
+            d = np.linalg.norm(position[b][j] - position[b][:, None, :], axis=-1)
+            r = self.radius
+            overlap = (r[:, None] + r[j] - d) / np.minimum(r[:, None], r[j])
+            overlap = np.where(idx[b] < N, overlap, -np.inf)
+            if overlap.max() > tolerance:
+                i, k = np.unravel_index(np.argmax(overlap), overlap.shape)
+                raise ParameterError(
+                    f"particles {i} and {idx[b][i, k]} (member {b}) overlap by {overlap[i, k]:.1%} of the smaller "
+                    f"radius at the start (tolerance {tolerance:.0%})"
+                )
+
+    def check_params(self, params: Params) -> Params:
+        """Validate a parameter batch against this simulation; returns it in the run dtype."""
+        validate(params)
+        if params.n_types != self.n_types:
+            raise ParameterError(f"parameters describe {params.n_types} particle types, the particles use {self.n_types}")
+        n_mat = params.n_wall_materials
+        for wall in self.model.walls:
+            if wall.material >= n_mat:
+                raise ParameterError(f"wall '{wall.name}' uses material {wall.material}, parameters have {n_mat}")
+        check_time_step(self.model.dt, params, self.radius, self.type_id)
+        if self.model.law.normal == "jkr":
+            self._check_attraction_range(params)
+        for name in params.effects:
+            if name not in self.model.effects:
+                raise ParameterError(f"parameters name effect '{name}' which the model does not enable {self.model.effects}")
+        return params.astype(self.dtype)
+
+    def _check_attraction_range(self, params):
+        p = params.particles
+        r = self.max_radius / 2.0  # R* of the two largest particles; δ_c grows with R*
+        table = pair_constants(p.shear_modulus[..., :, None], p.poisson[..., :, None],
+                               p.shear_modulus[..., None, :], p.poisson[..., None, :], params.pp)
+        reach = -float(jnp.min(jkr_separation_overlap(table.surface_energy, table.youngs_eff, r)))
+        w = params.walls
+        wtable = pair_constants(p.shear_modulus[..., :, None], p.poisson[..., :, None],
+                                w.shear_modulus[..., None, :], w.poisson[..., None, :], params.pw)
+        reach = max(reach, -float(jnp.min(jkr_separation_overlap(wtable.surface_energy, wtable.youngs_eff, self.max_radius))))
+        if reach > self.model.attraction_margin * (1 + 1e-6):
+            raise ParameterError(
+                f"JKR attraction reaches {reach:.3e} m beyond contact, more than the model's attraction_margin "
+                f"{self.model.attraction_margin:.3e} m: raise Model.attraction_margin (e.g. to {1.2 * reach:.2e})"
+            )
+
+    # ------------------------------------------------------------- one member
+    def _needs_rebuild(self, state: State):
+        disp = neighbors.max_displacement(self.spec, state.position, state.nbrs, state.active)
+        for ws in state.walls:
+            disp = disp + jnp.sqrt(jnp.sum((ws.offset - ws.offset_at_build) ** 2))
+        return disp > 0.5 * self.skin
+
+    def _rebuild(self, state: State) -> State:
+        N = self.n_particles
+        nbrs = state.nbrs.update(neighbors.to_box(self.spec, state.position))
+        history = jax.tree_util.tree_map(
+            lambda h: neighbors.remap_slots(state.nbrs.idx, nbrs.idx, h, N), state.history
+        )
+        error = jnp.where(neighbors.overflowed(nbrs), ErrorCode.NEIGHBOR_OVERFLOW, 0)
+        walls = []
+        reach = self.skin + self.model.attraction_margin
+        pos = jax.lax.stop_gradient(state.position)
+        for wall, ws, aux in zip(self.model.walls, state.walls, self.wall_aux):
+            if hasattr(wall, "candidates"):
+                cand, over = wall.candidates(pos, state.radius, ws.offset, reach, aux)
+                hist = jax.tree_util.tree_map(
+                    lambda h: neighbors.remap_slots(ws.candidates, cand, h, wall.n_faces), ws.history
+                )
+                error = error | jnp.where(over, ErrorCode.WALL_OVERFLOW, 0)
+                ws = ws.__class__(ws.enabled, ws.offset, ws.velocity, ws.offset, hist, cand)
+            else:
+                ws = ws.__class__(ws.enabled, ws.offset, ws.velocity, ws.offset, ws.history, ws.candidates)
+            walls.append(ws)
+        state = self._record_error(state, error.astype(jnp.int32), jnp.int32(-1))
+        return state.replace(nbrs=nbrs, history=history, walls=tuple(walls), n_rebuilds=state.n_rebuilds + 1)
+
+    def _record_error(self, state, bits, particle):
+        first = (state.error == 0) & (bits != 0)
+        return state.replace(
+            error=state.error | bits,
+            error_step=jnp.where(first, state.step, state.error_step),
+            error_particle=jnp.where(first, particle, state.error_particle),
+        )
+
+    def _advance(self, params: Params, state: State) -> State:
+        model, dt = self.model, self.model.dt
+        result = forces_mod.compute(model, params, state, self.wall_aux)
+        mass, inertia = forces_mod.masses(params, state)
+        velocity = state.velocity + dt * result.force / mass[:, None]
+        angular_velocity = state.angular_velocity + dt * result.torque / inertia[:, None]
+        position = state.position + dt * velocity
+        # remove particles that left the domain or fell below the removal height
+        lo = jnp.asarray(model.domain_lower, position.dtype)
+        hi = jnp.asarray(model.domain_upper, position.dtype)
+        leaving = jnp.any((position < lo) | (position > hi), axis=-1)
+        if model.remove_below_z is not None:
+            leaving = leaving | (position[:, 2] < model.remove_below_z)
+        finite = jnp.all(jnp.isfinite(position) & jnp.isfinite(velocity) & jnp.isfinite(angular_velocity), axis=-1)
+        active = state.active & ~(leaving & finite)
+        keep = active[:, None]
+        parking = jnp.asarray(self.parking, position.dtype)
+        position = jnp.where(keep, position, parking)
+        velocity = jnp.where(keep, velocity, 0.0)
+        angular_velocity = jnp.where(keep, angular_velocity, 0.0)
+        walls = tuple(
+            ws.__class__(ws.enabled, ws.offset + dt * ws.velocity, ws.velocity, ws.offset_at_build, h, ws.candidates)
+            for ws, h in zip(state.walls, result.wall_histories)
+        )
+        # errors: NaN first (it also poisons the overlap test), then blown-up overlaps
+        bad = state.active & ~finite
+        overlap = jnp.where(state.active, result.overlap_ratio, 0.0)
+        exploded = overlap > model.max_overlap_fraction
+        bits = jnp.where(jnp.any(bad), ErrorCode.NAN, 0) | jnp.where(jnp.any(exploded), ErrorCode.OVERLAP, 0)
+        particle = jnp.where(jnp.any(bad), jnp.argmax(bad), jnp.argmax(overlap))
+        state = self._record_error(state, bits.astype(jnp.int32), particle.astype(jnp.int32))
+        return state.replace(
+            position=position,
+            velocity=velocity,
+            angular_velocity=angular_velocity,
+            active=active,
+            history=result.history,
+            walls=walls,
+            step=state.step + 1,
+        )
+
+    # ------------------------------------------------------------------ batch
+    def step(self, params: Params, state: State) -> State:
+        """One step of every member (params and state carry a leading batch axis)."""
+        need = jnp.any(jax.vmap(self._needs_rebuild)(state))
+        state = jax.lax.cond(need, jax.vmap(self._rebuild), lambda s: s, state)
+        return jax.vmap(self._advance)(params, state)
+
+    def _chunk(self, params, state, n_steps):
+        return jax.lax.fori_loop(0, n_steps, lambda _, s: self.step(params, s), state)
+
+    def rollout(self, params: Params, state: State, n_steps: int, segment: int | None = None) -> State:
+        """Differentiable rollout of ``n_steps`` (static) steps.
+
+        Reverse mode stores one state per segment and recomputes inside it
+        (``jax.checkpoint``); memory grows like n_steps/segment + segment states.
+        The default segment is about sqrt(n_steps).
+        """
+        segment = segment or max(1, int(round(math.sqrt(n_steps))))
+        n_seg, rest = divmod(n_steps, segment)
+
+        def run_segment(s, length):
+            def body(carry, _):
+                return self.step(params, carry), None
+
+            return jax.lax.scan(body, s, None, length=length)[0]
+
+        seg_fn = jax.checkpoint(lambda s: run_segment(s, segment))
+        state = jax.lax.scan(lambda s, _: (seg_fn(s), None), state, None, length=n_seg)[0]
+        if rest:
+            state = run_segment(state, rest)
+        return state
+
+    # --------------------------------------------------------------- host side
+    def reallocate(self, state: State, grow: float = 1.5) -> State:
+        """New neighbour lists (larger capacity) for the current positions, history carried over."""
+        old_idx = state.nbrs.idx
+        extra = int(math.ceil(old_idx.shape[-1] * (grow - 1.0))) + 1
+        nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, state.position, extra_capacity=extra)
+        remap = jax.vmap(lambda o, n, h: neighbors.remap_slots(o, n, h, self.n_particles))
+        history = jax.tree_util.tree_map(lambda h: remap(old_idx, nbrs.idx, h), state.history)
+        return state.replace(nbrs=nbrs, history=history)
+
+    def check(self, state: State) -> None:
+        """Raise SimulationError if any member has an error bit set."""
+        error = np.asarray(state.error)
+        if not np.any(error):
+            return
+        member = int(np.argmax(error != 0))
+        code = int(error[member])
+        step = int(np.asarray(state.error_step)[member])
+        particle = int(np.asarray(state.error_particle)[member])
+        where = f"at step {step} (t = {step * self.model.dt:.4g} s)"
+        who = f", particle {particle}" if particle >= 0 else ""
+        batch = f" in batch member {member}" if error.shape[0] > 1 else ""
+        raise SimulationError(
+            f"simulation stopped {where}{who}{batch}: {describe(code)}",
+            code=code, step=step, particle=particle, member=member,
+        )
+
+    def run(self, params: Params, state: State, n_steps: int, chunk: int = 2000,
+            callback: Callable[[State, int], None] | None = None, max_reallocations: int = 8) -> State:
+        """Advance ``n_steps`` with error checks after every chunk (see module docstring)."""
+        B = state.position.shape[0]
+        params = self.check_params(broadcast_batch(params, B))
+        done, reallocations = 0, 0
+        while done < n_steps:
+            n = min(chunk, n_steps - done)
+            new = self._jit_chunk(params, state, n)
+            code = int(np.bitwise_or.reduce(np.asarray(new.error)))
+            if code & (ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.WALL_OVERFLOW) and not code & (ErrorCode.NAN | ErrorCode.OVERLAP):
+                reallocations += 1
+                if reallocations > max_reallocations:
+                    self.check(new)
+                if code & ErrorCode.WALL_OVERFLOW:
+                    raise SimulationError(
+                        "a particle touched more mesh triangles than the wall's contact capacity; "
+                        "raise MeshWall.capacity", code=code)
+                state = self.reallocate(state)  # rerun this chunk from its start
+                continue
+            self.check(new)
+            state = new
+            done += n
+            if callback is not None:
+                callback(state, done)
+        return state
+
+    def prepare_for_gradient(self, params: Params, state: State, n_steps: int, margin: float = 1.3) -> State:
+        """Forward-run a copy to find the capacity a differentiated rollout needs, then
+        reallocate with a margin so that ``rollout`` cannot overflow (it cannot reallocate)."""
+        probe = self.run(params, state, n_steps)
+        need = int(np.max(np.sum(np.asarray(probe.nbrs.idx) < self.n_particles, axis=-1)))
+        have = state.nbrs.idx.shape[-1]
+        if need * margin > have:
+            state = self.reallocate(state, grow=need * margin / have)
+        return state
+
+    # --------------------------------------------------------- wall controls
+    def set_wall(self, state: State, name: str, *, enabled: bool | None = None, velocity=None, offset=None) -> State:
+        """Remove/restore (``enabled``), move (``velocity`` m/s) or displace (``offset`` m) a wall."""
+        k = self.model.wall_index(name)
+        ws = state.walls[k]
+        B = ws.enabled.shape[0]
+        if enabled is not None:
+            ws = ws.__class__(jnp.full((B,), 1.0 if enabled else 0.0, ws.enabled.dtype), *_fields(ws)[1:])
+        if velocity is not None:
+            v = jnp.broadcast_to(jnp.asarray(velocity, ws.velocity.dtype), (B, 3))
+            ws = ws.__class__(ws.enabled, ws.offset, v, *_fields(ws)[3:])
+        if offset is not None:
+            o = jnp.broadcast_to(jnp.asarray(offset, ws.offset.dtype), (B, 3))
+            ws = ws.__class__(ws.enabled, o, *_fields(ws)[2:])
+        walls = list(state.walls)
+        walls[k] = ws
+        return state.replace(walls=tuple(walls))
+
+
+def _fields(ws: WallState):
+    return (ws.enabled, ws.offset, ws.velocity, ws.offset_at_build, ws.history, ws.candidates)

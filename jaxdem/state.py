@@ -1,0 +1,57 @@
+"""Dynamic state of a simulation (traced) and of its walls.
+
+Contract: :class:`State` holds everything that changes during a run, as JAX
+arrays, for ONE member; a batch of B members has a leading axis B on every
+array leaf (the neighbour list's static fields -- capacity, update function --
+are shared). Shapes: N particles, K neighbour slots, S contact slots of a wall.
+
+The per-pair tangential/rolling history ``history[i, k]`` belongs to the pair
+(i, ``nbrs.idx[i, k]``): each pair is stored twice (in row i and row j, with
+opposite signs), which lets forces be summed per row without a scatter. It is
+remapped whenever the neighbour list is rebuilt, because jax-md reorders slots.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+
+from .contact.geometry import ContactHistory
+
+
+def _pytree_dataclass(cls):
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    fields = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+
+
+@_pytree_dataclass
+class WallState:
+    enabled: jax.Array  # [] 1.0 present, 0.0 removed
+    offset: jax.Array  # [3] translation from the wall's defined position [m]
+    velocity: jax.Array  # [3] translational velocity [m/s] (moves the offset)
+    offset_at_build: jax.Array  # [3] offset when the candidates were chosen
+    history: ContactHistory  # [N, S, 3]
+    candidates: jax.Array  # [N, M] int32 mesh triangle per slot (M = 0 for analytic walls)
+
+
+@_pytree_dataclass
+class State:
+    position: jax.Array  # [N, 3] m
+    velocity: jax.Array  # [N, 3] m/s
+    angular_velocity: jax.Array  # [N, 3] rad/s
+    radius: jax.Array  # [N] m
+    type_id: jax.Array  # [N] int32
+    active: jax.Array  # [N] bool; removed particles are parked and feel no force
+    nbrs: object  # jax_md.partition.NeighborList, idx [N, K]
+    history: ContactHistory  # [N, K, 3]
+    walls: tuple  # WallState per wall of the model, in order
+    step: jax.Array  # [] int32
+    error: jax.Array  # [] int32 bit mask of jaxdem.errors.ErrorCode
+    error_step: jax.Array  # [] int32 first step at which an error bit was set
+    error_particle: jax.Array  # [] int32 particle that set it
+    n_rebuilds: jax.Array  # [] int32 neighbour-list rebuilds so far
+
+    def replace(self, **changes) -> State:
+        return dataclasses.replace(self, **changes)

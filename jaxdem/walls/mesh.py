@@ -1,0 +1,306 @@
+"""Sphere / triangle-mesh contact geometry (no forces).
+
+Contract
+--------
+* A :class:`TriangleMesh` is static host-side geometry in metres: ``vertices``
+  [V,3] float64, ``faces`` [F,3] int32, unique undirected ``edges`` [E,2] int32
+  and ``face_edges`` [F,3] int32 (the edges (v0,v1), (v1,v2), (v2,v0) of each
+  face). Meshes are two-sided and need not be watertight (e.g. a funnel shell).
+* :meth:`TriangleMesh.device_arrays` gives :class:`MeshArrays` for use in jit.
+* :func:`mesh_candidates` (run when the neighbour list is rebuilt) picks for each
+  sphere up to M triangles closer than ``radius + reach``, nearest first, padded
+  with F ("no triangle"): ``idx`` [N,M] int32, plus an ``overflow`` flag.
+* :func:`mesh_contacts` (run every step) returns :class:`MeshContacts` [N,M]:
+  ``distance`` from the sphere centre to the closest point of the triangle,
+  ``normal`` the unit vector from that point towards the centre (wall -> sphere,
+  valid from either side of a face), ``point`` the closest point, a global
+  ``feature_id`` (face f -> f, edge e -> F + e, vertex v -> F + E + v; -1 where
+  not valid) and ``valid``. The overlap ``radius - distance`` and the forces are
+  left to the engine. Values of invalid slots are finite but meaningless.
+
+Everything is pure JAX: jit/vmap-able, computed in the dtype of ``positions``,
+and differentiable in ``positions`` with finite gradients everywhere (including
+a centre exactly on the mesh and padded slots).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..safe_math import safe_divide, safe_norm, safe_unit
+
+# Local feature codes returned by closest_point_on_triangle.
+FACE, EDGE_AB, EDGE_BC, EDGE_CA, VERTEX_A, VERTEX_B, VERTEX_C = range(7)
+
+
+class MeshError(ValueError):
+    """A mesh file or array cannot be used as a wall."""
+
+
+class MeshArrays(NamedTuple):
+    """Device copy of a mesh. ``n_edges`` (E) only offsets global feature ids;
+    it is a python int, or a traced scalar when MeshArrays is a jit argument."""
+
+    triangles: jax.Array  # [F,3,3] vertex coordinates of each face
+    face_edge_ids: jax.Array  # [F,3] int32 index into edges of (v0,v1),(v1,v2),(v2,v0)
+    face_vertex_ids: jax.Array  # [F,3] int32 vertex index of v0, v1, v2
+    n_edges: int
+
+
+class MeshContacts(NamedTuple):
+    distance: jax.Array  # [N,M] centre -> closest point
+    normal: jax.Array  # [N,M,3] unit, closest point -> centre
+    point: jax.Array  # [N,M,3] closest point on the triangle
+    feature_id: jax.Array  # [N,M] int32 global feature id, -1 where not valid
+    valid: jax.Array  # [N,M] bool
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TriangleMesh:
+    vertices: np.ndarray  # [V,3] float64, metres
+    faces: np.ndarray  # [F,3] int32
+    edges: np.ndarray  # [E,2] int32, unique undirected, sorted pairs
+    face_edges: np.ndarray  # [F,3] int32
+    name: str = "mesh"
+
+    @classmethod
+    def from_arrays(cls, vertices, faces, name: str = "mesh", require_watertight: bool = False) -> TriangleMesh:
+        """Validate vertex/face arrays and build the edge tables (no merging)."""
+        v = np.asarray(vertices, np.float64).reshape(-1, 3)
+        f = np.asarray(faces, np.int64).reshape(-1, 3)
+        if len(f) == 0:
+            raise MeshError(f"mesh '{name}' has no faces")
+        if not np.all(np.isfinite(v)):
+            raise MeshError(f"mesh '{name}' has NaN or infinite vertex coordinates")
+        if f.min() < 0 or f.max() >= len(v):
+            raise MeshError(f"mesh '{name}' has face indices outside [0, {len(v)})")
+        tri = v[f]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1)
+        scale = np.ptp(v, axis=0).max() if len(v) else 0.0
+        bad = np.flatnonzero(area <= 1e-12 * scale**2)
+        if len(bad):
+            raise MeshError(f"mesh '{name}' has {len(bad)} degenerate (zero-area) faces, e.g. face {bad[:5].tolist()}")
+        pairs = np.sort(f[:, [[0, 1], [1, 2], [2, 0]]], axis=-1).reshape(-1, 2)
+        edges, inverse, counts = np.unique(pairs, axis=0, return_inverse=True, return_counts=True)
+        if require_watertight and np.any(counts != 2):
+            raise MeshError(f"mesh '{name}' is not watertight: {int(np.sum(counts != 2))} edges are not shared by exactly two faces")
+        return cls(v, f.astype(np.int32), edges.astype(np.int32), inverse.reshape(-1, 3).astype(np.int32), name)
+
+    @classmethod
+    def from_trimesh(cls, mesh, name: str = "mesh", require_watertight: bool = False) -> TriangleMesh:
+        """From a ``trimesh.Trimesh`` (or Scene); duplicate vertices are merged so
+        that neighbouring faces share edges and vertices."""
+        import trimesh
+
+        if isinstance(mesh, trimesh.Scene):
+            geoms = [g for g in mesh.dump() if isinstance(g, trimesh.Trimesh)]
+            mesh = trimesh.util.concatenate(geoms) if geoms else trimesh.Trimesh()
+        v = np.asarray(mesh.vertices, np.float64).reshape(-1, 3)
+        f = np.asarray(mesh.faces, np.int64).reshape(-1, 3)
+        if len(f) == 0:
+            raise MeshError(f"mesh '{name}' has no faces")
+        if not np.all(np.isfinite(v)):  # check before merging: merging would hide NaNs
+            raise MeshError(f"mesh '{name}' has NaN or infinite vertex coordinates")
+        merged = trimesh.Trimesh(v, f, process=False)
+        merged.merge_vertices(merge_tex=True, merge_norm=True)
+        return cls.from_arrays(merged.vertices, merged.faces, name, require_watertight)
+
+    @classmethod
+    def load(cls, path, scale: float = 1.0, name: str | None = None, require_watertight: bool = False) -> TriangleMesh:
+        """Load an STL/OBJ/... file with trimesh; ``scale`` multiplies coordinates
+        (1e-3 for a file in millimetres)."""
+        import trimesh
+
+        path = os.fspath(path)
+        name = name or os.path.splitext(os.path.basename(path))[0]
+        if not os.path.isfile(path):
+            raise MeshError(f"mesh file not found: {path}")
+        try:
+            loaded = trimesh.load(path, process=False)
+        except Exception as exc:  # trimesh raises many types for bad files
+            raise MeshError(f"trimesh cannot load mesh file {path}: {exc}") from exc
+        try:
+            mesh = cls.from_trimesh(loaded, name, require_watertight)
+        except MeshError as exc:
+            raise MeshError(f"{exc} (file {path})") from None
+        return dataclasses.replace(mesh, vertices=mesh.vertices * float(scale)) if scale != 1.0 else mesh
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def n_edges(self) -> int:
+        return int(self.edges.shape[0])
+
+    def translated(self, offset) -> TriangleMesh:
+        return dataclasses.replace(self, vertices=self.vertices + np.asarray(offset, np.float64).reshape(3))
+
+    def triangles(self) -> np.ndarray:
+        return self.vertices[self.faces]
+
+    def device_arrays(self, dtype=jnp.float32) -> MeshArrays:
+        return MeshArrays(
+            jnp.asarray(self.triangles(), dtype),
+            jnp.asarray(self.face_edges, jnp.int32),
+            jnp.asarray(self.faces, jnp.int32),
+            self.n_edges,
+        )
+
+
+def _segment_point(p, a, b):
+    """Closest point to p on segment ab (a itself if a == b)."""
+    ab = b - a
+    t = jnp.clip(safe_divide(jnp.dot(p - a, ab), jnp.dot(ab, ab)), 0.0, 1.0)
+    return a + t * ab
+
+
+def closest_point_on_triangle(p, a, b, c):
+    """Closest point q to p [3] on triangle abc and its feature code (int32):
+    0 face interior, 1/2/3 edge ab/bc/ca, 4/5/6 vertex a/b/c.
+
+    Ericson, Real-Time Collision Detection, 5.1.5: Voronoi-region tests in the
+    same order as the book, evaluated branch-free (``jnp.select`` takes the first
+    true region). Edge points are clamped segment projections, the interior
+    point uses the barycentrics va, vb, vc / (va+vb+vc). A degenerate (zero-area) triangle uses the
+    nearest of its three edges, so no division by zero ever happens."""
+    ab, ac = b - a, c - a
+    d1, d2 = jnp.dot(ab, p - a), jnp.dot(ac, p - a)
+    d3, d4 = jnp.dot(ab, p - b), jnp.dot(ac, p - b)
+    d5, d6 = jnp.dot(ab, p - c), jnp.dot(ac, p - c)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2  # barycentrics * denom
+    code = jnp.select(
+        [
+            (d1 <= 0) & (d2 <= 0),
+            (d3 >= 0) & (d4 <= d3),
+            (vc <= 0) & (d1 >= 0) & (d3 <= 0),
+            (d6 >= 0) & (d5 <= d6),
+            (vb <= 0) & (d2 >= 0) & (d6 <= 0),
+            (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0),
+        ],
+        [jnp.int32(k) for k in (VERTEX_A, VERTEX_B, EDGE_AB, VERTEX_C, EDGE_CA, EDGE_BC)],
+        jnp.int32(FACE),
+    )
+    q_ab, q_bc, q_ca = _segment_point(p, a, b), _segment_point(p, b, c), _segment_point(p, c, a)
+    denom = va + vb + vc  # = |ab x ac|^2
+    eps = jnp.finfo(jnp.result_type(p, a)).eps
+    degenerate = denom <= 16 * eps * jnp.dot(ab, ab) * jnp.dot(ac, ac)
+    q_face = a + ab * safe_divide(vb, denom) + ac * safe_divide(vc, denom)
+    q = jnp.stack([q_face, q_ab, q_bc, q_ca, a, b, c])[code]
+    # Degenerate triangle: nearest of the three edges (codes 1, 2, 3).
+    seg = jnp.stack([q_ab, q_bc, q_ca])
+    k = jnp.argmin(jnp.sum((seg - p) ** 2, axis=-1))
+    q = jnp.where(degenerate, seg[k], q)
+    code = jnp.where(degenerate, (k + 1).astype(jnp.int32), code)
+    return q, code
+
+
+_closest_all = jax.vmap(closest_point_on_triangle, in_axes=(None, 0, 0, 0))
+
+
+@functools.partial(jax.jit, static_argnames="capacity")
+def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
+    """Up to ``capacity`` triangles per sphere whose distance from the centre is
+    < radius + reach, nearest first, padded with F. Returns ``(idx [N,M] int32,
+    overflow)``; overflow is True if any sphere had more triangles in range.
+    Brute force over all faces: O(N*F) time and memory, meant for rebuilds."""
+    positions = jax.lax.stop_gradient(positions)
+    tri = mesh.triangles.astype(positions.dtype)
+    n_faces = tri.shape[0]
+    k = min(capacity, n_faces)
+
+    def one(p, r):
+        q, _ = _closest_all(p, tri[:, 0], tri[:, 1], tri[:, 2])
+        d2 = jnp.sum((q - p) ** 2, axis=-1)
+        cutoff = jnp.maximum(r + reach, 0.0)
+        inside = d2 < cutoff * cutoff
+        score, idx = jax.lax.top_k(jnp.where(inside, -d2, -jnp.inf), k)
+        idx = jnp.where(score > -jnp.inf, idx, n_faces)
+        idx = jnp.pad(idx, (0, capacity - k), constant_values=n_faces)
+        return idx.astype(jnp.int32), jnp.sum(inside) > capacity
+
+    idx, over = jax.vmap(one)(positions, jax.lax.stop_gradient(radii).astype(positions.dtype))
+    return idx, jnp.any(over)
+
+
+def _dedup(fid, ids7, point, real, in_range, tol, n_faces):
+    """Valid mask of one sphere's M slots (see :func:`mesh_contacts`)."""
+    m = fid.shape[0]
+    boundary = fid >= n_faces  # edge or vertex feature
+    contains = jnp.any(ids7[None, :, :] == fid[:, None, None], axis=-1) & real[None, :]  # [i, j]
+    gap2 = jnp.sum((point[:, None, :] - point[None, :, :]) ** 2, axis=-1)
+    elsewhere = gap2 > tol * tol
+    # (b) a triangle containing feature i has its closest point elsewhere -> i is
+    # not a local minimum of the distance over the surface.
+    kept = in_range & ~(boundary & jnp.any(contains & elsewhere, axis=1))
+    # (a) same feature (or same point) already kept in a lower slot.
+    same = (fid[:, None] == fid[None, :]) | ~elsewhere
+    lower = jnp.arange(m)[None, :] < jnp.arange(m)[:, None]
+    return kept & ~jnp.any(same & lower & kept[None, :], axis=1)
+
+
+def mesh_contacts(positions, radii, idx, mesh: MeshArrays, margin=0.0) -> MeshContacts:
+    """Contact geometry of spheres [N] with their candidate triangles ``idx`` [N,M].
+
+    A slot is valid if it holds a triangle (idx < F), distance < radius + margin
+    (margin >= 0 lets cohesion act before touching), and it survives the dedup,
+    which keeps exactly the local minima of the centre-to-surface distance, one
+    contact per touching feature. Within one sphere's slots:
+
+    (a) a contact is dropped if a lower slot with the same ``feature_id`` (or the
+        same closest point, within a rounding tolerance) is kept: an edge or
+        vertex reported by each of its adjacent faces counts once;
+    (b) an edge/vertex contact is dropped if a candidate triangle containing that
+        edge/vertex has its own closest point elsewhere (e.g. in its interior, or
+        on another edge): then the edge/vertex point is not a local minimum. This
+        removes the spurious edge of a concave corner and the extra vertex next to
+        an edge contact;
+    (c) face-interior contacts are never dropped by (b): a sphere in a concave
+        crease keeps one contact on each flank.
+
+    Exact for conforming meshes (no T-junctions) whose triangles containing a
+    touched feature are all among the candidates (true unless ``overflow``).
+    """
+    dtype = positions.dtype
+    tri_all = mesh.triangles.astype(dtype)
+    n_faces = tri_all.shape[0]
+    real = (idx >= 0) & (idx < n_faces)
+    face = jnp.clip(idx, 0, n_faces - 1)  # gather a real triangle, mask afterwards
+    tri = tri_all[face]  # [N,M,3,3]
+    q, local = jax.vmap(_closest_all)(positions, tri[..., 0, :], tri[..., 1, :], tri[..., 2, :])
+    diff = positions[:, None, :] - q
+    distance = safe_norm(diff)
+    # Centre exactly on the surface: no direction; fall back to the face normal.
+    face_n = safe_unit(jnp.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :]))
+    normal = jnp.where((distance > 0)[..., None], safe_divide(diff, distance[..., None]), face_n)
+    # Global ids of the 7 features of each slot's triangle, in local-code order.
+    ids7 = jnp.concatenate(
+        [face[..., None], n_faces + mesh.face_edge_ids[face], n_faces + mesh.n_edges + mesh.face_vertex_ids[face]],
+        axis=-1,
+    ).astype(jnp.int32)
+    fid = jnp.take_along_axis(ids7, local[..., None], axis=-1)[..., 0]
+    radii = jnp.asarray(radii, dtype)
+    in_range = real & (distance < radii[:, None] + margin)
+    # "Same point" tolerance: far above rounding of q, far below any real contact spacing.
+    eps = jnp.finfo(dtype).eps
+    tol = jax.lax.stop_gradient(jnp.sqrt(eps) * radii + 64 * eps * safe_norm(positions))
+    valid = jax.vmap(_dedup, in_axes=(0, 0, 0, 0, 0, 0, None))(fid, ids7, q, real, in_range, tol, n_faces)
+    return MeshContacts(distance, normal, q, jnp.where(valid, fid, -1), valid)
+
+
+__all__ = [
+    "MeshArrays",
+    "MeshContacts",
+    "MeshError",
+    "TriangleMesh",
+    "closest_point_on_triangle",
+    "mesh_candidates",
+    "mesh_contacts",
+]

@@ -1,0 +1,42 @@
+"""A triangle mesh used as a wall of the scene.
+
+Contract: :class:`MeshWall` wraps a static :class:`~jaxdem.walls.mesh.TriangleMesh`
+with a wall material and a number of contact slots per particle. Candidate
+triangles are chosen per particle when the neighbour list is rebuilt (within
+radius + reach, reach = skin + attraction margin); between rebuilds only those
+M candidates are tested, and the history of slot m belongs to candidate
+triangle ``candidates[:, m]`` (remapped by triangle id on every rebuild).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from .mesh import TriangleMesh, mesh_candidates, mesh_contacts
+from .primitives import WallContacts
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MeshWall:
+    name: str
+    mesh: TriangleMesh
+    material: int = 0
+    capacity: int = 8
+
+    @property
+    def n_slots(self) -> int:
+        return self.capacity
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.mesh.faces.shape[0])
+
+    def device_arrays(self, dtype):
+        return self.mesh.device_arrays(dtype)
+
+    def candidates(self, position, radius, offset, reach, aux):
+        return mesh_candidates(position - offset, radius, aux, self.capacity, reach)
+
+    def contacts(self, position, radius, offset, margin, aux=None, candidates=None) -> WallContacts:
+        c = mesh_contacts(position - offset, radius, candidates, aux, margin)
+        return WallContacts(c.distance, c.normal, c.valid)

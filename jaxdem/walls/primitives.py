@@ -1,0 +1,96 @@
+"""Analytic walls: infinite planes and finite two-sided discs.
+
+Contract: for positions [N,3] and radii [N], each wall returns
+:class:`WallContacts` with S contact slots per particle (S = 1 here):
+``distance`` [N,S] from the sphere centre to the closest wall point,
+``normal`` [N,S,3] the unit vector from that point towards the sphere centre,
+``valid`` [N,S] whether the sphere is within ``radius + margin`` of it. The
+engine turns these into forces (overlap = radius - distance).
+
+* :class:`PlaneWall` is one-sided: its normal points into the region where
+  particles live; a centre behind the plane has distance < 0 (a blown-up run).
+* :class:`DiscWall` (centre, normal, radius) is two-sided and has a free rim:
+  inside the rim the closest point is on the face, outside it on the rim circle,
+  so particles can roll over the edge of a collection pad and fall off.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..safe_math import safe_divide, safe_norm
+
+
+class WallContacts(NamedTuple):
+    distance: jax.Array  # [N, S]
+    normal: jax.Array  # [N, S, 3] wall -> sphere centre
+    valid: jax.Array  # [N, S]
+
+
+def _unit(v, what: str) -> tuple[float, float, float]:
+    v = np.asarray(v, float)
+    n = np.linalg.norm(v)
+    if v.shape != (3,) or not np.isfinite(n) or n == 0:
+        raise ValueError(f"{what} must be a non-zero 3-vector, got {v.tolist()}")
+    return tuple((v / n).tolist())
+
+
+@dataclasses.dataclass(frozen=True)
+class PlaneWall:
+    name: str
+    point: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    material: int = 0
+
+    def __post_init__(self):
+        object.__setattr__(self, "normal", _unit(self.normal, f"normal of plane '{self.name}'"))
+        object.__setattr__(self, "point", tuple(float(x) for x in self.point))
+
+    n_slots = 1
+
+    def contacts(self, position, radius, offset, margin, aux=None, candidates=None) -> WallContacts:
+        n = jnp.asarray(self.normal, position.dtype)
+        p0 = jnp.asarray(self.point, position.dtype) + offset
+        distance = (position - p0) @ n
+        normal = jnp.broadcast_to(n, position.shape)
+        return WallContacts(distance[:, None], normal[:, None, :], (distance < radius + margin)[:, None])
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscWall:
+    name: str
+    center: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    radius: float
+    material: int = 0
+
+    def __post_init__(self):
+        object.__setattr__(self, "normal", _unit(self.normal, f"normal of disc '{self.name}'"))
+        object.__setattr__(self, "center", tuple(float(x) for x in self.center))
+        if not (np.isfinite(self.radius) and self.radius > 0):
+            raise ValueError(f"radius of disc '{self.name}' must be positive, got {self.radius}")
+
+    n_slots = 1
+
+    def contacts(self, position, radius, offset, margin, aux=None, candidates=None) -> WallContacts:
+        n = jnp.asarray(self.normal, position.dtype)
+        rel = position - (jnp.asarray(self.center, position.dtype) + offset)
+        height = rel @ n
+        radial = rel - height[:, None] * n
+        rho = safe_norm(radial)
+        # outside the rim the closest point is on the rim circle
+        shrink = jnp.where(rho > self.radius, safe_divide(jnp.full_like(rho, self.radius), rho), 1.0)
+        closest = radial * shrink[:, None]
+        to_centre = rel - closest
+        distance = safe_norm(to_centre)
+        # exactly on the face (distance 0) the face normal, signed by side, is used
+        side = jnp.where(height >= 0, 1.0, -1.0)
+        normal = jnp.where(
+            (distance > 0)[:, None], safe_divide(to_centre, distance[:, None]), side[:, None] * n
+        )
+        return WallContacts(distance[:, None], normal[:, None, :], (distance < radius + margin)[:, None])
