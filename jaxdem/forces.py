@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .contact.geometry import ContactGeometry, ContactHistory, PairConstants, pair_constants
 from .contact.law import cross, pair_interaction
@@ -101,41 +102,55 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
 
 
 def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
-    p, w = params.particles, params.walls
-    force = jnp.zeros_like(state.position)
-    torque = jnp.zeros_like(state.position)
-    ratio = jnp.zeros_like(state.radius)
-    histories = []
+    """All walls at once: their slots are concatenated into one [N, S] set so that
+    the laws run as one fused computation instead of one per wall."""
+    N = state.radius.shape[0]
+    if not model.walls:
+        zero = jnp.zeros_like(state.position)
+        return zero, zero, (), jnp.zeros_like(state.radius)
+    distance, normal, valid, velocity, material, sizes = [], [], [], [], [], []
     for wall, ws, aux in zip(model.walls, state.walls, wall_aux):
         c = wall.contacts(state.position, state.radius, ws.offset, model.attraction_margin, aux, ws.candidates)
         S = c.distance.shape[1]
-        normal = -c.normal  # from the particle towards the wall
-        radius = state.radius[:, None]
-        overlap = radius - c.distance
-        lever = radius - overlap
-        spin = lever[..., None] * cross(state.angular_velocity[:, None, :], normal)
-        geometry = ContactGeometry(
-            overlap=overlap,
-            normal=normal,
-            rel_velocity=state.velocity[:, None, :] + spin - ws.velocity,
-            rel_angular_velocity=jnp.broadcast_to(state.angular_velocity[:, None, :], normal.shape),
-            radius_eff=jnp.broadcast_to(radius, overlap.shape),
-            mass_eff=jnp.broadcast_to(mass[:, None], overlap.shape),
-            inertia_eff=jnp.broadcast_to(inertia[:, None], overlap.shape),
-            rolling_inertia=inertia[:, None] + mass[:, None] * lever**2,
-            lever=lever,
-            in_range=c.valid & state.active[:, None] & (ws.enabled > 0.5),
-        )
-        G_w, nu_w = w.shear_modulus[wall.material], w.poisson[wall.material]
-        table = pair_constants(p.shear_modulus, p.poisson, G_w, nu_w, _column(params.pw, wall.material))
-        constants = jax.tree_util.tree_map(
-            lambda x: jnp.broadcast_to(x[state.type_id][:, None], (state.radius.shape[0], S)), table
-        )
-        f, t, h, normal_result = _interact(model, geometry, constants, ws.history, pair_effects)
-        force, torque = force + f.sum(1), torque + t.sum(1)
-        ratio = jnp.maximum(ratio, jnp.where(normal_result.active, overlap / radius, 0.0).max(1))
-        histories.append(h)
-    return force, torque, tuple(histories), ratio
+        distance.append(c.distance)
+        normal.append(-c.normal)  # from the particle towards the wall
+        valid.append(c.valid & (ws.enabled > 0.5))
+        velocity.append(jnp.broadcast_to(ws.velocity, (S, 3)))
+        material += [wall.material] * S
+        sizes.append(S)
+    distance, normal, valid = (jnp.concatenate(x, axis=1) for x in (distance, normal, valid))
+    velocity = jnp.concatenate(velocity, axis=0)  # [S, 3]
+    history = jax.tree_util.tree_map(lambda *h: jnp.concatenate(h, axis=1), *[ws.history for ws in state.walls])
+    radius = state.radius[:, None]
+    overlap = radius - distance
+    lever = radius - overlap
+    spin = lever[..., None] * cross(state.angular_velocity[:, None, :], normal)
+    shape = overlap.shape
+    geometry = ContactGeometry(
+        overlap=overlap,
+        normal=normal,
+        rel_velocity=state.velocity[:, None, :] + spin - velocity,
+        rel_angular_velocity=jnp.broadcast_to(state.angular_velocity[:, None, :], normal.shape),
+        radius_eff=jnp.broadcast_to(radius, shape),
+        mass_eff=jnp.broadcast_to(mass[:, None], shape),
+        inertia_eff=jnp.broadcast_to(inertia[:, None], shape),
+        rolling_inertia=inertia[:, None] + mass[:, None] * lever**2,
+        lever=lever,
+        in_range=valid & state.active[:, None],
+    )
+    p, w = params.particles, params.walls
+    table = pair_constants(p.shear_modulus[:, None], p.poisson[:, None], w.shear_modulus[None, :], w.poisson[None, :], params.pw)
+    rows = jnp.broadcast_to(state.type_id[:, None], shape)
+    cols = jnp.broadcast_to(jnp.asarray(material, jnp.int32)[None, :], shape)
+    single = params.n_types == 1 and params.n_wall_materials == 1
+    constants = _gather_constants(table, rows, cols, single)
+    f, t, h, normal_result = _interact(model, geometry, constants, history, pair_effects)
+    ratio = jnp.where(normal_result.active, overlap / radius, 0.0).max(1)
+    splits = list(np.cumsum(sizes)[:-1])
+    parts = [jnp.split(x, splits, axis=1) for x in h]
+    histories = tuple(ContactHistory(*pieces) for pieces in zip(*parts))
+    del N
+    return f.sum(1), t.sum(1), histories, ratio
 
 
 def _column(interaction, material: int):

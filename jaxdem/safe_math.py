@@ -21,6 +21,9 @@ def safe_sqrt(x):
 
 def safe_norm(v, axis=-1, keepdims=False):
     """Euclidean norm with derivative 0 at v = 0."""
+    if axis == -1 and v.shape[-1] == 3:
+        n = safe_sqrt(vdot(v, v))
+        return n[..., None] if keepdims else n
     return safe_sqrt(jnp.sum(v * v, axis=axis, keepdims=keepdims))
 
 
@@ -40,3 +43,11 @@ def safe_pow(x, p):
     """max(x, 0) ** p for p > 0 with derivative 0 at x <= 0."""
     positive = x > 0
     return jnp.where(positive, jnp.where(positive, x, 1.0) ** p, 0.0)
+
+
+def vdot(a, b):
+    """Dot product over the last axis of 3-vectors, written out component by
+    component: XLA's CPU backend turns ``jnp.dot`` and even ``sum(axis=-1)`` of a
+    size-3 axis into separate library calls that break loop fusion (measured 4x
+    slower force evaluation)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]

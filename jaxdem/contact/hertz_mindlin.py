@@ -31,7 +31,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..safe_math import safe_divide, safe_norm, safe_pow, safe_sqrt
+from ..safe_math import safe_divide, safe_norm, safe_pow, safe_sqrt, vdot
 from .geometry import ContactGeometry, PairConstants
 
 DAMPING_FACTOR = 2.0 * (5.0 / 6.0) ** 0.5
@@ -56,7 +56,7 @@ def hertz_normal(g: ContactGeometry, c: PairConstants) -> NormalResult:
     a = safe_sqrt(g.radius_eff * delta)
     elastic = 4.0 / 3.0 * c.youngs_eff * jnp.sqrt(g.radius_eff) * safe_pow(delta, 1.5)
     stiffness = 2.0 * c.youngs_eff * a
-    v_n = jnp.dot(g.rel_velocity, g.normal)
+    v_n = vdot(g.rel_velocity, g.normal)
     force = elastic + damping_coefficient(c.beta, stiffness, g.mass_eff) * v_n
     zero = jnp.zeros_like(elastic)
     return NormalResult(
@@ -71,13 +71,13 @@ def hertz_normal(g: ContactGeometry, c: PairConstants) -> NormalResult:
 def project_history(xi, normal):
     """Project a tangential vector onto the plane normal to ``normal``, keeping its length."""
     length = safe_norm(xi)
-    projected = xi - jnp.dot(xi, normal) * normal
+    projected = xi - vdot(xi, normal) * normal
     return projected * safe_divide(length, safe_norm(projected))
 
 
 def mindlin_tangential(g: ContactGeometry, c: PairConstants, normal: NormalResult, xi, dt):
     """Tangential force on *i* and the new accumulated tangential displacement."""
-    v_t = g.rel_velocity - jnp.dot(g.rel_velocity, g.normal) * g.normal
+    v_t = g.rel_velocity - vdot(g.rel_velocity, g.normal) * g.normal
     xi = project_history(xi, g.normal) + v_t * dt
     stiffness = 8.0 * c.shear_eff * normal.contact_radius
     damping = damping_coefficient(c.beta, stiffness, g.mass_eff)

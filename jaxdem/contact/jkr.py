@@ -35,7 +35,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..safe_math import safe_divide, safe_sqrt
+from ..safe_math import safe_divide, safe_sqrt, vdot
 from .geometry import ContactGeometry, PairConstants
 from .hertz_mindlin import NormalResult, damping_coefficient
 
@@ -80,7 +80,7 @@ def jkr_normal(g: ContactGeometry, c: PairConstants) -> NormalResult:
     repulsive = 4.0 * c.youngs_eff * a**3 / (3.0 * g.radius_eff)
     attractive = 4.0 * safe_sqrt(jnp.pi * c.surface_energy * c.youngs_eff) * a**1.5
     stiffness = 2.0 * c.youngs_eff * a
-    v_n = jnp.dot(g.rel_velocity, g.normal)
+    v_n = vdot(g.rel_velocity, g.normal)
     force = repulsive - attractive + damping_coefficient(c.beta, stiffness, g.mass_eff) * v_n
     zero = jnp.zeros_like(repulsive)
     return NormalResult(

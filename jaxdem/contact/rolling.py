@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ..safe_math import safe_divide, safe_norm, safe_sqrt
+from ..safe_math import safe_divide, safe_norm, safe_sqrt, vdot
 from .geometry import ContactGeometry, PairConstants
 from .hertz_mindlin import NormalResult, project_history
 
@@ -57,7 +57,7 @@ def constant_torque(g: ContactGeometry, c: PairConstants, normal: NormalResult, 
 def epsd(g: ContactGeometry, c: PairConstants, normal: NormalResult, spring, dt, convention="effective"):
     """Torque on *i* and the new elastic rolling torque (per-contact history)."""
     omega = g.rel_angular_velocity
-    omega_r = omega - jnp.dot(omega, g.normal) * g.normal
+    omega_r = omega - vdot(omega, g.normal) * g.normal
     radius = rolling_radius(g, convention)
     k_r = 2.25 * normal.stiffness * (c.rolling_friction * radius) ** 2
     spring = project_history(spring, g.normal) - k_r * omega_r * dt

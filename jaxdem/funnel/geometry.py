@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import trimesh
@@ -103,13 +104,10 @@ class FunnelGeometry:
         if not np.isfinite(self.pad_z_m):
             raise ParameterError(f"pad_z_m must be finite, got {self.pad_z_m!r}")
         if not (0.0 < self.cone_angle_deg < 180.0):
-            raise ParameterError(
-                f"cone_angle_deg (included angle) must lie in (0, 180), got {self.cone_angle_deg!r}"
-            )
+            raise ParameterError(f"cone_angle_deg (included angle) must lie in (0, 180), got {self.cone_angle_deg!r}")
         if self.top_diameter_m <= self.outlet_diameter_m:
             raise ParameterError(
-                f"top_diameter_m={self.top_diameter_m!r} must exceed "
-                f"outlet_diameter_m={self.outlet_diameter_m!r}"
+                f"top_diameter_m={self.top_diameter_m!r} must exceed outlet_diameter_m={self.outlet_diameter_m!r}"
             )
         if self.pad_diameter_m < self.outlet_diameter_m:
             raise ParameterError(
@@ -228,9 +226,11 @@ class FunnelGeometry:
         ring_r.append(self.top_radius_m)
 
         theta = 2.0 * math.pi * np.arange(n) / n
-        vertices = np.concatenate(
-            [np.stack([r * np.cos(theta), r * np.sin(theta), np.full(n, z)], axis=1) for r, z in zip(ring_r, ring_z)]
-        )
+        rings = [
+            np.stack([r * np.cos(theta), r * np.sin(theta), np.full(n, z)], axis=1)
+            for r, z in zip(ring_r, ring_z, strict=True)
+        ]
+        vertices = np.concatenate(rings)
         faces = []
         j = np.arange(n)
         jn = (j + 1) % n
@@ -278,7 +278,7 @@ class FunnelGeometry:
         # the faceted ring of circumradius R has inradius R cos(pi/n)
         return radius * math.cos(math.pi / int(self.segments))
 
-    def fill_region(self, extra_height_m: float = 0.0) -> "FillRegion":
+    def fill_region(self, extra_height_m: float = 0.0) -> FillRegion:
         """Region inside the blocked funnel where particles may start.
 
         Returns a :class:`FillRegion` whose ``inside(points [K,3], radius)``

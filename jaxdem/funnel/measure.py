@@ -119,19 +119,20 @@ def heap_height(
     *,
     pad_z: float = 0.0,
     center_radius_m: float | None = None,
-    n_sectors: int = 8,
+    n_sectors: int = 16,
 ) -> float:
     """Heap height H (m) above the pad surface, robust to a single perched particle.
 
     Choice: the surface height map (top of the highest sphere above each point,
-    :func:`surface_height`) is sampled on a polar grid inside a central disc of
-    radius ``center_radius_m`` (default: one median particle diameter) split
-    into ``n_sectors`` azimuthal sectors; H is the **median over sectors of the
-    per-sector maximum**, minus ``pad_z``. On a cone every sector reaches the
-    apex, so this equals the apex height; a particle perched off the axis (by
-    more than about its radius) raises only the sectors it covers and is voted
-    out by the median. A particle sitting exactly on the apex covers every
-    sector and counts: it is the top of the heap.
+    :func:`surface_height`) is sampled on a polar grid (the axis and 4 rings)
+    inside a central disc of radius ``center_radius_m`` (default: one median
+    particle diameter) split into ``n_sectors`` azimuthal sectors; H is the
+    **median over sectors of the per-sector maximum**, minus ``pad_z``. Every
+    sector contains the axis point, so on a cone this is exactly the top of the
+    sphere over the axis; a particle perched more than about its radius off the
+    axis raises only the sectors it covers (under half of them) and is voted
+    out by the median. A particle covering the axis itself counts: it is the
+    top of the heap.
     """
     p, r, m = _arrays(positions, radii, on_pad)
     if not np.any(m):
@@ -142,8 +143,10 @@ def heap_height(
         center_radius_m = 2.0 * float(np.median(r[m]))
     if not (center_radius_m > 0.0):
         raise ParameterError(f"center_radius_m must be positive, got {center_radius_m!r}")
-    n_ring, n_az = 4, 4  # samples per sector: 4 radii x 4 azimuths
-    rho = center_radius_m * (np.arange(n_ring) + 0.5) / n_ring
+    # samples per sector: 5 radii (the axis point included, so an apex sphere is
+    # read at its very top) x 4 azimuths
+    n_ring, n_az = 5, 4
+    rho = center_radius_m * np.arange(n_ring) / (n_ring - 1)
     phi = 2.0 * math.pi * (np.arange(n_sectors * n_az) + 0.5) / (n_sectors * n_az)
     rr, pp = np.meshgrid(rho, phi, indexing="ij")  # [ring, az]
     xy = np.stack([rr * np.cos(pp), rr * np.sin(pp)], axis=-1).reshape(-1, 2)
@@ -366,9 +369,10 @@ def aor_image(
     if heap_height_m is None:
         heap_height_m = heap_height(p, r, m, pad_z=pad_z)
     z_lo, z_hi = pad_z + lo * heap_height_m, pad_z + hi * heap_height_m
-    reach = pad_radius + 2.0 * float(np.max(r[m])) + 2.0 * pixel_m
-    extent = (-reach, reach, pad_z - 2.0 * float(np.max(r[m])), pad_z + heap_height_m + 4.0 * float(np.max(r[m])))
-    extent = (extent[0], extent[1], extent[2], max(extent[3], float(np.max(p[m, 2] + r[m])) + pixel_m))
+    # one frame for all azimuths: the pad plus overhanging particles, up to the highest sphere
+    r_max = float(np.max(r[m]))
+    reach = pad_radius + 2.0 * r_max + 2.0 * pixel_m
+    extent = (-reach, reach, pad_z - 2.0 * r_max, float(np.max(p[m, 2] + r[m])) + 2.0 * pixel_m)
 
     angles, lines = [], []
     for k in range(int(n_azimuths)):
@@ -435,7 +439,8 @@ def at_rest(
     r = np.asarray(radii, dtype=float)
     a = np.asarray(active, dtype=bool)
     n = mass.shape[0]
-    for name, arr, shape in (("velocities", v, (n, 3)), ("angular_velocities", w, (n, 3)), ("radii", r, (n,)), ("active", a, (n,))):
+    expected = (("velocities", v, (n, 3)), ("angular_velocities", w, (n, 3)), ("radii", r, (n,)), ("active", a, (n,)))
+    for name, arr, shape in expected:
         if arr.shape != shape:
             raise ParameterError(f"{name} must have shape {shape}, got {arr.shape}")
     if not (threshold > 0.0):
@@ -527,6 +532,12 @@ def synthetic_cone(
       spheres fills the rest, minus lattice sites that would overlap the
       surface layer.
 
+    Measured on this heap (4 seeds, 25-45 deg, base radius 75 mm), the image
+    method reads low by about 0.25 / 0.5 / 0.9 deg for r = 2 / 3 / 4 mm: side
+    silhouettes of a rough cone sag slightly more near the apex, where fewer
+    surface spheres lie close to the image plane. Keep r / base_radius <= 0.035
+    for a +-1 deg check.
+
     Returns positions [N,3] (m) and radii [N] (all ``particle_radius_m``).
     """
     if not (0.0 < angle_deg < 90.0):
@@ -583,7 +594,7 @@ def synthetic_cone(
         psi = 2.0 * math.pi * rng.random()
         rot = np.array([[math.cos(psi), -math.sin(psi), 0], [math.sin(psi), math.cos(psi), 0], [0, 0, 1]])
         lat = lat @ rot.T
-        lat[:, 2] += pad_z + r - lat[:, 2].min() + rng.random() * a * 0.5
+        lat[:, 2] += pad_z + r - lat[:, 2].min()  # bottom layer rests on the pad
         rho = np.hypot(lat[:, 0], lat[:, 1])
         inside = (lat[:, 2] >= pad_z + r) & (lat[:, 2] <= offset_z(rho))
         lat = lat[inside]

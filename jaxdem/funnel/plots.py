@@ -16,12 +16,14 @@ import matplotlib
 matplotlib.use("Agg")  # files only, never a window: this runs on headless machines
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
 
 from jaxdem.funnel.geometry import FunnelGeometry  # noqa: E402
 from jaxdem.funnel.measure import silhouette  # noqa: E402
 
 __all__ = ["plot_heap", "plot_profile"]
 
+_HEAP_COLOR = "#b0875a"  # sawdust brown
 _IMAGE_COLOR = "tab:red"
 _FORMULA_COLOR = "tab:blue"
 _MM = 1e3
@@ -68,16 +70,22 @@ def plot_heap(
     pad_r, pad_z = geometry.pad_radius_m, geometry.pad_z_m
     height = float(metrics.get("heap_height_m", 0.0))
     reach = max(pad_r, geometry.top_radius_m) * 1.1
-    z_top_view = max(geometry.outlet_z_m + 0.15 * geometry.cone_height_m, pad_z + 1.2 * height)
+    z_top_view = max(geometry.top_z_m + 0.05 * geometry.top_height_m, pad_z + 1.2 * height)
 
-    fig, ax = plt.subplots(figsize=(7.0, 5.0))
+    fig, ax = plt.subplots(figsize=(6.5, 8.0))
     if np.any(on):
         extent = (-reach, reach, pad_z - 0.01 * reach, pad_z + height + 4.0 * float(np.max(r[on])))
         image, frame = silhouette(positions, r, on, azimuth_rad, pixel, extent)
         ext = [v * _MM for v in frame.extent_m]
         ax.imshow(
-            np.where(image, 1.0, np.nan), extent=ext, cmap="Greys", vmin=0.0, vmax=1.6,
-            interpolation="nearest", origin="upper", zorder=1,
+            np.where(image, 1.0, np.nan),
+            extent=ext,
+            cmap=ListedColormap([_HEAP_COLOR]),
+            vmin=0.0,
+            vmax=1.0,
+            interpolation="nearest",
+            origin="upper",
+            zorder=1,
         )
     ax.fill_between([-pad_r * _MM, pad_r * _MM], pad_z * _MM - 3.0, pad_z * _MM, color="0.2", zorder=2, label="pad")
     _funnel_outline(ax, geometry)
@@ -88,15 +96,28 @@ def plot_heap(
             continue
         s = np.array([line["s_from_m"], line["s_to_m"]])
         z = line["intercept_m"] + line["slope"] * s
-        ax.plot(s * _MM, z * _MM, color=_IMAGE_COLOR, lw=2.5, zorder=4,
-                label=(f"image flanks: {metrics['aor_image_deg']:.2f}° ± {metrics['aor_image_std_deg']:.2f}°"
-                       f" (mean of {sum(np.isfinite(metrics.get('aor_image_flanks_deg', [])))})") if first else None)
+        ax.plot(
+            s * _MM,
+            z * _MM,
+            color=_IMAGE_COLOR,
+            lw=2.5,
+            zorder=4,
+            label=(
+                f"image flanks: {metrics['aor_image_deg']:.2f}° ± {metrics['aor_image_std_deg']:.2f}°"
+                f" (mean of {sum(np.isfinite(metrics.get('aor_image_flanks_deg', [])))})"
+            )
+            if first
+            else None,
+        )
         first = False
     if height > 0.0:
         ax.plot(
             [-pad_r * _MM, 0.0, pad_r * _MM],
             [pad_z * _MM, (pad_z + height) * _MM, pad_z * _MM],
-            color=_FORMULA_COLOR, lw=1.5, ls="--", zorder=3,
+            color=_FORMULA_COLOR,
+            lw=1.5,
+            ls="--",
+            zorder=3,
             label=f"formula atan(2H/d): {metrics['aor_formula_deg']:.2f}° (H = {height * _MM:.1f} mm)",
         )
     ax.set_xlim(-reach * _MM, reach * _MM)
@@ -105,7 +126,8 @@ def plot_heap(
     ax.set_xlabel(f"s along azimuth {math.degrees(azimuth_rad):.0f}° (mm)")
     ax.set_ylabel("z (mm)")
     ax.set_title(title or f"heap: {metrics.get('n_on_pad', int(on.sum()))} particles on the pad")
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    # below the axes: inside, it would hide the funnel or the heap
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
@@ -127,8 +149,13 @@ def plot_profile(
     pad_r = geometry.pad_radius_m
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
     ax.plot(r * _MM, h * _MM, "o-", color="0.2", ms=3, label="surface h(r) (max over azimuth)")
-    ax.plot([0.0, pad_r * _MM], [height * _MM, 0.0], color=_FORMULA_COLOR, ls="--",
-            label=f"formula cone: {metrics['aor_formula_deg']:.2f}°")
+    ax.plot(
+        [0.0, pad_r * _MM],
+        [height * _MM, 0.0],
+        color=_FORMULA_COLOR,
+        ls="--",
+        label=f"formula cone: {metrics['aor_formula_deg']:.2f}°",
+    )
     ax.axvline(pad_r * _MM, color="0.6", lw=1, ls=":", label="pad rim")
     ax.set_xlabel("r (mm)")
     ax.set_ylabel("h above pad (mm)")

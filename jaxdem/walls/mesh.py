@@ -90,7 +90,8 @@ class TriangleMesh:
         pairs = np.sort(f[:, [[0, 1], [1, 2], [2, 0]]], axis=-1).reshape(-1, 2)
         edges, inverse, counts = np.unique(pairs, axis=0, return_inverse=True, return_counts=True)
         if require_watertight and np.any(counts != 2):
-            raise MeshError(f"mesh '{name}' is not watertight: {int(np.sum(counts != 2))} edges are not shared by exactly two faces")
+            n_open = int(np.sum(counts != 2))
+            raise MeshError(f"mesh '{name}' is not watertight: {n_open} edges are not shared by exactly two faces")
         return cls(v, f.astype(np.int32), edges.astype(np.int32), inverse.reshape(-1, 3).astype(np.int32), name)
 
     @classmethod
@@ -99,13 +100,13 @@ class TriangleMesh:
         that neighbouring faces share edges and vertices."""
         import trimesh
 
-        if isinstance(mesh, trimesh.Scene):
+        if isinstance(mesh, trimesh.Scene):  # e.g. an OBJ with several objects
             geoms = [g for g in mesh.dump() if isinstance(g, trimesh.Trimesh)]
-            mesh = trimesh.util.concatenate(geoms) if geoms else trimesh.Trimesh()
+            mesh = trimesh.util.concatenate(geoms) if geoms else None
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:  # also point clouds, paths
+            raise MeshError(f"mesh '{name}' has no faces")
         v = np.asarray(mesh.vertices, np.float64).reshape(-1, 3)
         f = np.asarray(mesh.faces, np.int64).reshape(-1, 3)
-        if len(f) == 0:
-            raise MeshError(f"mesh '{name}' has no faces")
         if not np.all(np.isfinite(v)):  # check before merging: merging would hide NaNs
             raise MeshError(f"mesh '{name}' has NaN or infinite vertex coordinates")
         merged = trimesh.Trimesh(v, f, process=False)
@@ -169,7 +170,7 @@ def closest_point_on_triangle(p, a, b, c):
     Ericson, Real-Time Collision Detection, 5.1.5: Voronoi-region tests in the
     same order as the book, evaluated branch-free (``jnp.select`` takes the first
     true region). Edge points are clamped segment projections, the interior
-    point uses the barycentrics va, vb, vc / (va+vb+vc). A degenerate (zero-area) triangle uses the
+    point is the projection onto the plane. A degenerate (zero-area) triangle uses the
     nearest of its three edges, so no division by zero ever happens."""
     ab, ac = b - a, c - a
     d1, d2 = jnp.dot(ab, p - a), jnp.dot(ac, p - a)
@@ -189,10 +190,11 @@ def closest_point_on_triangle(p, a, b, c):
         jnp.int32(FACE),
     )
     q_ab, q_bc, q_ca = _segment_point(p, a, b), _segment_point(p, b, c), _segment_point(p, c, a)
-    denom = va + vb + vc  # = |ab x ac|^2
+    n = jnp.cross(ab, ac)
+    n2 = jnp.dot(n, n)  # |ab|^2 |ac|^2 sin^2(angle at a), independent of p (no cancellation)
     eps = jnp.finfo(jnp.result_type(p, a)).eps
-    degenerate = denom <= 16 * eps * jnp.dot(ab, ab) * jnp.dot(ac, ac)
-    q_face = a + ab * safe_divide(vb, denom) + ac * safe_divide(vc, denom)
+    degenerate = n2 <= 16 * eps * jnp.dot(ab, ab) * jnp.dot(ac, ac)
+    q_face = p - n * safe_divide(jnp.dot(n, p - a), n2)  # projection onto the plane
     q = jnp.stack([q_face, q_ab, q_bc, q_ca, a, b, c])[code]
     # Degenerate triangle: nearest of the three edges (codes 1, 2, 3).
     seg = jnp.stack([q_ab, q_bc, q_ca])
@@ -246,6 +248,7 @@ def _dedup(fid, ids7, point, real, in_range, tol, n_faces):
     return kept & ~jnp.any(same & lower & kept[None, :], axis=1)
 
 
+@jax.jit
 def mesh_contacts(positions, radii, idx, mesh: MeshArrays, margin=0.0) -> MeshContacts:
     """Contact geometry of spheres [N] with their candidate triangles ``idx`` [N,M].
 

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..safe_math import safe_divide, safe_norm
+from ..safe_math import safe_divide, safe_norm, vdot
 
 
 class WallContacts(NamedTuple):
@@ -56,7 +56,7 @@ class PlaneWall:
     def contacts(self, position, radius, offset, margin, aux=None, candidates=None) -> WallContacts:
         n = jnp.asarray(self.normal, position.dtype)
         p0 = jnp.asarray(self.point, position.dtype) + offset
-        distance = (position - p0) @ n
+        distance = vdot(position - p0, n)
         normal = jnp.broadcast_to(n, position.shape)
         return WallContacts(distance[:, None], normal[:, None, :], (distance < radius + margin)[:, None])
 
@@ -80,7 +80,7 @@ class DiscWall:
     def contacts(self, position, radius, offset, margin, aux=None, candidates=None) -> WallContacts:
         n = jnp.asarray(self.normal, position.dtype)
         rel = position - (jnp.asarray(self.center, position.dtype) + offset)
-        height = rel @ n
+        height = vdot(rel, n)
         radial = rel - height[:, None] * n
         rho = safe_norm(radial)
         # outside the rim the closest point is on the rim circle
