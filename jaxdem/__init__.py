@@ -7,9 +7,27 @@ Public API: :class:`~jaxdem.model.Model`, :class:`~jaxdem.simulation.Simulation`
 Importing jaxdem enables 64-bit types in JAX (``jax_enable_x64``) so that float64
 is available for gradient checks; forward runs choose their dtype explicitly
 (``Model.dtype``, float32 by default).
+
+On the CPU, XLA 0.10's YNNPACK reduction fusions were measured 3-8x slower than
+plain loop fusion for the short per-particle reductions of a DEM step, so they
+are switched off here (``JAXDEM_KEEP_XLA_FLAGS=1`` leaves XLA_FLAGS untouched).
+This only works if jaxdem is imported before JAX runs its first computation.
 """
 
-import jax
+import os
+
+_YNN_OFF = "--xla_cpu_experimental_ynn_fusion_type="
+if not os.environ.get("JAXDEM_KEEP_XLA_FLAGS") and "ynn_fusion_type" not in os.environ.get("XLA_FLAGS", ""):
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        _jaxlib = version("jaxlib")
+    except PackageNotFoundError:  # pragma: no cover
+        _jaxlib = ""
+    if _jaxlib.startswith("0.10."):  # the flag is experimental: only set it where it is known to exist
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _YNN_OFF).strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

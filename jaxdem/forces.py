@@ -19,7 +19,7 @@ import numpy as np
 from .contact.geometry import ContactGeometry, ContactHistory, PairConstants, pair_constants
 from .contact.law import cross, pair_interaction
 from .effects import BodyContext, get_effect
-from .safe_math import safe_divide, safe_norm
+from .safe_math import row_max, row_sum, safe_divide, safe_norm
 
 
 class ForceResult(NamedTuple):
@@ -98,7 +98,7 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
     constants = _gather_constants(table, rows, state.type_id[j], params.n_types == 1)
     force, torque, history, normal_result = _interact(model, geometry, constants, state.history, pair_effects)
     ratio = jnp.where(normal_result.active, overlap / jnp.minimum(r_i, r_j), 0.0)
-    return force.sum(1), torque.sum(1), history, ratio.max(1), normal_result.active.sum(1)
+    return row_sum(force), row_sum(torque), history, row_max(ratio), row_sum(normal_result.active.astype(jnp.int32))
 
 
 def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
@@ -145,12 +145,12 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     single = params.n_types == 1 and params.n_wall_materials == 1
     constants = _gather_constants(table, rows, cols, single)
     f, t, h, normal_result = _interact(model, geometry, constants, history, pair_effects)
-    ratio = jnp.where(normal_result.active, overlap / radius, 0.0).max(1)
+    ratio = row_max(jnp.where(normal_result.active, overlap / radius, 0.0))
     splits = list(np.cumsum(sizes)[:-1])
     parts = [jnp.split(x, splits, axis=1) for x in h]
     histories = tuple(ContactHistory(*pieces) for pieces in zip(*parts))
     del N
-    return f.sum(1), t.sum(1), histories, ratio
+    return row_sum(f), row_sum(t), histories, ratio
 
 
 def _column(interaction, material: int):

@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._jaxmd import partition_and_space
+
 
 @dataclasses.dataclass(frozen=True)
 class NeighborSpec:
@@ -38,7 +40,7 @@ class NeighborSpec:
 
 
 def make_neighbor_fns(spec: NeighborSpec):
-    from jax_md import partition, space  # heavy import, kept out of module import time
+    partition, space = partition_and_space()
 
     displacement, _ = space.free()
     return partition.neighbor_list(

@@ -51,3 +51,24 @@ def vdot(a, b):
     size-3 axis into separate library calls that break loop fusion (measured 4x
     slower force evaluation)."""
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def row_sum(x):
+    """Sum over axis 1 (neighbour slots) as unrolled adds: XLA CPU's reduction
+    kernels for short rows were measured 8x slower than one fused loop of adds."""
+    if x.shape[1] > 64:
+        return jnp.sum(x, axis=1)
+    out = x[:, 0]
+    for k in range(1, x.shape[1]):
+        out = out + x[:, k]
+    return out
+
+
+def row_max(x):
+    """Max over axis 1 (neighbour slots), unrolled like :func:`row_sum`."""
+    if x.shape[1] > 64:
+        return jnp.max(x, axis=1)
+    out = x[:, 0]
+    for k in range(1, x.shape[1]):
+        out = jnp.maximum(out, x[:, k])
+    return out

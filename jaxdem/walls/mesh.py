@@ -123,6 +123,8 @@ class TriangleMesh:
         name = name or os.path.splitext(os.path.basename(path))[0]
         if not os.path.isfile(path):
             raise MeshError(f"mesh file not found: {path}")
+        if not (np.isfinite(scale) and scale > 0):
+            raise MeshError(f"scale must be a positive number, got {scale} for mesh file {path}")
         try:
             loaded = trimesh.load(path, process=False)
         except Exception as exc:  # trimesh raises many types for bad files
@@ -212,7 +214,8 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
     """Up to ``capacity`` triangles per sphere whose distance from the centre is
     < radius + reach, nearest first, padded with F. Returns ``(idx [N,M] int32,
     overflow)``; overflow is True if any sphere had more triangles in range.
-    Brute force over all faces: O(N*F) time and memory, meant for rebuilds."""
+    Brute force over all faces, O(N*F) time, meant for rebuilds; spheres are
+    processed in chunks so that memory stays O(chunk*F) with chunk*F ~ 2^21."""
     positions = jax.lax.stop_gradient(positions)
     tri = mesh.triangles.astype(positions.dtype)
     n_faces = tri.shape[0]
@@ -228,7 +231,9 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
         idx = jnp.pad(idx, (0, capacity - k), constant_values=n_faces)
         return idx.astype(jnp.int32), jnp.sum(inside) > capacity
 
-    idx, over = jax.vmap(one)(positions, jax.lax.stop_gradient(radii).astype(positions.dtype))
+    radii = jax.lax.stop_gradient(radii).astype(positions.dtype)
+    chunk = max(1, min(positions.shape[0], 2**21 // n_faces))
+    idx, over = jax.lax.map(lambda x: one(*x), (positions, radii), batch_size=chunk)
     return idx, jnp.any(over)
 
 

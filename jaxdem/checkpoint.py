@@ -1,0 +1,84 @@
+"""Checkpoints of a batched simulation state: save atomically, resume exactly.
+
+Contract: :func:`save` writes every array of a :class:`~jaxdem.state.State`
+(and a JSON-able ``meta`` dict) to one ``.npz`` file via a temporary file and a
+rename, so a crash during the write leaves the previous checkpoint intact.
+:func:`load` rebuilds a state for a given :class:`~jaxdem.simulation.Simulation`:
+the neighbour list is allocated afresh for the saved positions and the contact
+history is remapped onto it by partner id, so a resumed run continues with the
+same forces even though the list's capacity may differ.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import neighbors
+from .contact.geometry import ContactHistory
+from .state import State, WallState
+
+_STATE_FIELDS = ("position", "velocity", "angular_velocity", "radius", "type_id", "active", "step", "error",
+                 "error_step", "error_particle", "n_rebuilds")
+_WALL_FIELDS = ("enabled", "offset", "velocity", "offset_at_build", "candidates")
+
+
+def save(path, state: State, meta: dict | None = None) -> None:
+    arrays = {f: np.asarray(getattr(state, f)) for f in _STATE_FIELDS}
+    arrays["nbr_idx"] = np.asarray(state.nbrs.idx)
+    arrays["history_tangential"] = np.asarray(state.history.tangential)
+    arrays["history_rolling"] = np.asarray(state.history.rolling)
+    for k, ws in enumerate(state.walls):
+        for f in _WALL_FIELDS:
+            arrays[f"wall{k}_{f}"] = np.asarray(getattr(ws, f))
+        arrays[f"wall{k}_history_tangential"] = np.asarray(ws.history.tangential)
+        arrays[f"wall{k}_history_rolling"] = np.asarray(ws.history.rolling)
+    arrays["meta"] = np.frombuffer(json.dumps(meta or {}).encode(), dtype=np.uint8)
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_meta(path) -> dict:
+    with np.load(path) as data:
+        return json.loads(bytes(data["meta"]).decode())
+
+
+def load(path, sim, template: State) -> tuple[State, dict]:
+    """State saved at ``path``, rebuilt on ``template`` (a state of the same simulation)."""
+    with np.load(path) as data:
+        d = {k: data[k] for k in data.files}
+    meta = json.loads(bytes(d.pop("meta")).decode())
+    dt = template.position.dtype
+    values = {f: jnp.asarray(d[f], getattr(template, f).dtype) for f in _STATE_FIELDS}
+    nbrs = neighbors.allocate_batch(sim._nbr_fns, sim.spec, values["position"])
+    remap = jax.vmap(lambda o, n, h: neighbors.remap_slots(o, n, h, sim.n_particles))
+    old_idx = jnp.asarray(d["nbr_idx"])
+    history = ContactHistory(
+        remap(old_idx, nbrs.idx, jnp.asarray(d["history_tangential"], dt)),
+        remap(old_idx, nbrs.idx, jnp.asarray(d["history_rolling"], dt)),
+    )
+    walls = []
+    for k, ws in enumerate(template.walls):
+        walls.append(WallState(
+            **{f: jnp.asarray(d[f"wall{k}_{f}"], getattr(ws, f).dtype) for f in _WALL_FIELDS},
+            history=ContactHistory(jnp.asarray(d[f"wall{k}_history_tangential"], dt),
+                                   jnp.asarray(d[f"wall{k}_history_rolling"], dt)),
+        ))
+    state = template.replace(nbrs=nbrs, history=history, walls=tuple(walls), **values)
+    return state, meta

@@ -1,0 +1,333 @@
+"""The fixed-funnel angle-of-repose experiment, end to end and batched.
+
+Contract: :func:`run_aor` takes an :class:`AorConfig` (one material, a list of
+members = parameter set x seed, the scene and the run settings) and an output
+folder, runs all members as ONE batch and writes:
+
+* ``result.json`` -- ``members`` (per member: ``aor_formula_deg,
+  aor_image_deg, aor_image_std_deg, heap_height_m, bulk_density_kg_m3,
+  discharge_time_s, n_particles, n_on_pad, n_lost, at_rest, params, seed`` and
+  more) and, for the run, ``wall_time_s, steps, particle_steps_per_s,
+  versions``, ``complete`` and the configuration. Written atomically; an
+  interrupted run (Ctrl-C) leaves one with ``complete: false``.
+* ``heap.png`` (member 0; ``heap_<k>.png`` for the others) with the fitted
+  flanks and the formula cone; ``profile.png``;
+* ``trajectory.h5`` (member 0, down-sampled frames) and ``trajectory.xdmf``;
+* ``checkpoint.npz`` after every chunk: rerunning the same command in the same
+  folder resumes from it.
+
+Sequence: random loose fill of the blocked funnel (seeded), settling with the
+plug closed for ``settle_s``, release (plug removed, t = 0), discharge and heap
+formation until ``duration_s`` (or, with ``stop_at_rest``, until every member's
+funnel is empty and its heap is at rest). The discharge time is the first time
+the mass left above the outlet falls below 1 % of the sample.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import checkpoint
+from ..contact.law import ContactLaw
+from ..errors import ParameterError
+from ..io.results import provenance, write_json
+from ..materials import ParticleSet, material_params, particle_set, preset
+from ..params import stack
+from ..simulation import Simulation
+from ..timestep import DEFAULT_RAYLEIGH_FRACTION, choose_time_step
+from .geometry import FunnelGeometry, random_packing
+from .measure import at_rest, heap_metrics, on_pad_mask
+from .scene import build_model
+
+DISCHARGED_FRACTION = 0.01  # mass fraction left above the outlet that counts as "funnel empty"
+BEVERLOO_C, BEVERLOO_K = 0.58, 1.5  # Beverloo et al. (1961) discharge-rate constants
+
+
+@dataclasses.dataclass
+class AorConfig:
+    material: str
+    members: list  # [{"label": str, "params": {SI key: value}, "seed": int}, ...]
+    geometry: FunnelGeometry = dataclasses.field(default_factory=FunnelGeometry)
+    n_particles: int | None = None  # default: the paper's count for the material
+    duration_s: float = 6.0
+    settle_s: float = 0.3
+    rayleigh_fraction: float = DEFAULT_RAYLEIGH_FRACTION
+    packing_fraction: float = 0.60
+    radius_spread: float = 0.10
+    size_seed: int = 0
+    rolling: str = "constant_torque"
+    dtype: str = "float32"
+    frames: int = 61
+    chunk_s: float = 0.02
+    stop_at_rest: bool = False
+    rest_threshold: float = 1e-4
+    effects: dict = dataclasses.field(default_factory=dict)  # {effect name: {param: value}}
+
+    def key(self) -> str:
+        """Hash of everything that determines the result (for resuming)."""
+        d = dataclasses.asdict(self)
+        d["geometry"] = dataclasses.asdict(self.geometry)
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def beverloo_discharge_time(geometry: FunnelGeometry, bulk_density, sample_mass, mean_diameter) -> float:
+    """Rough discharge time of the sample through the outlet (Beverloo correlation)."""
+    free = geometry.outlet_diameter_m - BEVERLOO_K * mean_diameter
+    if free <= 0:
+        return math.inf
+    rate = BEVERLOO_C * bulk_density * math.sqrt(9.81) * free**2.5
+    return sample_mass / rate
+
+
+@dataclasses.dataclass
+class PreparedRun:
+    config: AorConfig
+    particles: ParticleSet
+    sim: Simulation
+    params: object
+    positions: np.ndarray
+    warnings: list
+    fill_info: list
+
+
+def prepare(config: AorConfig) -> PreparedRun:
+    """Validate everything and build the batch (no simulation yet)."""
+    mat = preset(config.material)
+    if not config.members:
+        raise ParameterError("no members to run (give at least one parameter set and seed)")
+    if config.duration_s <= 0 or config.settle_s < 0:
+        raise ParameterError(f"duration_s must be > 0 and settle_s >= 0, got {config.duration_s}, {config.settle_s}")
+    n = config.n_particles or mat.particle_count
+    if n < 2:
+        raise ParameterError(f"need at least 2 particles, got {n}")
+    # a smaller count keeps the particle size of the paper's count and scales the sample mass
+    sample_mass = mat.sample_mass * n / mat.particle_count
+    particles = particle_set(mat.components, sample_mass, n, packing_fraction=config.packing_fraction,
+                             radius_spread=config.radius_spread, seed=config.size_seed)
+    geometry = config.geometry
+    warnings = geometry.validate(max_particle_radius_m=float(particles.radius.max()))
+    t_discharge = beverloo_discharge_time(geometry, mat.bulk_density, sample_mass, 2 * particles.radius.mean())
+    if config.duration_s < t_discharge:
+        raise ParameterError(
+            f"duration {config.duration_s:g} s is shorter than the estimated discharge time {t_discharge:.2f} s "
+            "(Beverloo correlation): the heap would not be complete"
+        )
+    params = stack([material_params(mat, particles, m.get("params"), effects=config.effects) for m in config.members])
+    dt = choose_time_step(params, particles.radius, particles.type_id, config.rayleigh_fraction)
+    seeds = [int(m.get("seed", 0)) for m in config.members]
+    fills = [random_packing(geometry, particles.radius, seed=s) for s in seeds]
+    positions = np.stack([f[0] for f in fills])
+    fill_top = max(f[1]["fill_top_z_m"] for f in fills)
+    law = ContactLaw(normal="jkr", rolling=config.rolling)
+    margin = _attraction_margin(params, particles)
+    model = build_model(geometry, float(particles.radius.max()), dt, fill_top_z=fill_top, law=law,
+                        attraction_margin=margin, effects=tuple(config.effects), dtype=config.dtype)
+    sim = Simulation(model, particles.radius, particles.type_id, n_types=len(particles.type_names))
+    sim.check_params(params)
+    return PreparedRun(config, particles, sim, params, positions, warnings, [f[1] for f in fills])
+
+
+def _attraction_margin(params, particles) -> float:
+    from ..contact.geometry import pair_constants
+    from ..contact.jkr import jkr_separation_overlap
+
+    p = params.particles
+    table = pair_constants(p.shear_modulus[..., :, None], p.poisson[..., :, None], p.shear_modulus[..., None, :],
+                           p.poisson[..., None, :], params.pp)
+    reach = -float(jnp.min(jkr_separation_overlap(table.surface_energy, table.youngs_eff, particles.radius.max())))
+    return max(1.5 * reach, 1e-3 * float(particles.radius.min()))
+
+
+def _fraction_in_funnel(state, masses, outlet_z):
+    above = state.active & (state.position[..., 2] > outlet_z)
+    return jnp.sum(jnp.where(above, masses, 0.0), axis=-1) / jnp.sum(masses)
+
+
+def _kinetic(state, masses, radius):
+    v2 = jnp.sum(state.velocity**2, -1)
+    w2 = jnp.sum(state.angular_velocity**2, -1)
+    return 0.5 * masses * v2 + 0.5 * 0.4 * masses * radius**2 * w2
+
+
+def run_aor(config: AorConfig, out_dir, *, overwrite: bool = False, progress: bool = True,
+            prepared: PreparedRun | None = None) -> dict:
+    out = Path(out_dir)
+    ckpt_path = out / "checkpoint.npz"
+    key = config.key()
+    resume = ckpt_path.exists() and checkpoint.read_meta(ckpt_path).get("config_key") == key and not overwrite
+    if out.exists() and any(out.iterdir()) and not (resume or overwrite):
+        raise FileExistsError(f"output folder '{out}' exists and is not empty (pass --overwrite to replace it)")
+    out.mkdir(parents=True, exist_ok=True)
+    if overwrite and not resume:
+        for f in ("checkpoint.npz", "result.json", "trajectory.h5", "trajectory.xdmf"):
+            (out / f).unlink(missing_ok=True)
+    run = prepared or prepare(config)
+    sim, params, particles, geometry = run.sim, run.params, run.particles, config.geometry
+    dt = sim.model.dt
+    B = len(config.members)
+    masses = jnp.asarray(particles.mass(), sim.dtype)
+    radius = jnp.asarray(particles.radius, sim.dtype)
+    chunk = max(1, int(round(config.chunk_s / dt)))
+    n_settle = int(round(config.settle_s / dt))
+    n_main = int(round(config.duration_s / dt))
+    total = n_settle + n_main
+    frame_every = max(1, n_main // max(1, config.frames - 1))
+
+    state = sim.init(params, run.positions)
+    record = {"time_s": [], "fraction_in_funnel": [], "kinetic_energy_J": []}
+    wall_before = 0.0
+    if resume:
+        state, meta = checkpoint.load(ckpt_path, sim, state)
+        record, wall_before = meta["record"], meta["wall_time_s"]
+    done = int(np.asarray(state.step)[0])
+
+    from ..io.trajectory import TrajectoryWriter, write_xdmf
+
+    traj_path = out / "trajectory.h5"
+    attrs = {"material": config.material, "member": 0, "params": config.members[0], "dt": dt,
+             **provenance()["versions"]}
+    writer = TrajectoryWriter(traj_path, particles.n, attrs, radius=particles.radius,
+                              particle_type=particles.type_id)
+    bar = _progress(total, done, progress, f"aor {config.material} B={B}")
+    t0 = time.perf_counter()
+    complete = False
+    try:
+        if not (resume and traj_path.exists()):
+            traj_path.unlink(missing_ok=True)
+        writer.open()
+        while done < total:
+            if done == n_settle:  # release: remove the plug
+                state = sim.set_wall(state, "plug", enabled=False)
+            limit = n_settle if done < n_settle else total
+            n = min(chunk, limit - done)
+            state = sim.run(params, state, n, chunk=n)
+            done += n
+            if done > n_settle:
+                t = (done - n_settle) * dt
+                record["time_s"].append(t)
+                record["fraction_in_funnel"].append(np.asarray(_fraction_in_funnel(state, masses, geometry.outlet_z_m)).tolist())
+                record["kinetic_energy_J"].append(np.asarray(jnp.sum(_kinetic(state, masses, radius), -1)).tolist())
+                if (done - n_settle) % frame_every < n or done == total:
+                    writer.write_frame(t, np.asarray(state.position[0]), np.asarray(state.velocity[0]),
+                                       np.asarray(state.active[0]))
+                if config.stop_at_rest and _all_done(state, masses, radius, record, config):
+                    total = done
+            checkpoint.save(ckpt_path, state, {"config_key": key, "record": record,
+                                               "wall_time_s": wall_before + time.perf_counter() - t0})
+            bar.update(n)
+        complete = True
+    except KeyboardInterrupt:
+        print("\ninterrupted: writing an incomplete result.json")
+    finally:
+        bar.close()
+        writer.close()
+    write_xdmf(traj_path, out / "trajectory.xdmf")
+    wall = wall_before + time.perf_counter() - t0
+    result = _result(config, run, state, record, done, n_settle, wall, complete, out)
+    write_json(out / "result.json", result)
+    if complete:
+        ckpt_path.unlink(missing_ok=True)
+    return result
+
+
+def _all_done(state, masses, radius, record, config) -> bool:
+    empty = np.asarray(record["fraction_in_funnel"][-1]) <= DISCHARGED_FRACTION
+    ke = np.asarray(jnp.mean(_kinetic(state, masses, radius), -1))
+    ref = float(jnp.mean(masses * 9.81 * 2 * radius))
+    return bool(np.all(empty) and np.all(ke / ref < config.rest_threshold))
+
+
+def _discharge_time(times, fractions) -> float | None:
+    for k, f in enumerate(fractions):
+        if f <= DISCHARGED_FRACTION:
+            if k == 0:
+                return float(times[0])
+            t0, t1, f0, f1 = times[k - 1], times[k], fractions[k - 1], f
+            return float(t0 + (t1 - t0) * (f0 - DISCHARGED_FRACTION) / (f0 - f1))
+    return None
+
+
+def _result(config, run, state, record, done, n_settle, wall, complete, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .plots import plot_heap, plot_profile
+
+    particles, geometry, sim = run.particles, config.geometry, run.sim
+    masses = particles.mass()
+    members = []
+    fractions = np.asarray(record["fraction_in_funnel"]) if record["fraction_in_funnel"] else np.zeros((0, len(config.members)))
+    for b, member in enumerate(config.members):
+        pos = np.asarray(state.position[b], float)
+        active = np.asarray(state.active[b])
+        metrics = heap_metrics(pos, particles.radius, masses, active, geometry)
+        rest, ke_ratio = at_rest(np.asarray(state.velocity[b], float), np.asarray(state.angular_velocity[b], float),
+                                 masses, particles.radius, active, config.rest_threshold)
+        f_b = fractions[:, b].tolist() if len(fractions) else []
+        mat = preset(config.material)
+        values = dict(mat.best_fit)
+        values.update(member.get("params") or {})
+        members.append({
+            "label": member.get("label", f"member{b}"),
+            "seed": int(member.get("seed", 0)),
+            "params": values,
+            "aor_formula_deg": metrics["aor_formula_deg"],
+            "aor_image_deg": metrics["aor_image_deg"],
+            "aor_image_std_deg": metrics["aor_image_std_deg"],
+            "heap_height_m": metrics["heap_height_m"],
+            "bulk_density_kg_m3": metrics["bulk_density_kg_m3"],
+            "discharge_time_s": _discharge_time(record["time_s"], f_b),
+            "fraction_left_in_funnel": f_b[-1] if f_b else 1.0,
+            "n_particles": particles.n,
+            "n_on_pad": metrics["n_on_pad"],
+            "n_lost": int(particles.n - active.sum()),
+            "mass_on_pad_kg": metrics["mass_on_pad_kg"],
+            "at_rest": bool(rest),
+            "kinetic_energy_ratio": float(ke_ratio),
+            "profile_r_m": metrics["profile_r_m"],
+            "profile_h_m": metrics["profile_h_m"],
+            "aor_image_flanks_deg": metrics.get("aor_image_flanks_deg"),
+        })
+        on_pad = on_pad_mask(pos, particles.radius, active, geometry)
+        name = "heap.png" if b == 0 else f"heap_{b}.png"
+        title = f"{config.material} {members[-1]['label']} seed {members[-1]['seed']}"
+        plot_heap(out / name, pos, particles.radius, on_pad, metrics, geometry, title=title)
+        if b == 0:
+            plot_profile(out / "profile.png", metrics, geometry, title=title)
+    steps = int(done)
+    info = provenance()
+    return {
+        "complete": complete,
+        "material": config.material,
+        "members": members,
+        "wall_time_s": wall,
+        "steps": steps,
+        "settle_steps": n_settle,
+        "simulated_time_s": max(0, steps - n_settle) * sim.model.dt,
+        "dt_s": sim.model.dt,
+        "particle_steps_per_s": steps * particles.n * len(config.members) / max(wall, 1e-9),
+        "versions": info["versions"],
+        "devices": info["devices"],
+        "particles": particles.describe(),
+        "geometry": dataclasses.asdict(geometry),
+        "config": {k: v for k, v in dataclasses.asdict(config).items() if k not in ("geometry",)},
+        "warnings": run.warnings,
+        "record": record,
+        "n_neighbor_capacity": int(state.nbrs.idx.shape[-1]),
+    }
+
+
+def _progress(total, initial, enabled, desc):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, disable=not enabled, desc=desc, unit="step", unit_scale=True,
+                dynamic_ncols=True, smoothing=0.05)

@@ -1,0 +1,596 @@
+"""Simulation side of the verification: each case runs the real engine.
+
+Contract: every case function returns a list of *rows*, dicts with keys
+``test, quantity, simulated, reference, rel_error, tolerance, passed, why``
+(floats, bool, strings). ``rel_error = |simulated - reference| / max(|reference|, floor)``
+where ``floor`` is a case-specific scale for quantities whose reference may be
+zero or cross zero (stated in ``why``). :func:`run_verification` calls all of
+them; ``quick=True`` uses fewer angles / restitution values.
+
+Naming (a contract used by reports and tests): Chung & Ooi (2011) rows use
+``test = "chung_ooi_<k>"``; rows of tests 1 and 2 name the material and one of
+``peak_force_N``, ``peak_overlap_m``, ``contact_duration_s`` in ``quantity``
+(e.g. ``"glass peak_force_N"``); JKR rows use tests starting with ``jkr``.
+
+References come from :mod:`jaxdem.verify.theory` (closed forms and ODE
+integrations, independent of the engine). All runs are float64.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import forces as forces_mod
+from .. import neighbors
+from ..contact.geometry import ContactGeometry, ContactHistory, pair_constants
+from ..contact.jkr import jkr_normal
+from ..contact.law import ContactLaw, pair_interaction
+from ..model import Model
+from ..params import broadcast_batch, make_params, stack
+from ..simulation import Simulation
+from ..timestep import rayleigh_time
+from ..walls import PlaneWall
+from . import theory as T
+
+RIGID_WALL_G = 1.0e20  # Pa: wall shear modulus standing in for a rigid wall (theory assumes E_wall = inf)
+
+
+# ---------------------------------------------------------------------------
+# rows
+# ---------------------------------------------------------------------------
+
+
+def row(test: str, quantity: str, simulated, reference, tolerance: float, why: str, floor: float = 0.0) -> dict:
+    """One comparison. ``floor`` bounds the denominator of the relative error from
+    below, for references that are (close to) zero."""
+    simulated, reference = float(simulated), float(reference)
+    denom = max(abs(reference), float(floor))
+    if denom > 0:
+        err = abs(simulated - reference) / denom
+    else:
+        err = 0.0 if simulated == reference else math.inf
+    passed = bool(np.isfinite(simulated) and err <= tolerance)
+    return {
+        "test": test,
+        "quantity": quantity,
+        "simulated": simulated,
+        "reference": reference,
+        "rel_error": float(err),
+        "tolerance": float(tolerance),
+        "passed": passed,
+        "why": why,
+    }
+
+
+# ---------------------------------------------------------------------------
+# engine helpers
+# ---------------------------------------------------------------------------
+
+
+def _material_params(name: str, **kw):
+    m = T.CHUNG_OOI_MATERIALS[name]
+    G = float(T.shear_modulus(m["E"], m["nu"]))
+    kw.setdefault("wall_shear_modulus", (RIGID_WALL_G,))
+    kw.setdefault("wall_poisson", (0.25,))
+    return make_params(shear_modulus=[G], poisson=[m["nu"]], density=[m["rho"]], **kw)
+
+
+def _trace(sim: Simulation, params, state, n_steps: int, observe: Callable):
+    """Advance ``n_steps`` with ``sim.step`` and record ``observe(state, forces)``
+    before every step (forces = the ForceResult that step uses, per member).
+
+    Returns (final state, trace as numpy arrays with a leading step axis).
+    Raises SimulationError if any member failed (the trace cannot reallocate:
+    the neighbour capacity from ``init`` must suffice -- small scenes only)."""
+    params = sim.check_params(broadcast_batch(params, state.position.shape[0]))
+    model = sim.model
+
+    def member_forces(p, s):
+        return forces_mod.compute(model, p, s, sim.wall_aux)
+
+    def run(p, s0):
+        def body(s, _):
+            res = jax.vmap(member_forces)(p, s)
+            return sim.step(p, s), observe(s, res)
+
+        return jax.lax.scan(body, s0, None, length=n_steps)
+
+    final, trace = jax.jit(run)(params, state)
+    sim.check(final)
+    return final, jax.tree_util.tree_map(np.asarray, trace)
+
+
+def _dummy_above(position, radius, axis=2):
+    """A spectator particle next to each scene particle.
+
+    Works around Simulation.init failing for a particle with no neighbour in
+    reach (an empty neighbour list: ``ValueError: zero-size array`` in
+    ``_check_initial_overlaps``): the spectator sits 0.1 R away on the far
+    side (``axis``) and never touches anything."""
+    p = np.array(position, float)
+    d = np.zeros(3)
+    d[axis] = 2.1 * radius
+    return p + d
+
+
+def _kinetic_energy(params, state):
+    """Translational + rotational kinetic energy per member [B]."""
+    def one(p, s):
+        m, inertia = forces_mod.masses(p, s)
+        act = s.active
+        kt = 0.5 * jnp.sum(jnp.where(act, m * jnp.sum(s.velocity**2, -1), 0.0))
+        kr = 0.5 * jnp.sum(jnp.where(act, inertia * jnp.sum(s.angular_velocity**2, -1), 0.0))
+        return kt + kr
+
+    return jax.vmap(one)(params, state)
+
+
+# ---------------------------------------------------------------------------
+# Chung & Ooi (2011) tests 1-4, 7, 8
+# ---------------------------------------------------------------------------
+
+
+def _hertz_model(dt, lower, upper, walls=(), law=None, **kw):
+    law = law or ContactLaw(normal="hertz", rolling="none")
+    return Model(dt=dt, domain_lower=lower, domain_upper=upper, law=law, walls=walls, gravity=(0.0, 0.0, 0.0),
+                 dtype="float64", **kw)
+
+
+def _impact_rows(test, material, peak_force, peak_overlap, duration, ref, dt, steps_per_contact):
+    why_force = (f"peak of the sampled force history; symplectic Euler with dt = t_c/{steps_per_contact:.0f} "
+                 "changes the peak by O((dt/t_c)^2) and sampling near the maximum by O((dt/t_c)^2)")
+    why_dur = (f"duration = (last - first step with non-zero normal force + 1) dt: the sampling error is up "
+               f"to one step at each end, 2 dt/t_c = {2 / steps_per_contact:.1e}, plus integration error")
+    tol_peak = 2e-3
+    tol_dur = 2.0 / steps_per_contact + 1e-3
+    return [
+        row(test, f"{material} peak_force_N", peak_force, ref["peak_force_N"], tol_peak, why_force),
+        row(test, f"{material} peak_overlap_m", peak_overlap, ref["peak_overlap_m"], tol_peak, why_force),
+        row(test, f"{material} contact_duration_s", duration, ref["contact_duration_s"], tol_dur, why_dur),
+    ]
+
+
+def _contact_stats(force, overlap, dt):
+    """force, overlap: [steps] of one member. Returns peak force, peak overlap, duration."""
+    on = np.nonzero(force != 0.0)[0]
+    duration = (on[-1] - on[0] + 1) * dt if on.size else 0.0
+    return float(np.max(force)), float(np.max(overlap)), float(duration)
+
+
+def chung_ooi_1(steps_per_contact: float = 400.0) -> list[dict]:
+    """Test 1: two identical spheres, ±10 m/s head-on (glass, limestone), e = 1, μ = 0."""
+    materials = T.CHUNG_OOI_INPUTS[1]["materials"]
+    refs = [T.chung_ooi_test1(m) for m in materials]
+    R, v = T.CHUNG_OOI_INPUTS[1]["radius"], T.CHUNG_OOI_INPUTS[1]["speed"]
+    dt = min(r["contact_duration_s"] for r in refs) / steps_per_contact
+    params = stack([_material_params(m, restitution=1.0, static_friction=0.0) for m in materials])
+    model = _hertz_model(dt, (-4 * R, -2 * R, -2 * R), (4 * R, 2 * R, 2 * R))
+    sim = Simulation(model, [R, R], [0, 0])
+    gap = 0.5 * 2 * v * dt  # contact starts within the first step
+    pos = np.array([[-R - gap / 2, 0, 0], [R + gap / 2, 0, 0]])
+    st = sim.init(params, pos, velocity=np.array([[v, 0, 0], [-v, 0, 0]]))
+    n = int(1.3 * max(r["contact_duration_s"] for r in refs) / dt) + 10
+
+    def observe(s, f):
+        # force on sphere 0 along -x is the normal (repulsive) force
+        return -f.force[:, 0, 0], 2 * R - (s.position[:, 1, 0] - s.position[:, 0, 0])
+
+    _, (force, overlap) = _trace(sim, params, st, n, observe)
+    rows = []
+    for b, (mat, ref) in enumerate(zip(materials, refs, strict=True)):
+        fp, dp, tc = _contact_stats(force[:, b], overlap[:, b], dt)
+        spc = ref["contact_duration_s"] / dt
+        rows += _impact_rows("chung_ooi_1", mat, fp, dp, tc, ref, dt, spc)
+    return rows
+
+
+def chung_ooi_2(steps_per_contact: float = 400.0) -> list[dict]:
+    """Test 2: sphere on a rigid plane at 0.2 m/s (Al alloy ν = 0.30, Mg alloy), e = 1, μ = 0.
+
+    The plane's material has G = 1e20 Pa: 1/E* = (1-ν²)/E + (1-ν_w²)/E_w differs
+    from theory's rigid-wall E/(1-ν²) by ~1e-9 relative."""
+    materials = T.CHUNG_OOI_INPUTS[2]["materials"]
+    refs = [T.chung_ooi_test2(m) for m in materials]
+    R, v = T.CHUNG_OOI_INPUTS[2]["radius"], T.CHUNG_OOI_INPUTS[2]["speed"]
+    dt = min(r["contact_duration_s"] for r in refs) / steps_per_contact
+    params = stack([_material_params(m, restitution=1.0, static_friction=0.0) for m in materials])
+    floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    model = _hertz_model(dt, (-2 * R, -2 * R, -0.5 * R), (2 * R, 2 * R, 5 * R), walls=(floor,))
+    sim = Simulation(model, [R, R], [0, 0])
+    p0 = np.array([0.0, 0.0, R + 0.5 * v * dt])
+    st = sim.init(params, np.stack([p0, _dummy_above(p0, R)]), velocity=np.array([[0, 0, -v], [0, 0, 0]]))
+    n = int(1.3 * max(r["contact_duration_s"] for r in refs) / dt) + 10
+
+    def observe(s, f):
+        return f.force[:, 0, 2], R - s.position[:, 0, 2]
+
+    _, (force, overlap) = _trace(sim, params, st, n, observe)
+    rows = []
+    for b, (mat, ref) in enumerate(zip(materials, refs, strict=True)):
+        fp, dp, tc = _contact_stats(force[:, b], overlap[:, b], dt)
+        spc = ref["contact_duration_s"] / dt
+        name = mat.removesuffix("_test2")
+        rows += _impact_rows("chung_ooi_2", name, fp, dp, tc, ref, dt, spc)
+    return rows
+
+
+def _wall_impact(material_params, R, velocity, omega, dt, n_steps, mu_model=True):
+    """Batch of single-sphere impacts on a rigid plane z = 0 (normal +z).
+
+    material_params: batched Params [B]; velocity, omega: [B, 3]. Returns the
+    final velocity and angular velocity of the sphere [B, 3] (after contact)."""
+    floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    model = _hertz_model(dt, (-2 * R, -2 * R, -0.5 * R), (2 * R, 2 * R, 6 * R), walls=(floor,))
+    sim = Simulation(model, [R, R], [0, 0])
+    B = velocity.shape[0]
+    vz = np.abs(velocity[:, 2]).max()
+    p0 = np.array([0.0, 0.0, R + 0.5 * vz * dt])
+    pos = np.broadcast_to(np.stack([p0, _dummy_above(p0, R)]), (B, 2, 3))
+    vel = np.zeros((B, 2, 3))
+    vel[:, 0] = velocity
+    w = np.zeros((B, 2, 3))
+    w[:, 0] = omega
+    st = sim.init(material_params, pos, velocity=vel, angular_velocity=w)
+    st = sim.run(material_params, st, n_steps)
+    touching = np.asarray(st.position[:, 0, 2]) < R
+    if np.any(touching):
+        raise RuntimeError("the sphere is still in contact with the wall at the end of the run")
+    return np.asarray(st.velocity[:, 0]), np.asarray(st.angular_velocity[:, 0])
+
+
+def chung_ooi_3(restitutions=(0.2, 0.4, 0.6, 0.8, 1.0), steps_per_contact: float = 400.0) -> list[dict]:
+    """Test 3: normal impact on a rigid wall at 3.9 m/s with e = 0.2 ... 1 (Al oxide, cast iron)."""
+    inp = T.CHUNG_OOI_INPUTS[3]
+    R, v = inp["radius"], inp["speed"]
+    materials = inp["materials"]
+    refs = {m: T.chung_ooi_test3(m, restitutions) for m in materials}
+    t_c = min(r["elastic_contact_duration_s"] for r in refs.values())
+    dt = t_c / steps_per_contact
+    sets, labels = [], []
+    for m in materials:
+        for e in restitutions:
+            sets.append(_material_params(m, restitution=e, static_friction=0.0))
+            labels.append((m, e))
+    params = stack(sets)
+    B = len(sets)
+    vel = np.tile([0.0, 0.0, -v], (B, 1))
+    n = int(2.0 * max(r["elastic_contact_duration_s"] for r in refs.values()) / dt) + 20
+    v_after, _ = _wall_impact(params, R, vel, np.zeros((B, 3)), dt, n)
+    rows = []
+    why = (f"restitution = rebound / impact speed after the contact ended; EDEM's β(e) is exact for the "
+           f"unclamped damped Hertz contact (theory.edem_damping_restitution = e to 1e-9), so the error is "
+           f"the time discretisation, O(dt/t_c) = {1 / steps_per_contact:.1e} (measured ~1e-4 at t_c/400)")
+    for b, (m, e) in enumerate(labels):
+        k = list(restitutions).index(e)
+        ref = refs[m]["edem_damping_restitution"][k]
+        rows.append(row("chung_ooi_3", f"{m} restitution e={e:g}", v_after[b, 2] / v, ref, 1e-3, why))
+    return rows
+
+
+def chung_ooi_4(angles=None, materials=None, steps_per_contact: float = 400.0) -> list[dict]:
+    """Test 4: oblique impact on a rigid wall, 3.9 m/s, μ = 0.092, e = 0.98, no initial spin.
+
+    Compared with theory.chung_ooi_test4 (EDEM total-displacement spring, β from
+    EDEM's formula): the closed form in gross sliding, the stick/slip ODE below."""
+    inp = T.CHUNG_OOI_INPUTS[4]
+    R, speed, mu, e = inp["radius"], inp["speed"], inp["friction"], inp["restitution"]
+    angles = np.asarray(inp["incidence_deg"] if angles is None else angles, float)
+    materials = tuple(materials or inp["materials"])
+    refs = {m: T.chung_ooi_test4(m, incidence_deg=angles, tangential="total", damping="edem") for m in materials}
+    t_c = min(float(T.hertz_impact(r["E_star"], R, r["mass"], speed * math.cos(math.radians(angles.max())))
+                    ["contact_duration_s"]) for r in refs.values())
+    dt = t_c / steps_per_contact
+    sets, labels, vel = [], [], []
+    for m in materials:
+        for th in angles:
+            sets.append(_material_params(m, restitution=e, static_friction=mu))
+            labels.append((m, th))
+            a = math.radians(th)
+            vel.append([speed * math.sin(a), 0.0, -speed * math.cos(a)])
+    vel = np.array(vel)
+    t_max = max(float(T.hertz_impact(r["E_star"], R, r["mass"], speed * math.cos(math.radians(angles.max())))
+                      ["contact_duration_s"]) for r in refs.values())
+    n = int(1.5 * t_max / dt) + 20
+    v_after, w_after = _wall_impact(stack(sets), R, vel, np.zeros_like(vel), dt, n)
+    rows = []
+    for b, (m, th) in enumerate(labels):
+        ref = refs[m]
+        k = int(np.argmin(np.abs(angles - th)))
+        vt, vn = vel[b, 0], -vel[b, 2]
+        et = v_after[b, 0] / vt
+        w = w_after[b, 1]  # forward-rolling sense for motion along +x on a floor with normal +z
+        patch = math.degrees(math.atan2(v_after[b, 0] - w * R, v_after[b, 2]))
+        # scales of the friction impulse mu m (1+e) v_n in each quantity's units (the gross-sliding values)
+        f_et = mu * (1 + e) * vn / vt
+        f_w = 2.5 * mu * (1 + e) * vn / R
+        f_angle = math.degrees(math.atan(ref["K"] * mu * (1 + e) / e))
+        lever = float(T.hertz_impact(ref["E_star"], R, ref["mass"], vn)["peak_overlap_m"]) / R
+        disc = 2.0 / steps_per_contact
+        if ref["regime"][k] == "gross_sliding":
+            tol_et, tol_w = disc, disc + lever
+            why = (f"gross sliding: closed form, exact for any tangential stiffness; error: time discretisation "
+                   f"O(dt/t_c) (tolerance {disc:.0e}); omega and angle also differ by the lever arm: the engine "
+                   f"applies F_t at the contact point R - delta (as EDEM), theory at R: <= delta_max/R = "
+                   f"{lever:.1e}")
+        else:
+            beta = abs(float(T.edem_beta(e)))
+            tol_et = tol_w = disc + 2 * lever + 2 * beta
+            why = (f"partial slip: stick/slip ODE reference; relative to the friction-impulse scale mu(1+e)v_n "
+                   f"(the quantity crosses or nears zero). Differences: lever R - delta vs R, O(delta_max/R) = "
+                   f"{lever:.1e} (vanishes as E grows: checked), jaxdem's tangential damping that the ODE omits, "
+                   f"O(|beta|) = {beta:.1e}, discretisation {disc:.0e}")
+        tag = f"theta={th:g}"
+        rows.append(row("chung_ooi_4", f"{m} tangential_restitution {tag}", et, ref["tangential_restitution"][k],
+                        tol_et, why, floor=f_et))
+        rows.append(row("chung_ooi_4", f"{m} rebound_angular_velocity_rad_s {tag}", w,
+                        ref["rebound_angular_velocity_rad_s"][k], tol_w, why, floor=f_w))
+        rows.append(row("chung_ooi_4", f"{m} rebound_angle_deg {tag}", patch, ref["rebound_angle_deg"][k], tol_w,
+                        why, floor=f_angle))
+    return rows
+
+
+def _pair_impact(params, R1, R2, v1, v2, w1, w2, dt, n_steps):
+    """Batch of two-sphere impacts along x: sphere 0 (R1) at -x moving at v1 (x), sphere 1
+    (R2) at +x moving at v2; w1, w2: [B, 3] spins. Returns final velocities and spins [B, 2, 3]."""
+    L = 2 * (R1 + R2)
+    model = _hertz_model(dt, (-L, -L, -L), (L, L, L))
+    sim = Simulation(model, [R1, R2], [0, 0])
+    B = w1.shape[0]
+    gap = 0.5 * (v1 - v2) * dt
+    pos = np.array([[-R1 - gap / 2, 0.0, 0.0], [R2 + gap / 2, 0.0, 0.0]])
+    vel = np.zeros((B, 2, 3))
+    vel[:, 0, 0], vel[:, 1, 0] = v1, v2
+    st = sim.init(params, np.broadcast_to(pos, (B, 2, 3)), velocity=vel,
+                  angular_velocity=np.stack([w1, w2], axis=1))
+    st = sim.run(params, st, n_steps)
+    sep = np.asarray(st.position[:, 1, 0] - st.position[:, 0, 0])
+    if np.any(sep < R1 + R2):
+        raise RuntimeError("the spheres are still in contact at the end of the run")
+    return np.asarray(st.velocity), np.asarray(st.angular_velocity)
+
+
+def chung_ooi_7(n_spins: int = 17, steps_per_contact: float = 400.0) -> list[dict]:
+    """Test 7: two identical Al-alloy spheres, ±0.2 m/s, equal and opposite spins ω = 2 tanθ.
+
+    The contact points move together (no slip): no friction acts, the spins are
+    unchanged, the tangential velocity stays zero and the normal velocity is -e v."""
+    inp = T.CHUNG_OOI_INPUTS[7]
+    R, v, mu, e = inp["radius"], inp["speed"], inp["friction"], inp["restitution"]
+    theta = np.linspace(5.0, 85.0, n_spins)
+    omega = (v / R) * np.tan(np.radians(theta))
+    ref = T.chung_ooi_test7("aluminium_alloy", omega=omega)
+    E_star = float(T.effective_modulus(ref["E"], ref["nu"], ref["E"], ref["nu"]))
+    t_c = float(T.hertz_impact(E_star, R / 2, ref["mass"] / 2, 2 * v)["contact_duration_s"])
+    dt = t_c / steps_per_contact
+    B = len(omega)
+    params = broadcast_batch(_material_params("aluminium_alloy", restitution=e, static_friction=mu), B)
+    z = np.zeros(B)
+    w1 = np.stack([z, z, omega], -1)
+    vel, spin = _pair_impact(params, R, R, v, -v, w1, -w1, dt, int(1.6 * steps_per_contact) + 20)
+    rows = []
+    disc = 2.5 / steps_per_contact
+    why_exact = ("no slip at the contact (equal and opposite spins): the tangential force is exactly zero, so "
+                 "the spin and the tangential velocity are unchanged to round-off")
+    why_n = f"normal restitution of the damped Hertz contact; first-order time discretisation, 2.5 dt/t_c = {disc:.1e}"
+    for b, th in enumerate(theta):
+        tag = f"theta={th:g}"
+        rows.append(row("chung_ooi_7", f"final_angular_velocity_rad_s {tag}", spin[b, 0, 2],
+                        ref["final_angular_velocity_rad_s"][b], 1e-9, why_exact))
+        rows.append(row("chung_ooi_7", f"final_tangential_velocity_m_s {tag}", vel[b, 0, 1],
+                        ref["final_tangential_velocity_m_s"][b], 1e-9, why_exact + " (relative to omega R)",
+                        floor=omega[b] * R))
+        rows.append(row("chung_ooi_7", f"final_normal_velocity_m_s {tag}", vel[b, 0, 0],
+                        ref["final_normal_velocity_m_s"][b], disc, why_n))
+    return rows
+
+
+def chung_ooi_8(angles=None, steps_per_contact: float = 400.0) -> list[dict]:
+    """Test 8: a spinning Al-alloy sphere (R1 = 0.1 m, 0.2 m/s, spin V_s/R1) hits a sphere of
+    R2 = 0.5 m at rest; μ = 0.4, e = 0.5; V_s = V_n tanθ.
+
+    Rigid-body theory (theory.chung_ooi_test8) is exact in gross sliding, where the
+    friction impulse is μ m*(1+e)V_n whatever the tangential stiffness. Below the
+    gross-sliding threshold of the elastic contact (total spring, theory.gross_sliding_threshold)
+    the tangential result depends on the tangential compliance and on jaxdem's
+    tangential damping (β = -0.22 at e = 0.5), which no reference in theory.py models:
+    there only the normal velocity is compared."""
+    inp = T.CHUNG_OOI_INPUTS[8]
+    R1, R2, V_n, mu, e = inp["radius"], inp["radius_2"], inp["speed"], inp["friction"], inp["restitution"]
+    angles = np.asarray(np.arange(85.0, 0.0, -5.0) if angles is None else angles, float)
+    ref = T.chung_ooi_test8("aluminium_alloy", incidence_deg=angles)
+    mat = T.CHUNG_OOI_MATERIALS["aluminium_alloy"]
+    E_star = float(T.effective_modulus(mat["E"], mat["nu"], mat["E"], mat["nu"]))
+    G_star = float(T.effective_shear_modulus(mat["E"], mat["nu"], mat["E"], mat["nu"]))
+    kappa = float(T.tangential_stiffness_ratio(E_star, G_star))
+    psi_gs = T.gross_sliding_threshold(kappa, e, 3.5, "total")
+    m1 = ref["mass"]
+    m2 = float(T.sphere_mass(R2, mat["rho"]))
+    R_star, m_star = float(T.effective_radius(R1, R2)), float(T.effective_mass(m1, m2))
+    hz = T.hertz_impact(E_star, R_star, m_star, V_n)
+    dt = float(hz["contact_duration_s"]) / steps_per_contact
+    B = len(angles)
+    params = broadcast_batch(_material_params("aluminium_alloy", restitution=e, static_friction=mu), B)
+    V_s = V_n * np.tan(np.radians(angles))
+    z = np.zeros(B)
+    w1 = np.stack([z, z, V_s / R1], -1)
+    vel, spin = _pair_impact(params, R1, R2, V_n, 0.0, w1, np.zeros_like(w1), dt, int(1.6 * steps_per_contact) + 20)
+    slip = vel[:, 0, 1] + spin[:, 0, 2] * R1 - vel[:, 1, 1] + spin[:, 1, 2] * R2
+    lever = float(hz["peak_overlap_m"]) / R1
+    disc = 2.5 / steps_per_contact
+    scale_v = mu * (1 + e) * m_star * V_n / m1  # tangential velocity change of sphere 1 in gross sliding
+    rows = []
+    for b, th in enumerate(angles):
+        tag = f"theta={th:g}"
+        psi1 = float(T.normalised_incidence(math.tan(math.radians(th)), kappa, mu, e))
+        rows.append(row("chung_ooi_8", f"final_normal_velocity_m_s {tag}", vel[b, 0, 0],
+                        ref["final_normal_velocity_m_s"][b], disc,
+                        f"normal restitution, first-order time discretisation 2.5 dt/t_c = {disc:.1e}"))
+        if psi1 < psi_gs:
+            continue
+        why = (f"gross sliding (psi1 = {psi1:.2f} >= {psi_gs:.2f}): impulse mu m*(1+e)V_n exactly; "
+               f"discretisation {disc:.0e}; spin and slip also carry the lever arm R - delta/2 vs R, "
+               f"<= delta_max/R1 = {lever:.1e}; relative to the gross-sliding change (floor)")
+        rows.append(row("chung_ooi_8", f"final_tangential_velocity_m_s {tag}", vel[b, 0, 1],
+                        ref["final_tangential_velocity_m_s"][b], disc, why, floor=scale_v))
+        rows.append(row("chung_ooi_8", f"final_angular_velocity_rad_s {tag}", spin[b, 0, 2],
+                        ref["final_angular_velocity_rad_s"][b], disc + lever, why,
+                        floor=2.5 * scale_v / R1))
+        rows.append(row("chung_ooi_8", f"contact_tangential_restitution {tag}", slip[b] / V_s[b],
+                        ref["contact_tangential_restitution"][b], disc + lever, why,
+                        floor=3.5 * scale_v / V_s[b]))
+    return rows
+
+
+# ---------------------------------------------------------------------------
+# JKR cohesion
+# ---------------------------------------------------------------------------
+
+JKR_MATERIAL = {"E": 1.0e7, "nu": 0.3, "rho": 1000.0, "gamma": 0.12, "R": 1.0e-3}
+
+
+def _jkr_law_force(E_star, G_star, R_star, gamma):
+    """Normal force of the engine's JKR law (jaxdem.contact.jkr.jkr_normal) for one pair
+    at rest, as a jitted function of the overlap δ (float64)."""
+    from ..contact.geometry import PairConstants
+
+    c = PairConstants(
+        youngs_eff=jnp.float64(E_star), shear_eff=jnp.float64(G_star), beta=jnp.float64(0.0),
+        static_friction=jnp.float64(0.0), rolling_friction=jnp.float64(0.0),
+        surface_energy=jnp.float64(gamma), rolling_damping=jnp.float64(0.0),
+    )
+    zero3 = jnp.zeros(3)
+
+    def force(delta):
+        g = ContactGeometry(
+            overlap=delta, normal=jnp.array([1.0, 0.0, 0.0]), rel_velocity=zero3, rel_angular_velocity=zero3,
+            radius_eff=jnp.float64(R_star), mass_eff=jnp.float64(1.0), inertia_eff=jnp.float64(1.0),
+            rolling_inertia=jnp.float64(1.0), lever=jnp.float64(R_star), in_range=jnp.bool_(True),
+        )
+        n = jkr_normal(g, c)
+        return n.force, n.contact_radius, n.active
+
+    return jax.jit(force)
+
+
+def jkr_law() -> list[dict]:
+    """Law level: the engine's JKR force over overlaps, for a sphere pair (R* = R/2).
+
+    Pull-off = -min_δ F(δ) vs 3πγR*; zero-load contact radius and overlap vs
+    (9πγR*²/E*)^(1/3) and a0²/(3R*); the range ends at δ_c = -3a_c²/R*."""
+    from scipy.optimize import brentq, minimize_scalar
+
+    m = JKR_MATERIAL
+    E_star = float(T.effective_modulus(m["E"], m["nu"], m["E"], m["nu"]))
+    G_star = float(T.effective_shear_modulus(m["E"], m["nu"], m["E"], m["nu"]))
+    R_star = m["R"] / 2
+    gamma = m["gamma"]
+    ref = T.jkr_reference(gamma, R_star, E_star)
+    law = _jkr_law_force(E_star, G_star, R_star, gamma)
+
+    def F(d):
+        return float(law(jnp.float64(d))[0])
+
+    d_c, d_0 = ref["separation_overlap_m"], ref["zero_load_overlap_m"]
+    res = minimize_scalar(F, bounds=(d_c, d_0), method="bounded", options={"xatol": 1e-12 * abs(d_c)})
+    d_zero = brentq(F, res.x, 10 * d_0, xtol=1e-15 * d_0, rtol=1e-15)
+    a_zero = float(law(jnp.float64(d_zero))[1])
+    # the attraction ends at δ_c: force just inside the range, and none just outside
+    d_near = d_c * (1 - 1e-10)
+    inside = F(d_near)
+    outside_active = bool(law(jnp.float64(d_c * (1 + 1e-10)))[2])
+    why_min = ("minimum of the law's force over a bounded scalar search (xatol 1e-12 |δ_c|); F is flat there, so the "
+               "error is the Newton solve's round-off (12 iterations + 1 differentiable step)")
+    rows = [
+        row("jkr_pull_off", "pull_off_force_N (law, sphere pair)", -res.fun, ref["pull_off_force_N"], 1e-9, why_min),
+        row("jkr_zero_load_radius", "zero_load_contact_radius_m (law, sphere pair)", a_zero,
+            ref["zero_load_radius_m"], 1e-9, "root of F(δ) = 0 by brentq to round-off; a from the law's Newton solve"),
+        row("jkr_zero_load_radius", "zero_load_overlap_m (law, sphere pair)", d_zero, ref["zero_load_overlap_m"], 1e-9,
+            "root of F(δ) = 0 by brentq to round-off"),
+        row("jkr_separation", "force_near_separation_N (law, δ = δ_c (1 - 1e-10))", inside,
+            float(T.jkr_force(T.jkr_contact_radius(d_near, gamma, R_star, E_star), gamma, R_star, E_star)), 1e-6,
+            "same δ through theory's brentq inverse of δ(a); near the branch point δ_c the Newton solve of the "
+            "law loses accuracy (dδ/da -> 0): 1e-6"),
+        row("jkr_separation", "contact_active_beyond_separation (law, δ = δ_c (1 + 1e-10), 1 = yes)",
+            float(outside_active), 0.0, 0.0, "beyond δ_c no JKR contact exists (EDEM convention)", floor=1.0),
+    ]
+    return rows
+
+
+def _jkr_wall_sim(dt, margin):
+    m = JKR_MATERIAL
+    R = m["R"]
+    floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    model = Model(dt=dt, domain_lower=(-3 * R, -3 * R, -R), domain_upper=(3 * R, 3 * R, 6 * R),
+                  law=ContactLaw(normal="jkr", rolling="none"), walls=(floor,), gravity=(0.0, 0.0, 0.0),
+                  attraction_margin=margin, dtype="float64")
+    return Simulation(model, [R, R], [0, 0])
+
+
+def jkr_wall(settle_steps: int = 8000, pull_speed: float = 1.0e-3) -> list[dict]:
+    """Dynamic JKR checks against a rigid cohesive plane (R* = R):
+
+    * settling: a sphere released at rest touching the plane (δ = 0), zero gravity,
+      e = 0.3, settles where F = 0: overlap a0²/(3R*) and contact radius a0;
+    * pull-off: a sphere of huge density (it stands in for a held sphere) with the
+      plane drawn away at ``pull_speed``: displacement-controlled separation passes
+      the force minimum -3πγR* and lets go at δ_c = -3 a_c²/R*."""
+    m = JKR_MATERIAL
+    R, gamma = m["R"], m["gamma"]
+    G = float(T.shear_modulus(m["E"], m["nu"]))
+    E_star = 1.0 / ((1 - m["nu"] ** 2) / m["E"] + (1 - 0.25**2) / (2 * RIGID_WALL_G * 1.25))
+    ref = T.jkr_reference(gamma, R, E_star)
+    dt = 1.0e-6
+    sim = _jkr_wall_sim(dt, 1.2 * abs(ref["separation_overlap_m"]))
+
+    def params(rho, e):
+        return make_params(shear_modulus=[G], poisson=[m["nu"]], density=[rho], restitution=e, static_friction=0.0,
+                           surface_energy=0.0, wall_surface_energy=gamma, wall_shear_modulus=(RIGID_WALL_G,),
+                           wall_poisson=(0.25,))
+
+    p0 = np.array([0.0, 0.0, R])
+    pos = np.stack([p0, _dummy_above(p0, R)])
+    # settling
+    p_settle = params(m["rho"], 0.3)
+    st = sim.init(p_settle, pos)
+    st = sim.run(p_settle, st, settle_steps)
+    d_settle = R - float(st.position[0, 0, 2])
+    v_left = float(np.abs(np.asarray(st.velocity[0, 0])).max())
+    a_settle = float(T.jkr_contact_radius(d_settle, gamma, R, E_star))
+    # pull-off, starting from the zero-load overlap
+    p_pull = params(1.0e9, 1.0)
+    st = sim.init(p_pull, pos - np.array([0.0, 0.0, ref["zero_load_overlap_m"]]))
+    st = sim.set_wall(st, "floor", velocity=(0.0, 0.0, -pull_speed))
+    span = ref["zero_load_overlap_m"] - ref["separation_overlap_m"]
+    n = int(1.2 * span / (pull_speed * dt))
+
+    def observe(s, f):
+        return f.force[:, 0, 2], R - (s.position[:, 0, 2] - s.walls[0].offset[:, 2])
+
+    _, (fz, overlap) = _trace(sim, p_pull, st, n, observe)
+    fz, overlap = fz[:, 0], overlap[:, 0]
+    on = np.nonzero(fz != 0)[0]
+    last = overlap[on[-1]]
+    step = pull_speed * dt
+    osc = v_left
+    return [
+        row("jkr_zero_load_radius", "settled_overlap_m (sphere on cohesive wall, zero gravity)", d_settle,
+            ref["zero_load_overlap_m"], 1e-6,
+            f"damped (e = 0.3) oscillation about the F = 0 point, {settle_steps} steps ~ 25 e-folding times; "
+            f"residual speed {osc:.1e} m/s"),
+        row("jkr_zero_load_radius", "settled_contact_radius_m (sphere on cohesive wall, zero gravity)", a_settle,
+            ref["zero_load_radius_m"], 1e-6, "a from the settled overlap through the inverse of δ(a) (theory)"),
+        row("jkr_pull_off", "pull_off_force_N (wall drawn away at constant speed)", -fz.min(),
+            ref["pull_off_force_N"], 1e-6,
+            f"largest sampled tensile force; overlap steps of {step:.0e} m around a flat minimum, the sphere "
+            "moves < 1e-3 of the span (its density is 1e9 kg/m³), no damping (e = 1)"),
+        row("jkr_separation", "last_overlap_in_contact_m (wall drawn away)", last, ref["separation_overlap_m"],
+            step / abs(ref["separation_overlap_m"]) + 1e-6,
+            "the contact must persist down to δ_c; sampling error one overlap step v dt"),
+    ]
