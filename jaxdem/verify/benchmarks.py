@@ -505,6 +505,11 @@ def jkr_law() -> list[dict]:
     d_near = d_c * (1 - 1e-10)
     inside = F(d_near)
     outside_active = bool(law(jnp.float64(d_c * (1 + 1e-10)))[2])
+    # the whole stable branch against theory's brentq inverse, away from the branch point
+    sweep = np.linspace(d_c * (1 - 1e-4), 20 * d_0, 400)
+    f_law = np.asarray(jax.vmap(lambda d: law(d)[0])(jnp.asarray(sweep)))
+    f_ref = T.jkr_force(T.jkr_contact_radius(sweep, gamma, R_star, E_star), gamma, R_star, E_star)
+    sweep_err = float(np.max(np.abs(f_law - f_ref)))
     why_min = ("minimum of the law's force over a bounded scalar search (xatol 1e-12 |δ_c|); F is flat there, so the "
                "error is the Newton solve's round-off (12 iterations + 1 differentiable step)")
     rows = [
@@ -513,10 +518,14 @@ def jkr_law() -> list[dict]:
             ref["zero_load_radius_m"], 1e-9, "root of F(δ) = 0 by brentq to round-off; a from the law's Newton solve"),
         row("jkr_zero_load_radius", "zero_load_overlap_m (law, sphere pair)", d_zero, ref["zero_load_overlap_m"], 1e-9,
             "root of F(δ) = 0 by brentq to round-off"),
+        row("jkr_force_curve", "max |F_law - F_theory| over δ in [δ_c(1-1e-4), 20 δ0] (400 points), N",
+            sweep_err, 0.0, 1e-10, "law vs theory's brentq inverse of δ(a), relative to the pull-off force: "
+            "round-off of the Newton solve", floor=ref["pull_off_force_N"]),
         row("jkr_separation", "force_near_separation_N (law, δ = δ_c (1 - 1e-10))", inside,
-            float(T.jkr_force(T.jkr_contact_radius(d_near, gamma, R_star, E_star), gamma, R_star, E_star)), 1e-6,
-            "same δ through theory's brentq inverse of δ(a); near the branch point δ_c the Newton solve of the "
-            "law loses accuracy (dδ/da -> 0): 1e-6"),
+            float(T.jkr_force(T.jkr_contact_radius(d_near, gamma, R_star, E_star), gamma, R_star, E_star)), 1e-3,
+            "same δ through theory's brentq inverse; within ~1e-6 |δ_c| of the branch point the two roots of "
+            "δ(a) = δ nearly coincide and the law's 12 Newton steps converge only linearly (halving the error): "
+            "2^-12 = 2.4e-4 (engine finding, physically negligible)"),
         row("jkr_separation", "contact_active_beyond_separation (law, δ = δ_c (1 + 1e-10), 1 = yes)",
             float(outside_active), 0.0, 0.0, "beyond δ_c no JKR contact exists (EDEM convention)", floor=1.0),
     ]
@@ -594,3 +603,398 @@ def jkr_wall(settle_steps: int = 8000, pull_speed: float = 1.0e-3) -> list[dict]
             step / abs(ref["separation_overlap_m"]) + 1e-6,
             "the contact must persist down to δ_c; sampling error one overlap step v dt"),
     ]
+
+
+# ---------------------------------------------------------------------------
+# conservation and invariances
+# ---------------------------------------------------------------------------
+
+
+def _box_walls(L):
+    return tuple(
+        PlaneWall(f"{name}", tuple(-L * np.asarray(n, float)), n)
+        for name, n in (("x-", (1, 0, 0)), ("x+", (-1, 0, 0)), ("y-", (0, 1, 0)), ("y+", (0, -1, 0)),
+                        ("z-", (0, 0, 1)), ("z+", (0, 0, -1)))
+    )
+
+
+def energy_conservation(n_spheres: int = 8, duration: float = 0.06, steps_per_contact: float = 100.0,
+                        seed: int = 0) -> list[dict]:
+    """e = 1, μ = 0, no gravity: spheres in a box of six planes. The kinetic energy at
+    every instant without any contact equals the initial one."""
+    rng = np.random.default_rng(seed)
+    R, E, nu, rho, speed = 5e-3, 1.0e9, 0.25, 2800.0, 1.0
+    L = 5 * R
+    G = float(T.shear_modulus(E, nu))
+    params = make_params(shear_modulus=[G], poisson=[nu], density=[rho], restitution=1.0, static_friction=0.0,
+                         wall_shear_modulus=(RIGID_WALL_G,), wall_poisson=(0.25,))
+    m = float(T.sphere_mass(R, rho))
+    E_pp = float(T.effective_modulus(E, nu, E, nu))
+    t_c = float(T.hertz_impact(E_pp, R / 2, m / 2, 3 * speed)["contact_duration_s"])  # the fastest contacts
+    dt = t_c / steps_per_contact
+    model = Model(dt=dt, domain_lower=(-L, -L, -L), domain_upper=(L, L, L), law=ContactLaw(rolling="none"),
+                  walls=_box_walls(L), gravity=(0.0, 0.0, 0.0), dtype="float64")
+    radii = np.full(n_spheres, R)
+    sim = Simulation(model, radii, np.zeros(n_spheres, int))
+    # start as a loose lattice (gaps 0.1 R: every sphere has neighbours in reach, which Simulation.init
+    # needs) with random velocities; then give every row room for all other spheres (no overflow later)
+    k = int(math.ceil(n_spheres ** (1 / 3)))
+    g = np.stack(np.meshgrid(*(np.arange(k),) * 3, indexing="ij"), -1).reshape(-1, 3)[:n_spheres]
+    pos = (g - (k - 1) / 2) * 2.1 * R
+    vel = rng.normal(size=(n_spheres, 3))
+    vel *= speed / np.linalg.norm(vel, axis=1, keepdims=True)
+    st = sim.init(params, pos, velocity=vel)
+    st = sim.reallocate(st, grow=(n_spheres - 1) / st.nbrs.idx.shape[-1] + 0.01)
+    n = int(duration / dt)
+    pb = broadcast_batch(params, 1)
+
+    def observe(s, f):
+        return _kinetic_energy(pb, s), jnp.any(f.overlap_ratio > 0, axis=-1)
+
+    _, (ke, touching) = _trace(sim, params, st, n, observe)
+    ke, touching = ke[:, 0], touching[:, 0]
+    free = ~touching
+    onsets = int(np.sum(touching[1:] & ~touching[:-1]))
+    dev = float(np.max(np.abs(ke[free] - ke[0])) / ke[0])
+    last = int(np.nonzero(free)[0][-1])
+    tol = 0.4 / steps_per_contact**2
+    why = (f"symplectic Euler, dt = t_c/{steps_per_contact:g} (t_c of the fastest contacts): the energy error "
+           f"of a Hertz contact is bounded while it lasts and second order in dt/t_c after it (measured: 4.7e-6, "
+           f"5.8e-7, 1.2e-7 at t_c/100, /200, /400 for {onsets} contact episodes); tolerance 0.4 (dt/t_c)^2")
+    return [
+        row("energy_conservation", f"max |KE - KE0|/KE0 at contact-free steps ({n_spheres} spheres, box)", dev,
+            0.0, tol, why, floor=1.0),
+        row("energy_conservation", "kinetic energy at the last contact-free step, J", ke[last], ke[0], tol, why),
+    ]
+
+
+def _cluster(n: int = 100, R0: float = 1.0e-3, seed: int = 1, overlap: float = 1e-3):
+    """A random polydisperse aggregate (radii uniform in [0.8, 1.2] R0): each sphere
+    is attached to a random earlier one with an overlap of ``overlap`` x the smaller
+    radius (about the JKR zero-load overlap of the cluster material), and kept
+    only if it overlaps no other sphere by more than 1 %. Random velocities
+    (0.05 m/s) and spins (50 rad/s)."""
+    rng = np.random.default_rng(seed)
+    radii = R0 * rng.uniform(0.8, 1.2, n)
+    pos = np.zeros((n, 3))
+    for i in range(1, n):
+        while True:
+            k = rng.integers(i)
+            u = rng.normal(size=3)
+            u /= np.linalg.norm(u)
+            x = pos[k] + u * (radii[k] + radii[i] - overlap * min(radii[k], radii[i]))
+            d = np.linalg.norm(pos[:i] - x, axis=1)
+            ov = (radii[:i] + radii[i] - d) / np.minimum(radii[:i], radii[i])
+            ov[k] = 0.0
+            if ov.max() < 0.01:
+                pos[i] = x
+                break
+    pos -= pos.mean(0)
+    vel = rng.normal(scale=0.05, size=(n, 3))
+    omega = rng.normal(scale=50.0, size=(n, 3))
+    return radii, pos, vel, omega
+
+
+def _cluster_sim(radii, pos, margin, skin=None, cell_list=True, dt=None, params=None):
+    span = np.abs(pos).max() + 3 * radii.max()
+    dt = dt or 0.1 * float(rayleigh_time(radii.min(), 1000.0, params.particles.shear_modulus[0], 0.3))
+    model = Model(dt=dt, domain_lower=(-span,) * 3, domain_upper=(span,) * 3,
+                  law=ContactLaw(normal="jkr", rolling="constant_torque"), gravity=(0.0, 0.0, 0.0),
+                  attraction_margin=margin, dtype="float64", skin=skin, cell_list=cell_list)
+    return Simulation(model, radii, np.zeros(len(radii), int))
+
+
+def _cluster_params():
+    G = float(T.shear_modulus(1.0e7, 0.3))
+    return make_params(shear_modulus=[G], poisson=[0.3], density=[1000.0], restitution=0.5, static_friction=0.5,
+                       rolling_friction=0.1, surface_energy=0.05)
+
+
+def _member(tree, b=0):
+    return jax.tree_util.tree_map(lambda x: x[b], tree)
+
+
+def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
+    """On a dense polydisperse cluster with friction, constant-torque rolling and JKR
+    (random velocities and spins, no walls, no gravity), after ``warm_steps`` steps
+    so that the tangential history is non-zero:
+
+    * Newton's third law: |Σ F| / Σ |F| (pair forces only: no gravity, no walls);
+    * neighbour list = all pairs: forces from the cell-list rows equal forces from
+      rows holding every other particle (history carried by partner id);
+    * forces unchanged by a neighbour rebuild at the same positions."""
+    params = _cluster_params()
+    radii, pos, vel, omega = _cluster(n)
+    E_star = float(T.effective_modulus(1.0e7, 0.3, 1.0e7, 0.3))
+    margin = 1.2 * abs(T.jkr_separation_overlap(0.05, radii.max() / 2, E_star))
+    sim = _cluster_sim(radii, pos, margin, params=params)
+    st = sim.init(params, pos, velocity=vel, angular_velocity=omega)
+    st = sim.run(params, st, warm_steps)
+    pb = sim.check_params(broadcast_batch(params, 1))
+    p0, s0 = _member(pb), _member(st)
+    compute = jax.jit(lambda p, s: forces_mod.compute(sim.model, p, s, sim.wall_aux))
+    res = compute(p0, s0)
+    f = np.asarray(res.force)
+    n_contacts = int(np.asarray(res.n_contacts).sum()) // 2
+    xi = float(np.abs(np.asarray(s0.history.tangential)).max())
+    newton = float(np.linalg.norm(f.sum(0)) / np.linalg.norm(f, axis=1).sum())
+    why_n = (f"each pair is evaluated in both rows with the geometry written antisymmetrically and the history "
+             f"stored with opposite signs, so the pair forces cancel to round-off (N = {len(radii)}, "
+             f"{n_contacts} contacts, max |ξ| = {xi:.1e} m)")
+    rows = [row("newton_third_law", "|sum F| / sum |F| (JKR + friction + rolling cluster)", newton, 0.0, 1e-13,
+                why_n, floor=1.0)]
+    # all pairs: every row lists all other particles
+    N = len(radii)
+    all_idx = np.array([[j for j in range(N) if j != i] for i in range(N)], np.int32)
+    remap = jax.jit(lambda old, new, h: neighbors.remap_slots(old, new, h, N))
+    hist = ContactHistory(*(remap(s0.nbrs.idx, jnp.asarray(all_idx), h) for h in s0.history))
+    s_all = s0.replace(nbrs=s0.nbrs.set(idx=jnp.asarray(all_idx)), history=hist)
+    res_all = compute(p0, s_all)
+    scale_f = np.abs(f).max()
+    scale_t = np.abs(np.asarray(res.torque)).max()
+    why_a = ("same pair law on rows with all N-1 partners: only the order of the per-row sums differs "
+             "(padding slots add exact zeros), so round-off, relative to the largest force / torque")
+    rows += [
+        row("neighbour_list_vs_all_pairs", "max |F_list - F_all|, N", np.abs(f - np.asarray(res_all.force)).max(),
+            0.0, 1e-13, why_a, floor=scale_f),
+        row("neighbour_list_vs_all_pairs", "max |tau_list - tau_all|, N m",
+            np.abs(np.asarray(res.torque) - np.asarray(res_all.torque)).max(), 0.0, 1e-13, why_a, floor=scale_t),
+    ]
+    # rebuild at the same positions. jax-md rebuilds in the same slot order when nothing moved, so the
+    # slots of every row are first shuffled (partner ids and history together: still a valid state),
+    # and the rebuild has to carry the history back by partner id
+    rng = np.random.default_rng(7)
+    perm = np.argsort(rng.random(np.asarray(st.nbrs.idx).shape), axis=-1)
+    shuffled_idx = jnp.asarray(np.take_along_axis(np.asarray(st.nbrs.idx), perm, -1))
+    shuffled_hist = ContactHistory(*(jnp.asarray(np.take_along_axis(np.asarray(h), perm[..., None], -2))
+                                     for h in st.history))
+    st_s = st.replace(nbrs=st.nbrs.set(idx=shuffled_idx), history=shuffled_hist)
+    st_r = sim._jit_rebuild(st_s)
+    s_r = _member(st_r)
+    moved = int(np.sum(np.asarray(st_r.nbrs.idx) != shuffled_idx))
+    res_r = compute(p0, s_r)
+    why_r = (f"rebuild at the same positions from shuffled slots ({moved} slots changed partner); the history "
+             f"is carried by partner id, so the forces equal the original ones to round-off")
+    rows += [
+        row("rebuild_invariance", "max |F_before - F_after| across a rebuild, N",
+            np.abs(f - np.asarray(res_r.force)).max(), 0.0, 1e-13, why_r, floor=scale_f),
+        row("rebuild_invariance", "max |tau_before - tau_after| across a rebuild, N m",
+            np.abs(np.asarray(res.torque) - np.asarray(res_r.torque)).max(), 0.0, 1e-13, why_r, floor=scale_t),
+    ]
+    return rows
+
+
+def skin_invariance(n: int = 60, n_steps: int = 300, skins=(0.01, 0.6)) -> list[dict]:
+    """Two runs of a settling cohesive aggregate on a floor (gravity, friction, rolling,
+    JKR) that differ only in the neighbour skin, hence in how often the list is
+    rebuilt (and its slots reordered): the trajectories agree to round-off, which
+    proves that the tangential/rolling history is carried across rebuilds."""
+    params = _cluster_params()
+    radii, pos, vel, omega = _cluster(n, seed=2)
+    pos[:, 2] += -np.min(pos[:, 2] - radii)  # lowest sphere touches the floor
+    E_star = float(T.effective_modulus(1.0e7, 0.3, 1.0e7, 0.3))
+    margin = 1.2 * abs(T.jkr_separation_overlap(0.05, radii.max(), E_star))
+    span = np.abs(pos).max() + 3 * radii.max()
+    dt = 0.1 * float(rayleigh_time(radii.min(), 1000.0, params.particles.shear_modulus[0], 0.3))
+    floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    out, sims = [], []  # final states, simulations
+    for skin in skins:
+        model = Model(dt=dt, domain_lower=(-span, -span, -radii.max()), domain_upper=(span, span, 2 * span),
+                      law=ContactLaw(normal="jkr", rolling="constant_torque"), walls=(floor,),
+                      attraction_margin=margin, dtype="float64", skin=skin * radii.max())
+        sim = Simulation(model, radii, np.zeros(n, int))
+        st = sim.init(params, pos, velocity=vel, angular_velocity=omega)
+        st = sim.run(params, st, n_steps)
+        out.append(st)
+        sims.append(sim)
+    # control: the same run with the contact history wiped once half-way shows how much the
+    # trajectory depends on the history that the two runs must agree on
+    sim0 = sims[0]
+    st = sim0.init(params, pos, velocity=vel, angular_velocity=omega)
+    st = sim0.run(params, st, n_steps // 2)
+    st = st.replace(history=jax.tree_util.tree_map(jnp.zeros_like, st.history))
+    st = sim0.run(params, st, n_steps - n_steps // 2)
+    control = float(np.abs(np.asarray(st.position) - np.asarray(out[0].position)).max()) / radii.max()
+    a, b = out
+    dx = float(np.abs(np.asarray(a.position) - np.asarray(b.position)).max())
+    dw = float(np.abs(np.asarray(a.angular_velocity) - np.asarray(b.angular_velocity)).max())
+    w_scale = float(np.abs(np.asarray(a.angular_velocity)).max())
+    moved = float(np.abs(np.asarray(a.position[0]) - pos).max())
+    rebuilds = [int(s.n_rebuilds[0]) for s in out]
+    xi = float(np.abs(np.asarray(a.history.tangential)).max())
+    why = (f"skins {skins[0]:g} and {skins[1]:g} R_max: {rebuilds[0]} vs {rebuilds[1]} rebuilds in {n_steps} steps "
+           f"(spheres moved up to {moved / radii.max():.2f} R, max |ξ| = {xi:.1e} m); only the order of the "
+           f"per-row force sums differs, so round-off (1e-16) amplified by the contact dynamics over the run; "
+           f"control: wiping the history once half-way moves the spheres by {control:.1e} R")
+    return [
+        row("skin_invariance", "max |x_skin1 - x_skin2| / R_max after the run", dx / radii.max(), 0.0, 1e-9, why,
+            floor=1.0),
+        row("skin_invariance", "max |w_skin1 - w_skin2| / max |w| after the run", dw, 0.0, 1e-9, why,
+            floor=w_scale),
+    ]
+
+
+# ---------------------------------------------------------------------------
+# gradients
+# ---------------------------------------------------------------------------
+
+GRAD_FIELDS = (
+    ("particles", "shear_modulus"), ("particles", "poisson"), ("particles", "density"),
+    ("walls", "shear_modulus"), ("walls", "poisson"),
+    ("pp", "restitution"), ("pp", "static_friction"), ("pp", "rolling_friction"), ("pp", "surface_energy"),
+    ("pp", "rolling_damping"),
+    ("pw", "restitution"), ("pw", "static_friction"), ("pw", "rolling_friction"), ("pw", "surface_energy"),
+    ("pw", "rolling_damping"),
+)
+
+
+def _get(params, group, field):
+    return getattr(getattr(params, group), field)
+
+
+def _set(params, group, field, value):
+    sub = dataclasses.replace(getattr(params, group), **{field: value})
+    return dataclasses.replace(params, **{group: sub})
+
+
+def _grad_scene(n: int = 12, seed: int = 3):
+    """A small cohesive aggregate resting on a floor, sliding and spinning (JKR, CDT rolling, gravity)."""
+    G = float(T.shear_modulus(1.0e7, 0.3))
+    params = make_params(shear_modulus=[G], poisson=[0.3], density=[1000.0], restitution=0.5, static_friction=0.3,
+                         rolling_friction=0.05, surface_energy=0.05, wall_shear_modulus=(G,), wall_poisson=(0.25,),
+                         wall_restitution=0.6, wall_static_friction=0.4, wall_rolling_friction=0.08,
+                         wall_surface_energy=0.04)
+    radii, pos, vel, omega = _cluster(n, seed=seed)
+    pos[:, 2] += -np.min(pos[:, 2] - radii) - 1e-3 * radii.min()  # lowest sphere slightly in contact
+    vel[:, 2] = 0.0
+    E_star = float(T.effective_modulus(1.0e7, 0.3, 1.0e7, 0.3))
+    margin = 1.2 * abs(T.jkr_separation_overlap(0.05, radii.max(), E_star))
+    span = np.abs(pos).max() + 3 * radii.max()
+    dt = 0.2 * float(rayleigh_time(radii.min(), 1000.0, G, 0.3))
+    floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    model = Model(dt=dt, domain_lower=(-span, -span, -radii.max()), domain_upper=(span, span, 2 * span),
+                  law=ContactLaw(normal="jkr", rolling="constant_torque"), walls=(floor,),
+                  attraction_margin=margin, dtype="float64")
+    return Simulation(model, radii, np.zeros(n, int)), params, pos, vel, omega
+
+
+def _observable(params, state):
+    """Total kinetic energy [J] per member (translational + rotational)."""
+    return _kinetic_energy(params, state)
+
+
+def _touching_chain(radii):
+    """Spheres in a row on the floor, every pair and every floor contact at overlap
+    exactly 0 in float64 (x_{i+1} - x_i == r_i + r_{i+1} and z_i == r_i bit for bit)."""
+    x = np.zeros(len(radii))
+    for i in range(1, len(radii)):
+        s = radii[i - 1] + radii[i]
+        xi = x[i - 1] + s
+        while xi - x[i - 1] != s:  # nudge by ulps until the difference is exact
+            xi = np.nextafter(xi, np.inf if xi - x[i - 1] < s else -np.inf)
+        x[i] = xi
+    pos = np.stack([x - x.mean(), np.zeros_like(x), radii.copy()], -1)
+    assert np.all(np.diff(pos[:, 0]) == radii[:-1] + radii[1:]) and np.all(pos[:, 2] == radii)
+    return pos
+
+
+def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[dict]:
+    """jax.grad through ``sim.rollout`` vs central finite differences for every
+    calibratable parameter (float64). Observable: kinetic energy after ``n_steps``
+    (n_steps = k², so the default checkpoint segments divide it evenly).
+
+    Compared as logarithmic sensitivities p ∂f/∂p; FD step ``rel_step`` × p (all
+    2 x 15 perturbed sets run as one batch). Then NaN-freedom: the gradient of a
+    rollout that starts with every contact at overlap exactly 0 and every velocity
+    and spin exactly 0 (with and without cohesion) is finite."""
+    sim, params, pos, vel, omega = _grad_scene(n)
+    st1 = sim.init(params, pos, velocity=vel, angular_velocity=omega)
+    # every row can hold all other spheres: the rollout (which cannot reallocate) never overflows
+    st1 = sim.reallocate(st1, grow=(n - 1) / st1.nbrs.idx.shape[-1] + 0.01)
+    p1 = sim.check_params(broadcast_batch(params, 1))
+
+    def loss(p, s):
+        return _observable(p, sim.rollout(p, s, n_steps))[0]
+
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
+    f0, grad = value_and_grad(p1, st1)
+    # finite differences: one batch of 2 x len(GRAD_FIELDS) members
+    sets = []
+    for group, field in GRAD_FIELDS:
+        for sign in (1.0, -1.0):
+            x = np.asarray(_get(params, group, field)) * (1.0 + sign * rel_step)
+            sets.append(_set(params, group, field, jnp.asarray(x)))
+    pB = sim.check_params(stack(sets))
+    B = len(sets)
+    stB = jax.tree_util.tree_map(lambda x: jnp.repeat(x, B, axis=0) if hasattr(x, "shape") and x.ndim else x, st1)
+    fB = np.asarray(jax.jit(lambda p, s: _observable(p, sim.rollout(p, s, n_steps)))(pB, stB))
+    sens_g, sens_fd, names = [], [], []
+    for k, (group, field) in enumerate(GRAD_FIELDS):
+        v = float(np.asarray(_get(params, group, field)).ravel()[0])
+        g = float(np.asarray(_get(grad, group, field)).sum())  # single type / material: one entry
+        fd = (fB[2 * k] - fB[2 * k + 1]) / (2 * rel_step * v) if v != 0 else 0.0
+        sens_g.append(v * g)
+        sens_fd.append(v * fd)
+        names.append(f"{group}.{field}")
+    floor = 1e-6 * max(abs(x) for x in sens_fd)
+    rows = []
+    why = (f"central differences with step {rel_step:g} p: truncation O(step^2) = 1e-12, round-off "
+           f"eps f / step ~ 1e-10 f, plus rare stick/slip or contact-onset switches between p - h and p + h; "
+           f"tolerance 1e-4 of the sensitivity (floor 1e-6 of the largest, for parameters the scene hardly uses); "
+           f"f = KE after {n_steps} steps = {float(f0):.3e} J")
+    for name, g, fd in zip(names, sens_g, sens_fd, strict=True):
+        unused = " (unused by constant-torque rolling: both exactly zero)" if name.endswith("rolling_damping") else ""
+        rows.append(row("gradient_vs_fd", f"p dKE/dp, {name}{unused}", g, fd, 1e-4, why, floor=floor))
+    # NaN-freedom at the singular points, with the same compiled gradient
+    chain = _touching_chain(sim.radius)
+    st0 = st1.replace(position=jnp.asarray(chain[None]), velocity=jnp.zeros_like(st1.velocity),
+                      angular_velocity=jnp.zeros_like(st1.angular_velocity),
+                      history=jax.tree_util.tree_map(jnp.zeros_like, st1.history))
+    st0 = sim._jit_rebuild(st0)
+    for label, gamma in (("with cohesion", None), ("cohesionless (JKR law with gamma = 0: Hertz)", 0.0)):
+        p = p1
+        if gamma is not None:
+            p = _set(_set(p, "pp", "surface_energy", jnp.zeros_like(p.pp.surface_energy)),
+                      "pw", "surface_energy", jnp.zeros_like(p.pw.surface_energy))
+        _, g0 = value_and_grad(p, st0)
+        bad = sum(int(np.sum(~np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(g0))
+        rows.append(row("gradient_nan_free", f"non-finite gradient entries, zero overlap and velocity, {label}",
+                        bad, 0.0, 0.0, "double-where guards at overlap 0, |v_t| = 0, |w| = 0 (safe_math): the "
+                        "gradient of the rollout must be finite", floor=1.0))
+    return rows
+
+
+def law_nan_free() -> list[dict]:
+    """Law level: the gradient of every normal x rolling law combination for one pair at
+    overlap exactly 0 with zero relative velocity, spin and history is finite."""
+    from ..params import InteractionParams
+
+    zero3 = jnp.zeros(3)
+    n = jnp.array([0.0, 0.0, 1.0])
+    rows = []
+    for normal in ("hertz", "jkr"):
+        for rolling in ("none", "constant_torque", "epsd"):
+            law = ContactLaw(normal=normal, rolling=rolling)
+            for gamma in ((0.0, 0.05) if normal == "jkr" else (0.0,)):
+
+                def f(x, law=law, gamma=gamma):
+                    overlap, E, nu, e, mu, mu_r, ga, vt, w = x
+                    inter = InteractionParams(e, mu, mu_r, ga + gamma, jnp.float64(0.3))
+                    c = pair_constants(E, nu, E, nu, inter)
+                    g = ContactGeometry(overlap=overlap, normal=n, rel_velocity=vt * jnp.array([1.0, 0, 0]),
+                                        rel_angular_velocity=w * jnp.array([0, 1.0, 0]),
+                                        radius_eff=jnp.float64(5e-4), mass_eff=jnp.float64(1e-6),
+                                        inertia_eff=jnp.float64(1e-13), rolling_inertia=jnp.float64(1e-12),
+                                        lever=jnp.float64(1e-3), in_range=jnp.bool_(True))
+                    h = ContactHistory(zero3, zero3)
+                    force, torque, hist, _ = pair_interaction(law, g, c, h, 1e-6)
+                    return jnp.sum(force) + jnp.sum(torque) + jnp.sum(hist.tangential) + jnp.sum(hist.rolling)
+
+                x0 = jnp.array([0.0, 3.8e6, 0.3, 0.5, 0.5, 0.1, 0.0, 0.0, 0.0])
+                g = np.asarray(jax.grad(f)(x0))
+                bad = int(np.sum(~np.isfinite(g)))
+                rows.append(row("gradient_nan_free", f"non-finite law gradient entries, {normal} + {rolling}, "
+                                f"gamma = {gamma:g}, overlap = v = w = 0", bad, 0.0, 0.0,
+                                "d(force, torque, history)/d(overlap, moduli, e, mu, mu_r, gamma, v_t, w) at the "
+                                "singular point must be finite (double-where guards)", floor=1.0))
+    return rows

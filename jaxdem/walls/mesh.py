@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..safe_math import safe_divide, safe_norm, safe_unit
+from ..safe_math import safe_divide, safe_norm, safe_unit, vdot
 
 # Local feature codes returned by closest_point_on_triangle.
 FACE, EDGE_AB, EDGE_BC, EDGE_CA, VERTEX_A, VERTEX_B, VERTEX_C = range(7)
@@ -161,7 +161,7 @@ class TriangleMesh:
 def _segment_point(p, a, b):
     """Closest point to p on segment ab (a itself if a == b)."""
     ab = b - a
-    t = jnp.clip(safe_divide(jnp.dot(p - a, ab), jnp.dot(ab, ab)), 0.0, 1.0)
+    t = jnp.clip(safe_divide(vdot(p - a, ab), vdot(ab, ab)), 0.0, 1.0)
     return a + t * ab
 
 
@@ -175,9 +175,9 @@ def closest_point_on_triangle(p, a, b, c):
     point is the projection onto the plane. A degenerate (zero-area) triangle uses the
     nearest of its three edges, so no division by zero ever happens."""
     ab, ac = b - a, c - a
-    d1, d2 = jnp.dot(ab, p - a), jnp.dot(ac, p - a)
-    d3, d4 = jnp.dot(ab, p - b), jnp.dot(ac, p - b)
-    d5, d6 = jnp.dot(ab, p - c), jnp.dot(ac, p - c)
+    d1, d2 = vdot(ab, p - a), vdot(ac, p - a)
+    d3, d4 = vdot(ab, p - b), vdot(ac, p - b)
+    d5, d6 = vdot(ab, p - c), vdot(ac, p - c)
     va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2  # barycentrics * denom
     code = jnp.select(
         [
@@ -193,10 +193,10 @@ def closest_point_on_triangle(p, a, b, c):
     )
     q_ab, q_bc, q_ca = _segment_point(p, a, b), _segment_point(p, b, c), _segment_point(p, c, a)
     n = jnp.cross(ab, ac)
-    n2 = jnp.dot(n, n)  # |ab|^2 |ac|^2 sin^2(angle at a), independent of p (no cancellation)
+    n2 = vdot(n, n)  # |ab|^2 |ac|^2 sin^2(angle at a), independent of p (no cancellation)
     eps = jnp.finfo(jnp.result_type(p, a)).eps
-    degenerate = n2 <= 16 * eps * jnp.dot(ab, ab) * jnp.dot(ac, ac)
-    q_face = p - n * safe_divide(jnp.dot(n, p - a), n2)  # projection onto the plane
+    degenerate = n2 <= 16 * eps * vdot(ab, ab) * vdot(ac, ac)
+    q_face = p - n * safe_divide(vdot(n, p - a), n2)  # projection onto the plane
     q = jnp.stack([q_face, q_ab, q_bc, q_ca, a, b, c])[code]
     # Degenerate triangle: nearest of the three edges (codes 1, 2, 3).
     seg = jnp.stack([q_ab, q_bc, q_ca])

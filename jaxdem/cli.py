@@ -1,0 +1,182 @@
+"""The ``jaxdem`` command line.
+
+Contract: ``jaxdem <command> [options]``; every command validates its input
+before any simulation starts and exits with status 2 and a one-line message on
+bad input, 1 on a failed run, 130 when interrupted (after writing what it has).
+Heavy imports (JAX, jax-md) happen inside the commands, so ``jaxdem --help`` is
+instant. argparse (standard library) is used: the commands are few and flat,
+and it adds no dependency or start-up time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from pathlib import Path
+
+PARAM_KEYS = {  # user key (unit in the name) -> (SI key, factor)
+    "poisson": ("poisson", 1.0),
+    "shear_modulus_MPa": ("shear_modulus", 1e6),
+    "shear_modulus_Pa": ("shear_modulus", 1.0),
+    "restitution": ("restitution", 1.0),
+    "static_friction": ("static_friction", 1.0),
+    "rolling_friction": ("rolling_friction", 1.0),
+    "jkr_surface_energy_J_m2": ("surface_energy", 1.0),
+    "surface_energy_J_m2": ("surface_energy", 1.0),
+    "wall_static_friction": ("wall_static_friction", 1.0),
+    "wall_rolling_friction": ("wall_rolling_friction", 1.0),
+    "wall_restitution": ("wall_restitution", 1.0),
+    "wall_surface_energy_J_m2": ("wall_surface_energy", 1.0),
+}
+
+
+class InputError(ValueError):
+    pass
+
+
+def read_params_file(path) -> list[dict]:
+    """Parameter sets from a TOML file: ``[[set]]`` tables with ``label`` and keys of PARAM_KEYS."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"parameter file '{path}' does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"parameter file '{path}' is not valid TOML: {e}") from None
+    unknown_top = set(data) - {"set"}
+    if unknown_top:
+        raise InputError(f"{path}: unknown top-level key(s) {sorted(unknown_top)}; use [[set]] tables")
+    sets = data.get("set")
+    if not isinstance(sets, list) or not sets:
+        raise InputError(f"{path}: no [[set]] tables found")
+    out = []
+    for k, entry in enumerate(sets, 1):
+        values = {}
+        for key, value in entry.items():
+            if key == "label":
+                continue
+            if key not in PARAM_KEYS:
+                raise InputError(f"{path}: set {k}: unknown key '{key}'; known keys: {', '.join(PARAM_KEYS)}")
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise InputError(f"{path}: set {k}: '{key}' must be a number, got {value!r}")
+            si, factor = PARAM_KEYS[key]
+            values[si] = float(value) * factor
+        out.append({"label": str(entry.get("label", f"set{k}")), "params": values})
+    return out
+
+
+def _aor(args) -> int:
+    from .errors import ParameterError, SimulationError
+    from .funnel.experiment import AorConfig, run_aor
+    from .funnel.geometry import FunnelGeometry
+    from .materials import MATERIALS, preset
+
+    if args.material not in MATERIALS:
+        raise InputError(f"unknown material '{args.material}'; choose from {', '.join(MATERIALS)}")
+    if args.params_file:
+        sets = read_params_file(args.params_file)
+    elif args.params == "best-fit":
+        sets = [{"label": _best_label(args.material), "params": {}}]
+    else:
+        raise InputError(f"--params must be 'best-fit' (or use --params-file), got '{args.params}'")
+    seeds = list(range(args.seeds)) if args.seeds else [args.seed]
+    members = [{**s, "seed": seed} for s in sets for seed in seeds]
+    geometry = FunnelGeometry(
+        outlet_diameter_m=args.outlet_diameter_mm * 1e-3,
+        outlet_height_m=args.outlet_height_mm * 1e-3,
+        pad_diameter_m=args.pad_diameter_mm * 1e-3,
+        cone_angle_deg=args.cone_angle_deg,
+        top_diameter_m=args.top_diameter_mm * 1e-3,
+    )
+    config = AorConfig(material=args.material, members=members, geometry=geometry, n_particles=args.particles,
+                       duration_s=args.duration, settle_s=args.settle, rolling=args.rolling, dtype=args.dtype,
+                       stop_at_rest=args.stop_at_rest)
+    try:
+        result = run_aor(config, args.out, overwrite=args.overwrite, progress=not args.no_progress)
+    except (ParameterError, FileExistsError) as e:
+        raise InputError(str(e)) from None
+    except SimulationError as e:
+        print(f"jaxdem aor: {e}", file=sys.stderr)
+        return 1
+    for w in result["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"{'label':>10} {'seed':>4} {'AoR formula':>12} {'AoR image':>14} {'H (mm)':>7} {'discharge':>9} {'lost':>5} rest")
+    for m in result["members"]:
+        dis = f"{m['discharge_time_s']:.2f} s" if m["discharge_time_s"] is not None else "not empty"
+        print(f"{m['label']:>10} {m['seed']:>4} {m['aor_formula_deg']:11.2f}° {m['aor_image_deg']:7.2f} ± "
+              f"{m['aor_image_std_deg']:4.2f}° {1e3 * m['heap_height_m']:7.1f} {dis:>9} {m['n_lost']:>5} "
+              f"{'yes' if m['at_rest'] else 'no'}")
+    print(f"{result['steps']} steps, {result['wall_time_s']:.0f} s wall, "
+          f"{result['particle_steps_per_s']:.3g} particle-steps/s -> {args.out}/result.json")
+    return 0 if result["complete"] else 130
+
+
+def _best_label(material):
+    from .materials import seed_facts
+
+    return seed_facts()["best_fit"][material]["set"]
+
+
+def _verify(args) -> int:
+    from .verify.benchmarks import run_verification
+    from .verify.report import format_table, write_json
+
+    rows = run_verification(quick=args.quick, progress=None if args.no_progress else print)
+    print(format_table(rows))
+    if args.json:
+        write_json(rows, args.json)
+    failed = [r for r in rows if not r["passed"]]
+    print(f"{len(rows) - len(failed)} passed, {len(failed)} failed")
+    return 1 if failed else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="jaxdem", description="Batched, differentiable DEM in JAX.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    a = sub.add_parser("aor", help="fixed-funnel angle-of-repose test (ISO 4324), batched over parameter sets and seeds")
+    a.add_argument("--material", required=True, help="sawdust, tree_leaves or mixture")
+    a.add_argument("--params", default="best-fit", help="'best-fit': the seed paper's set for the material")
+    a.add_argument("--params-file", help="TOML file with [[set]] tables (several parameter sets)")
+    a.add_argument("--seed", type=int, default=0, help="seed of the random fill (default 0)")
+    a.add_argument("--seeds", type=int, help="run seeds 0 .. N-1 for every parameter set")
+    a.add_argument("--particles", type=int, help="particle count (default: the paper's); the particle size is kept")
+    a.add_argument("--duration", type=float, default=6.0, help="simulated time after release, s (default 6)")
+    a.add_argument("--settle", type=float, default=0.3, help="settling time before release, s (default 0.3)")
+    a.add_argument("--rolling", default="constant_torque", choices=["constant_torque", "epsd", "none"])
+    a.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    a.add_argument("--outlet-diameter-mm", type=float, default=45.0)
+    a.add_argument("--outlet-height-mm", type=float, default=150.0)
+    a.add_argument("--pad-diameter-mm", type=float, default=150.0)
+    a.add_argument("--cone-angle-deg", type=float, default=60.0, help="included angle of the funnel cone")
+    a.add_argument("--top-diameter-mm", type=float, default=150.0)
+    a.add_argument("--stop-at-rest", action="store_true", help="stop once every funnel is empty and heap at rest")
+    a.add_argument("--out", required=True, help="output folder (refused if it exists, unless --overwrite)")
+    a.add_argument("--overwrite", action="store_true")
+    a.add_argument("--no-progress", action="store_true")
+    a.set_defaults(func=_aor)
+
+    v = sub.add_parser("verify", help="closed-form verification: Hertz, Chung & Ooi, JKR, conservation, gradients")
+    v.add_argument("--quick", action="store_true", help="fewer cases (about 3 minutes)")
+    v.add_argument("--json", help="also write the rows as a JSON list")
+    v.add_argument("--no-progress", action="store_true")
+    v.set_defaults(func=_verify)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except InputError as e:
+        print(f"jaxdem {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
