@@ -8,6 +8,6 @@ history) lives in :class:`jaxdem.state.WallState`, so a wall can be removed (the
 funnel plug at release) or moved during a run without recompiling.
 """
 
-from .primitives import DiscWall, PlaneWall, WallContacts
+from .primitives import ConeWall, DiscWall, PlaneWall, WallContacts
 
-__all__ = ["DiscWall", "PlaneWall", "WallContacts"]
+__all__ = ["ConeWall", "DiscWall", "PlaneWall", "WallContacts"]

@@ -94,3 +94,55 @@ class DiscWall:
             (distance > 0)[:, None], safe_divide(to_centre, distance[:, None]), side[:, None] * n
         )
         return WallContacts(distance[:, None], normal[:, None, :], (distance < radius + margin)[:, None])
+
+
+@dataclasses.dataclass(frozen=True)
+class ConeWall:
+    """A two-sided conical frustum shell about the vertical axis through ``center_xy``:
+    radius ``radius_bottom`` at height ``z_bottom``, ``radius_top`` at ``z_top``
+    (a cylinder if equal). Exact for a surface of revolution: the closest point
+    is the closest point of the generator segment in the (ρ, z) half-plane, so
+    the rims are edges with the correct contact. One slot per particle; the
+    parametric funnel uses it instead of a faceted mesh (8 mesh slots per
+    particle cost about as much as all particle pairs together)."""
+
+    name: str
+    z_bottom: float
+    radius_bottom: float
+    z_top: float
+    radius_top: float
+    center_xy: tuple[float, float] = (0.0, 0.0)
+    material: int = 0
+
+    def __post_init__(self):
+        if not (self.z_top > self.z_bottom):
+            raise ValueError(f"cone '{self.name}': z_top must exceed z_bottom")
+        if self.radius_bottom < 0 or self.radius_top < 0 or max(self.radius_bottom, self.radius_top) == 0:
+            raise ValueError(f"cone '{self.name}': radii must be >= 0 and not both zero")
+
+    n_slots = 1
+
+    def contacts(self, position, radius, offset, margin, aux=None, candidates=None) -> WallContacts:
+        dtype = position.dtype
+        rel = position - (jnp.asarray((*self.center_xy, 0.0), dtype) + offset)
+        rho = safe_norm(rel[:, :2])
+        a = jnp.asarray((self.radius_bottom, self.z_bottom), dtype)
+        b = jnp.asarray((self.radius_top, self.z_top), dtype)
+        p = jnp.stack([rho, rel[:, 2]], axis=-1)
+        ab = b - a
+        t = jnp.clip(vdot2(p - a, ab) / vdot2(ab, ab), 0.0, 1.0)
+        q = a + t[:, None] * ab  # closest generator point (ρ_q, z_q)
+        # back to 3-D: same azimuth as the particle (any azimuth on the axis)
+        unit_xy = jnp.where((rho > 0)[:, None], safe_divide(rel[:, :2], rho[:, None]), jnp.asarray((1.0, 0.0), dtype))
+        closest = jnp.concatenate([unit_xy * q[:, :1], q[:, 1:]], axis=-1)
+        to_centre = rel - closest
+        distance = safe_norm(to_centre)
+        # on the surface: the generator's normal in the (ρ, z) plane, towards the axis side
+        gen_n = jnp.asarray((ab[1], -ab[0]), dtype) / jnp.sqrt(vdot2(ab, ab))
+        fallback = jnp.concatenate([unit_xy * gen_n[0], jnp.broadcast_to(gen_n[1], (position.shape[0], 1))], axis=-1)
+        normal = jnp.where((distance > 0)[:, None], safe_divide(to_centre, distance[:, None]), fallback)
+        return WallContacts(distance[:, None], normal[:, None, :], (distance < radius + margin)[:, None])
+
+
+def vdot2(a, b):
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
