@@ -154,7 +154,13 @@ class Simulation:
             error_particle=jnp.full((B,), -1, jnp.int32),
             n_rebuilds=jnp.zeros((B,), jnp.int32),
         )
-        return self._jit_rebuild(state)  # chooses mesh candidates, keeps the fresh list
+        state = self._jit_rebuild(state)  # chooses mesh candidates, keeps the fresh list
+        for _ in range(8):  # a member with more crowded cells than the sampled ones: grow the list
+            if not np.any(np.asarray(state.error) & ErrorCode.NEIGHBOR_OVERFLOW):
+                break
+            state = self._jit_rebuild(self.reallocate(state))
+        self.check(state)
+        return state
 
     def _check_initial_overlaps(self, position, nbrs, tolerance):
         idx = np.asarray(nbrs.idx)
@@ -325,7 +331,12 @@ class Simulation:
         nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, state.position, extra_capacity=extra)
         remap = jax.vmap(lambda o, n, h: neighbors.remap_slots(o, n, h, self.n_particles))
         history = jax.tree_util.tree_map(lambda h: remap(old_idx, nbrs.idx, h), state.history)
-        return state.replace(nbrs=nbrs, history=history)
+        # the overflow that asked for this reallocation is resolved by it
+        error = state.error & ~jnp.int32(ErrorCode.NEIGHBOR_OVERFLOW)
+        clean = error == 0
+        return state.replace(nbrs=nbrs, history=history, error=error,
+                             error_step=jnp.where(clean, -1, state.error_step),
+                             error_particle=jnp.where(clean, -1, state.error_particle))
 
     def check(self, state: State) -> None:
         """Raise SimulationError if any member has an error bit set."""

@@ -884,18 +884,20 @@ def _observable(params, state):
 
 
 def _touching_chain(radii):
-    """Spheres in a row on the floor, every pair and every floor contact at overlap
-    exactly 0 in float64 (x_{i+1} - x_i == r_i + r_{i+1} and z_i == r_i bit for bit)."""
+    """Spheres in a row on the floor: every floor contact at overlap exactly 0 in float64
+    (z_i == r_i) and each neighbour pair at overlap exactly 0 where x_{i+1} - x_i == r_i + r_{i+1}
+    can be met bit for bit, else apart by a few ulps. Returns positions and the exact-pair count."""
     x = np.zeros(len(radii))
+    x[0] = -0.5 * float(np.sum(2 * radii))
+    exact = 0
     for i in range(1, len(radii)):
         s = radii[i - 1] + radii[i]
         xi = x[i - 1] + s
-        while xi - x[i - 1] != s:  # nudge by ulps until the difference is exact
-            xi = np.nextafter(xi, np.inf if xi - x[i - 1] < s else -np.inf)
+        while xi - x[i - 1] < s:
+            xi = np.nextafter(xi, np.inf)
+        exact += int(xi - x[i - 1] == s)
         x[i] = xi
-    pos = np.stack([x - x.mean(), np.zeros_like(x), radii.copy()], -1)
-    assert np.all(np.diff(pos[:, 0]) == radii[:-1] + radii[1:]) and np.all(pos[:, 2] == radii)
-    return pos
+    return np.stack([x, np.zeros_like(x), radii.copy()], -1), exact
 
 
 def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[dict]:
@@ -946,7 +948,7 @@ def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[d
         unused = " (unused by constant-torque rolling: both exactly zero)" if name.endswith("rolling_damping") else ""
         rows.append(row("gradient_vs_fd", f"p dKE/dp, {name}{unused}", g, fd, 1e-4, why, floor=floor))
     # NaN-freedom at the singular points, with the same compiled gradient
-    chain = _touching_chain(sim.radius)
+    chain, exact = _touching_chain(sim.radius)
     st0 = st1.replace(position=jnp.asarray(chain[None]), velocity=jnp.zeros_like(st1.velocity),
                       angular_velocity=jnp.zeros_like(st1.angular_velocity),
                       history=jax.tree_util.tree_map(jnp.zeros_like, st1.history))
@@ -959,8 +961,9 @@ def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[d
         _, g0 = value_and_grad(p, st0)
         bad = sum(int(np.sum(~np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(g0))
         rows.append(row("gradient_nan_free", f"non-finite gradient entries, zero overlap and velocity, {label}",
-                        bad, 0.0, 0.0, "double-where guards at overlap 0, |v_t| = 0, |w| = 0 (safe_math): the "
-                        "gradient of the rollout must be finite", floor=1.0))
+                        bad, 0.0, 0.0, f"double-where guards at overlap 0, |v_t| = 0, |w| = 0 (safe_math): the "
+                        f"gradient of the rollout must be finite ({n} floor contacts and {exact} sphere pairs at "
+                        f"overlap exactly 0, all at rest)", floor=1.0))
     return rows
 
 

@@ -1,0 +1,137 @@
+"""The fixed-funnel experiment end to end at a small particle count.
+
+Small scenes (100 particles, 0.4 s after release, a soft shear modulus of
+1 MPa -- inside the paper's Table 1 range -- for a larger Rayleigh step) keep
+this under a minute; the physics checks are conservation and consistency checks
+that hold at any size, the heap-angle accuracy is tested on synthetic heaps in
+test_heap_measure.py.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxdem.cli import main
+from jaxdem.simulation import Simulation
+
+SMALL = ["--material", "sawdust", "--particles", "100", "--duration", "0.4", "--settle", "0.05", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def soft_params(tmp_path_factory):
+    path = tmp_path_factory.mktemp("p") / "soft.toml"
+    path.write_text('[[set]]\nlabel = "soft"\nshear_modulus_MPa = 1.0\n')
+    return path
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, soft_params):
+    out = tmp_path_factory.mktemp("aor") / "run"
+    rc = main(["aor", *SMALL, "--seeds", "2", "--params-file", str(soft_params), "--out", str(out)])
+    assert rc == 0
+    return out
+
+
+def test_result_file_has_every_member_and_key(run_dir):
+    result = json.loads((run_dir / "result.json").read_text())
+    assert result["complete"] is True
+    assert len(result["members"]) == 2
+    keys = {"aor_formula_deg", "aor_image_deg", "aor_image_std_deg", "heap_height_m", "bulk_density_kg_m3",
+            "discharge_time_s", "n_particles", "n_on_pad", "n_lost", "at_rest", "params", "seed"}
+    for m in result["members"]:
+        assert keys <= set(m)
+        assert m["params"]["shear_modulus"] == pytest.approx(1e6)
+    assert [m["seed"] for m in result["members"]] == [0, 1]
+    for key in ("wall_time_s", "steps", "particle_steps_per_s", "versions"):
+        assert key in result
+    assert result["versions"]["jax"]
+
+
+def test_mass_is_conserved_and_the_funnel_empties(run_dir):
+    # every particle is on the pad, lost over the rim, or still in flight/funnel: counts add up exactly
+    result = json.loads((run_dir / "result.json").read_text())
+    for m in result["members"]:
+        assert m["n_on_pad"] + m["n_lost"] <= m["n_particles"]
+        assert m["n_on_pad"] > 0.5 * m["n_particles"]  # most of the sample lands on a 150 mm pad
+        assert m["discharge_time_s"] is not None and 0 < m["discharge_time_s"] < 0.4
+        assert m["fraction_left_in_funnel"] <= 0.01
+        assert 0 < m["heap_height_m"] < 0.15
+
+
+def test_different_seeds_give_different_heaps(run_dir):
+    result = json.loads((run_dir / "result.json").read_text())
+    a, b = result["members"]
+    assert a["heap_height_m"] != b["heap_height_m"]
+
+
+def test_output_files_exist(run_dir):
+    import h5py
+
+    for name in ("heap.png", "heap_1.png", "profile.png", "trajectory.h5", "trajectory.xdmf"):
+        assert (run_dir / name).stat().st_size > 0, name
+    assert not (run_dir / "checkpoint.npz").exists()  # removed once complete
+    with h5py.File(run_dir / "trajectory.h5") as f:
+        assert f["position"].shape[1:] == (100, 3)
+        assert f["position"].shape[0] >= 10
+
+
+def test_existing_folder_is_refused(run_dir, soft_params, capsys):
+    rc = main(["aor", *SMALL, "--params-file", str(soft_params), "--out", str(run_dir)])
+    assert rc == 2
+    assert "exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--material", "oak"], "unknown material"),
+        (["--duration", "0.01"], "shorter than the estimated discharge"),
+        (["--pad-diameter-mm", "30"], "pad"),
+    ],
+)
+def test_bad_input_is_refused_before_running(tmp_path, extra, message, capsys):
+    args = list(SMALL)
+    for i in range(0, len(extra), 2):
+        if extra[i] in args:
+            args[args.index(extra[i]) + 1] = extra[i + 1]
+        else:
+            args += extra[i : i + 2]
+    rc = main(["aor", *args, "--out", str(tmp_path / "x")])
+    assert rc == 2
+    assert message in capsys.readouterr().err
+
+
+def test_params_file_with_unknown_key(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[set]]\nshear_modulus_GPa = 1.0\n')
+    rc = main(["aor", *SMALL, "--params-file", str(bad), "--out", str(tmp_path / "x")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "unknown key 'shear_modulus_GPa'" in err
+
+
+def test_interrupted_run_leaves_valid_incomplete_result_and_resumes(tmp_path, soft_params, monkeypatch):
+    out = tmp_path / "run"
+    real_run = Simulation.run
+    calls = {"n": 0}
+
+    def interrupt_after_five_chunks(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] > 5:
+            raise KeyboardInterrupt
+        return real_run(self, *a, **k)
+
+    monkeypatch.setattr(Simulation, "run", interrupt_after_five_chunks)
+    rc = main(["aor", *SMALL, "--params-file", str(soft_params), "--out", str(out)])
+    assert rc == 130
+    partial = json.loads((out / "result.json").read_text())
+    assert partial["complete"] is False and partial["steps"] > 0
+    assert (out / "checkpoint.npz").exists()
+    monkeypatch.setattr(Simulation, "run", real_run)
+    rc = main(["aor", *SMALL, "--params-file", str(soft_params), "--out", str(out)])
+    assert rc == 0
+    final = json.loads((out / "result.json").read_text())
+    assert final["complete"] is True
+    assert final["steps"] == final["settle_steps"] + round(0.4 / final["dt_s"])
+    assert np.isfinite(final["members"][0]["aor_formula_deg"])
