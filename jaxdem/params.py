@@ -139,12 +139,13 @@ def validate(params: Params) -> None:
             check_range(f"{group}.{f.name}", value)
             if group == "pp" and not np.allclose(value, np.swapaxes(value, -1, -2)):
                 raise ParameterError(f"parameter 'pp.{f.name}' must be symmetric in the two particle types")
-    for name, value in params.effects.items():
+    for path, value in jax.tree_util.tree_leaves_with_path(params.effects):
+        name = "effects" + jax.tree_util.keystr(path)
         value = np.asarray(value)
         if value.shape[: len(batch)] != batch:
             raise ParameterError(f"effect parameter '{name}' has shape {value.shape}, expected batch {batch}")
         if not np.all(np.isfinite(value)):
-            raise ParameterError(f"effect parameter '{name}' is not finite")
+            raise ParameterError(f"effect parameter '{name}' is not finite: {value.ravel()[0]}")
 
 
 def batch_size(params: Params) -> int | None:
@@ -200,7 +201,7 @@ def make_params(
     wall_rolling_friction=None,
     wall_surface_energy=0.0,
     wall_rolling_damping=None,
-    effects: Mapping[str, float] | None = None,
+    effects: Mapping[str, Mapping[str, float]] | None = None,
     dtype=jnp.float64,
 ) -> Params:
     """Build and validate one parameter set (SI units).
@@ -208,7 +209,9 @@ def make_params(
     Per-type values are sequences of length T (or scalars for one type); pair
     values are scalars (same for all pairs) or T x T tables; wall pair values are
     scalars or T x W tables and default to the particle-particle value of the
-    type with itself.
+    type with itself. ``effects`` maps an effect name to its parameters, e.g.
+    ``{"air_drag": {"drag_coefficient": 0.47}}`` (missing ones take the
+    effect's defaults).
     """
     G = np.atleast_1d(np.asarray(shear_modulus, float))
     T = G.shape[0]
@@ -248,7 +251,10 @@ def make_params(
         walls=WallMaterialParams(arr(Gw), arr(nuw)),
         pp=InteractionParams(**{k: arr(v) for k, v in pp.items()}),
         pw=InteractionParams(**{k: arr(v) for k, v in pw.items()}),
-        effects={k: arr(v) for k, v in (effects or {}).items()},
+        effects={
+            name: {k: arr(x) for k, x in v.items()} if isinstance(v, Mapping) else {"strength": arr(v)}
+            for name, v in (effects or {}).items()
+        },
     )
     validate(params)
     return params

@@ -1001,3 +1001,102 @@ def law_nan_free() -> list[dict]:
                                 "d(force, torque, history)/d(overlap, moduli, e, mu, mu_r, gamma, v_t, w) at the "
                                 "singular point must be finite (double-where guards)", floor=1.0))
     return rows
+
+
+# ---------------------------------------------------------------------------
+# rolling resistance
+# ---------------------------------------------------------------------------
+
+ROLL_MATERIAL = {"R": 5.0e-3, "E": 1.0e9, "nu": 0.3, "rho": 2500.0, "mu_s": 0.5, "mu_r": 0.1, "e": 0.5}
+
+
+def _roll_params():
+    m = ROLL_MATERIAL
+    G = float(T.shear_modulus(m["E"], m["nu"]))
+    return make_params(shear_modulus=[G], poisson=[m["nu"]], density=[m["rho"]], restitution=m["e"],
+                       static_friction=m["mu_s"], rolling_friction=m["mu_r"], wall_shear_modulus=(RIGID_WALL_G,),
+                       wall_poisson=(0.25,))
+
+
+def _resting_overlap(load):
+    """Hertz overlap of a sphere on a rigid plane under ``load`` [N]."""
+    m = ROLL_MATERIAL
+    E_star = float(T.effective_modulus(m["E"], m["nu"]))
+    return (3.0 * load / (4.0 * E_star * math.sqrt(m["R"]))) ** (2.0 / 3.0)
+
+
+def rolling_constant_torque(n_steps: int = 10000, v0: float = 0.05, tilt_ratio: float = 0.5) -> list[dict]:
+    """Constant-torque (EDEM type A) rolling friction, Hertz–Mindlin, gravity -z:
+
+    * sphere 0 rolls without slip on a plane at v0: a rigid sphere with resisting
+      torque μ_r F_n l (l = R - δ, EDEM's contact-point lever) and no slip obeys
+      m a = F_t, I a / l = -F_t l - μ_r m g l, so a = -μ_r g l² / (I/m + l²)
+      (= -(5/7) μ_r g for l = R); it stops and stays stopped;
+    * sphere 1 rests on the plane: it must not move at all;
+    * sphere 2 rests on a disc tilted by α with tan α = ``tilt_ratio`` μ_r, inside the
+      rolling-resistance cone (tan α < μ_r): it must stay at rest (no creep)."""
+    from ..walls import DiscWall
+
+    m = ROLL_MATERIAL
+    R, mu_r = m["R"], m["mu_r"]
+    g = 9.81
+    params = _roll_params()
+    mass = float(T.sphere_mass(R, m["rho"]))
+    G = float(T.shear_modulus(m["E"], m["nu"]))
+    dt = 0.2 * float(rayleigh_time(R, m["rho"], G, m["nu"]))
+    alpha = math.atan(tilt_ratio * mu_r)
+    n_disc = (math.sin(alpha), 0.0, math.cos(alpha))
+    c_disc = np.array([0.0, 0.3 * 0 + 20 * R, 10 * R])
+    walls = (PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+             DiscWall("slope", tuple(c_disc), n_disc, 2 * R))
+    model = Model(dt=dt, domain_lower=(-5 * R, -5 * R, -R), domain_upper=(30 * R, 30 * R, 20 * R),
+                  law=ContactLaw(normal="hertz", rolling="constant_torque"), walls=walls, gravity=(0.0, 0.0, -g),
+                  dtype="float64")
+    sim = Simulation(model, [R, R, R], [0, 0, 0])
+    d_flat = _resting_overlap(mass * g)
+    d_slope = _resting_overlap(mass * g * math.cos(alpha))
+    lever = R - d_flat
+    pos = np.array([[0.0, 0.0, lever], [0.0, 2.1 * R, lever], c_disc + (R - d_slope) * np.asarray(n_disc)])
+    vel = np.array([[v0, 0, 0], [0, 0, 0], [0, 0, 0]])
+    omega = np.array([[0, v0 / lever, 0], [0, 0, 0], [0, 0, 0]])  # rolling without slip
+    st = sim.init(params, pos, velocity=vel, angular_velocity=omega)
+
+    def observe(s, f):
+        return s.velocity[:, 0, 0], s.position[:, 1:], s.angular_velocity[:, 1:]
+
+    final, (vx, p_rest, w_rest) = _trace(sim, params, st, n_steps, observe)
+    vx = vx[:, 0]
+    t = np.arange(n_steps) * dt
+    a_ref = -mu_r * g * lever**2 / (0.4 * R**2 + lever**2)
+    t_stop = v0 / abs(a_ref)
+    fit = (t > 0.1 * t_stop) & (t < 0.8 * t_stop)
+    a_sim = float(np.polyfit(t[fit], vx[fit], 1)[0])
+    after = t > 1.2 * t_stop
+    v_after = float(np.abs(vx[after]).max()) if np.any(after) else math.nan
+    drift_flat = float(np.abs(p_rest[:, 0, 0] - pos[1]).max())
+    drift_slope = float(np.linalg.norm(p_rest[-1, 0, 1] - pos[2]))
+    spin_slope = float(np.abs(w_rest[:, 0, 1]).max())
+    T_run = n_steps * dt
+    free_roll = 0.5 * (5.0 / 7.0) * g * math.sin(alpha) * T_run**2  # how far it would roll without resistance
+    rows = [
+        row("rolling_constant_torque", "deceleration of a sphere rolling without slip, m/s^2", a_sim, a_ref, 2e-3,
+            f"least-squares slope of v(t) over 0.1..0.8 t_stop; the tangential spring's start-up oscillation "
+            f"(period ~50 steps, damped) and the normal settling average out; (5/7) mu_r g = "
+            f"{5 / 7 * mu_r * g:.4f} m/s^2 differs from the lever-corrected reference by {d_flat / R:.0e}"),
+        row("rolling_constant_torque", "speed after stopping (t > 1.2 t_stop), m/s", v_after, 0.0, 1e-9,
+            "the torque cap I*|w|/dt stops the rotation within a step instead of reversing it: no oscillation "
+            "about rest (relative to v0)", floor=v0),
+        row("rolling_constant_torque", f"drift of a sphere at rest on a flat plane over {n_steps} steps, m",
+            drift_flat, 0.0, 1e-12, "gravity is normal to the plane: no tangential force, no torque; exact "
+                                    "(relative to R)", floor=R),
+        row("rolling_constant_torque", f"drift of a sphere at rest on a slope (tan a = {tilt_ratio:g} mu_r) over "
+            f"{n_steps} steps, m", drift_slope, 0.0, 1e-3,
+            f"inside the rolling-resistance cone the sphere must stay put; relative to the distance it would roll "
+            f"freely in the same time, {free_roll:.2e} m (the friction spring's static deflection is ~1e-9 m)",
+            floor=free_roll),
+        row("rolling_constant_torque", "max spin of the sphere resting on the slope, rad/s", spin_slope, 0.0, 1e-3,
+            "relative to the spin it would reach rolling freely for the whole run, (5/7) g sin(a) T / R",
+            floor=5.0 / 7.0 * g * math.sin(alpha) * T_run / R),
+    ]
+    del final
+    return rows
