@@ -43,15 +43,29 @@ def scene(n: int, dtype: str):
 
     rng = np.random.default_rng(0)
     radius = 0.003 * rng.uniform(0.9, 1.1, n)
-    params = make_params(shear_modulus=[6e6], poisson=[0.3], density=[383.0], restitution=0.2,
-                         static_friction=0.6, rolling_friction=0.1, surface_energy=0.05,
-                         wall_shear_modulus=(7e10,), wall_poisson=(0.3,))
+    params = make_params(
+        shear_modulus=[6e6],
+        poisson=[0.3],
+        density=[383.0],
+        restitution=0.2,
+        static_friction=0.6,
+        rolling_friction=0.1,
+        surface_energy=0.05,
+        wall_shear_modulus=(7e10,),
+        wall_poisson=(0.3,),
+    )
     dt = choose_time_step(params, radius, np.zeros(n, int))
     R = 0.05
     walls = (PlaneWall("floor", (0, 0, 0), (0, 0, 1)), ConeWall("container", 0.0, R, 0.5, R))
-    model = Model(dt=dt, domain_lower=(-R - 0.01, -R - 0.01, -0.01), domain_upper=(R + 0.01, R + 0.01, 0.52),
-                  law=ContactLaw(normal="jkr", rolling="constant_torque"), walls=walls,
-                  attraction_margin=1e-5, dtype=dtype)
+    model = Model(
+        dt=dt,
+        domain_lower=(-R - 0.01, -R - 0.01, -0.01),
+        domain_upper=(R + 0.01, R + 0.01, 0.52),
+        law=ContactLaw(normal="jkr", rolling="constant_torque"),
+        walls=walls,
+        attraction_margin=1e-5,
+        dtype=dtype,
+    )
     sim = Simulation(model, radius, np.zeros(n, np.int32))
     return sim, params, radius
 
@@ -65,7 +79,9 @@ def settled_positions(n: int):
     sim, params, radius = scene(n, "float32")
     # loose lattice in the cylinder, then settle under gravity
     s = 2.3 * radius.max()
-    per_layer = [(x, y) for x in np.arange(-0.045, 0.045, s) for y in np.arange(-0.045, 0.045, s) if x * x + y * y < 0.044**2]
+    per_layer = [
+        (x, y) for x in np.arange(-0.045, 0.045, s) for y in np.arange(-0.045, 0.045, s) if x * x + y * y < 0.044**2
+    ]
     pts = [(x, y, s * (0.6 + k // len(per_layer))) for k in range(n) for (x, y) in [per_layer[k % len(per_layer)]]]
     state = sim.init(params, np.array(pts))
     print(f"settling a pile of {n} spheres (cached afterwards) ...", file=sys.stderr, flush=True)
@@ -105,8 +121,15 @@ def run_case(case: str, n: int) -> dict:
         jax.block_until_ready(g)
         run = time.perf_counter() - t
         finite = all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(g))
-        return {"case": case, "steps": steps, "particles": n, "compile_plus_run_s": first, "gradient_s": run,
-                "finite": finite, "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+        return {
+            "case": case,
+            "steps": steps,
+            "particles": n,
+            "compile_plus_run_s": first,
+            "gradient_s": run,
+            "finite": finite,
+            "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        }
     batch = {"single": 1, "batch8": 8, "batch32": 32}[case]
     sim, params, _ = scene(n, "float32")
     params = broadcast_batch(params, batch)
@@ -122,10 +145,18 @@ def run_case(case: str, n: int) -> dict:
     jax.block_until_ready(out.position)
     wall = time.perf_counter() - t
     rebuilds = int(np.asarray(out.n_rebuilds)[0] - np.asarray(state.n_rebuilds)[0])
-    return {"case": case, "batch": batch, "particles": n, "steps": steps, "compile_s": compile_s,
-            "step_ms": 1e3 * wall / steps, "particle_steps_per_s": n * batch * steps / wall, "rebuilds": rebuilds,
-            "neighbor_capacity": int(state.nbrs.idx.shape[-1]),
-            "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    return {
+        "case": case,
+        "batch": batch,
+        "particles": n,
+        "steps": steps,
+        "compile_s": compile_s,
+        "step_ms": 1e3 * wall / steps,
+        "particle_steps_per_s": n * batch * steps / wall,
+        "rebuilds": rebuilds,
+        "neighbor_capacity": int(state.nbrs.idx.shape[-1]),
+        "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
 
 
 def main():
@@ -141,21 +172,31 @@ def main():
     settled_positions(args.particles)
     rows = []
     for case in args.cases.split(","):
-        proc = subprocess.run([sys.executable, __file__, "--case", case, "--particles", str(args.particles)],
-                              capture_output=True, text=True)
+        proc = subprocess.run(
+            [sys.executable, __file__, "--case", case, "--particles", str(args.particles)],
+            capture_output=True,
+            text=True,
+        )
         if proc.returncode != 0:
             print(f"{case}: failed\n{proc.stderr[-2000:]}", file=sys.stderr)
             continue
         row = json.loads(proc.stdout.strip().splitlines()[-1])
         rows.append(row)
         if case.startswith("grad"):
-            print(f"{case:9s} N={row['particles']} K={row['steps']:5d}  gradient {row['gradient_s']:8.1f} s  "
-                  f"(first call incl. compile {row['compile_plus_run_s']:.1f} s)  peak RSS {row['peak_rss_MB']:7.0f} MB  "
-                  f"finite={row['finite']}", flush=True)
+            print(
+                f"{case:9s} N={row['particles']} K={row['steps']:5d}  gradient {row['gradient_s']:8.1f} s  "
+                f"(first call incl. compile {row['compile_plus_run_s']:.1f} s)  peak RSS {row['peak_rss_MB']:7.0f} MB  "
+                f"finite={row['finite']}",
+                flush=True,
+            )
         else:
-            print(f"{case:9s} N={row['particles']} B={row['batch']:3d}  {row['particle_steps_per_s']:.3e} particle-steps/s  "
-                  f"({row['step_ms']:.2f} ms/step, compile {row['compile_s']:.1f} s, K={row['neighbor_capacity']}, "
-                  f"rebuilds {row['rebuilds']}/{row['steps']})  peak RSS {row['peak_rss_MB']:7.0f} MB", flush=True)
+            print(
+                f"{case:9s} N={row['particles']} B={row['batch']:3d}  "
+                f"{row['particle_steps_per_s']:.3e} particle-steps/s  "
+                f"({row['step_ms']:.2f} ms/step, compile {row['compile_s']:.1f} s, K={row['neighbor_capacity']}, "
+                f"rebuilds {row['rebuilds']}/{row['steps']})  peak RSS {row['peak_rss_MB']:7.0f} MB",
+                flush=True,
+            )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
 

@@ -1,4 +1,5 @@
 """Worked example: a user's own pair force (a capillary bridge), one function + one registration."""
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -18,10 +19,23 @@ def capillary(g, c, normal, p):
 
 
 def separation_after(tension: float, steps: int = 4000) -> float:
-    params = make_params(shear_modulus=[1e6], poisson=[0.3], density=[500.0], restitution=0.5,
-                         static_friction=0.5, effects={"capillary": {"tension": tension}})
-    model = Model(dt=2e-6, domain_lower=(-0.02,) * 3, domain_upper=(0.02,) * 3, gravity=(0, 0, 0),
-                  effects=("capillary",), attraction_margin=3e-4, dtype="float64")
+    params = make_params(
+        shear_modulus=[1e6],
+        poisson=[0.3],
+        density=[500.0],
+        restitution=0.5,
+        static_friction=0.5,
+        effects={"capillary": {"tension": tension}},
+    )
+    model = Model(
+        dt=2e-6,
+        domain_lower=(-0.02,) * 3,
+        domain_upper=(0.02,) * 3,
+        gravity=(0, 0, 0),
+        effects=("capillary",),
+        attraction_margin=3e-4,
+        dtype="float64",
+    )
     sim = Simulation(model, [0.002, 0.002], [0, 0])
     state = sim.init(params, np.array([[-0.00205, 0, 0], [0.00205, 0, 0]]))  # 0.1 mm gap
     state = sim.run(params, state, steps)

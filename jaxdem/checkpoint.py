@@ -24,8 +24,19 @@ from . import neighbors
 from .contact.geometry import ContactHistory
 from .state import State, WallState
 
-_STATE_FIELDS = ("position", "velocity", "angular_velocity", "radius", "type_id", "active", "step", "error",
-                 "error_step", "error_particle", "n_rebuilds")
+_STATE_FIELDS = (
+    "position",
+    "velocity",
+    "angular_velocity",
+    "radius",
+    "type_id",
+    "active",
+    "step",
+    "error",
+    "error_step",
+    "error_particle",
+    "n_rebuilds",
+)
 _WALL_FIELDS = ("enabled", "offset", "velocity", "offset_at_build", "candidates")
 
 
@@ -75,10 +86,13 @@ def load(path, sim, template: State) -> tuple[State, dict]:
     )
     walls = []
     for k, ws in enumerate(template.walls):
-        walls.append(WallState(
-            **{f: jnp.asarray(d[f"wall{k}_{f}"], getattr(ws, f).dtype) for f in _WALL_FIELDS},
-            history=ContactHistory(jnp.asarray(d[f"wall{k}_history_tangential"], dt),
-                                   jnp.asarray(d[f"wall{k}_history_rolling"], dt)),
-        ))
+        walls.append(
+            WallState(
+                **{f: jnp.asarray(d[f"wall{k}_{f}"], getattr(ws, f).dtype) for f in _WALL_FIELDS},
+                history=ContactHistory(
+                    jnp.asarray(d[f"wall{k}_history_tangential"], dt), jnp.asarray(d[f"wall{k}_history_rolling"], dt)
+                ),
+            )
+        )
     state = template.replace(nbrs=nbrs, history=history, walls=tuple(walls), **values)
     return state, meta

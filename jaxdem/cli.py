@@ -70,7 +70,7 @@ def _aor(args) -> int:
     from .errors import ParameterError, SimulationError
     from .funnel.experiment import AorConfig, run_aor
     from .funnel.geometry import FunnelGeometry
-    from .materials import MATERIALS, preset
+    from .materials import MATERIALS
 
     if args.material not in MATERIALS:
         raise InputError(f"unknown material '{args.material}'; choose from {', '.join(MATERIALS)}")
@@ -89,9 +89,17 @@ def _aor(args) -> int:
         cone_angle_deg=args.cone_angle_deg,
         top_diameter_m=args.top_diameter_mm * 1e-3,
     )
-    config = AorConfig(material=args.material, members=members, geometry=geometry, n_particles=args.particles,
-                       duration_s=args.duration, settle_s=args.settle, rolling=args.rolling, dtype=args.dtype,
-                       stop_at_rest=args.stop_at_rest)
+    config = AorConfig(
+        material=args.material,
+        members=members,
+        geometry=geometry,
+        n_particles=args.particles,
+        duration_s=args.duration,
+        settle_s=args.settle,
+        rolling=args.rolling,
+        dtype=args.dtype,
+        stop_at_rest=args.stop_at_rest,
+    )
     try:
         result = run_aor(config, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     except (ParameterError, FileExistsError) as e:
@@ -101,14 +109,21 @@ def _aor(args) -> int:
         return 1
     for w in result["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
-    print(f"{'label':>10} {'seed':>4} {'AoR formula':>12} {'AoR image':>14} {'H (mm)':>7} {'discharge':>9} {'lost':>5} rest")
+    print(
+        f"{'label':>10} {'seed':>4} {'AoR formula':>12} {'AoR image':>14} {'H (mm)':>7} "
+        f"{'discharge':>9} {'lost':>5} rest"
+    )
     for m in result["members"]:
         dis = f"{m['discharge_time_s']:.2f} s" if m["discharge_time_s"] is not None else "not empty"
-        print(f"{m['label']:>10} {m['seed']:>4} {m['aor_formula_deg']:11.2f}° {m['aor_image_deg']:7.2f} ± "
-              f"{m['aor_image_std_deg']:4.2f}° {1e3 * m['heap_height_m']:7.1f} {dis:>9} {m['n_lost']:>5} "
-              f"{'yes' if m['at_rest'] else 'no'}")
-    print(f"{result['steps']} steps, {result['wall_time_s']:.0f} s wall, "
-          f"{result['particle_steps_per_s']:.3g} particle-steps/s -> {args.out}/result.json")
+        print(
+            f"{m['label']:>10} {m['seed']:>4} {m['aor_formula_deg']:11.2f}° {m['aor_image_deg']:7.2f} ± "
+            f"{m['aor_image_std_deg']:4.2f}° {1e3 * m['heap_height_m']:7.1f} {dis:>9} {m['n_lost']:>5} "
+            f"{'yes' if m['at_rest'] else 'no'}"
+        )
+    print(
+        f"{result['steps']} steps, {result['wall_time_s']:.0f} s wall, "
+        f"{result['particle_steps_per_s']:.3g} particle-steps/s -> {args.out}/result.json"
+    )
     return 0 if result["complete"] else 130
 
 
@@ -135,7 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxdem", description="Batched, differentiable DEM in JAX.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    a = sub.add_parser("aor", help="fixed-funnel angle-of-repose test (ISO 4324), batched over parameter sets and seeds")
+    a = sub.add_parser(
+        "aor", help="fixed-funnel angle-of-repose test (ISO 4324), batched over parameter sets and seeds"
+    )
     a.add_argument("--material", required=True, help="sawdust, tree_leaves or mixture")
     a.add_argument("--params", default="best-fit", help="'best-fit': the seed paper's set for the material")
     a.add_argument("--params-file", help="TOML file with [[set]] tables (several parameter sets)")

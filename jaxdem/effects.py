@@ -61,7 +61,9 @@ class Effect:
         given = dict(given or {})
         unknown = set(given) - set(self.parameters)
         if unknown:
-            raise KeyError(f"effect '{self.name}' has no parameter(s) {sorted(unknown)}; it has {list(self.parameters)}")
+            raise KeyError(
+                f"effect '{self.name}' has no parameter(s) {sorted(unknown)}; it has {list(self.parameters)}"
+            )
         return {k: jnp.asarray(given.get(k, v), dtype) for k, v in self.parameters.items()}
 
 

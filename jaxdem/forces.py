@@ -95,7 +95,9 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
         in_range=in_range,
     )
     p = params.particles
-    table = pair_constants(p.shear_modulus[:, None], p.poisson[:, None], p.shear_modulus[None, :], p.poisson[None, :], params.pp)
+    table = pair_constants(
+        p.shear_modulus[:, None], p.poisson[:, None], p.shear_modulus[None, :], p.poisson[None, :], params.pp
+    )
     rows = jnp.broadcast_to(state.type_id[:, None], idx.shape)
     constants = _gather_constants(table, rows, state.type_id[j], params.n_types == 1)
     force, torque, history, normal_result = _interact(model, geometry, constants, state.history, pair_effects)
@@ -111,7 +113,7 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
         zero = jnp.zeros_like(state.position)
         return zero, zero, (), jnp.zeros_like(state.radius)
     distance, normal, valid, velocity, material, sizes = [], [], [], [], [], []
-    for wall, ws, aux in zip(model.walls, state.walls, wall_aux):
+    for wall, ws, aux in zip(model.walls, state.walls, wall_aux, strict=True):
         c = wall.contacts(state.position, state.radius, ws.offset, model.attraction_margin, aux, ws.candidates)
         S = c.distance.shape[1]
         distance.append(c.distance)
@@ -141,7 +143,9 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
         in_range=valid & state.active[:, None],
     )
     p, w = params.particles, params.walls
-    table = pair_constants(p.shear_modulus[:, None], p.poisson[:, None], w.shear_modulus[None, :], w.poisson[None, :], params.pw)
+    table = pair_constants(
+        p.shear_modulus[:, None], p.poisson[:, None], w.shear_modulus[None, :], w.poisson[None, :], params.pw
+    )
     rows = jnp.broadcast_to(state.type_id[:, None], shape)
     cols = jnp.broadcast_to(jnp.asarray(material, jnp.int32)[None, :], shape)
     single = params.n_types == 1 and params.n_wall_materials == 1
@@ -150,7 +154,7 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     ratio = row_max(jnp.where(normal_result.active, overlap / radius, 0.0))
     splits = list(np.cumsum(sizes)[:-1])
     parts = [jnp.split(x, splits, axis=1) for x in h]
-    histories = tuple(ContactHistory(*pieces) for pieces in zip(*parts))
+    histories = tuple(ContactHistory(*pieces) for pieces in zip(*parts, strict=True))
     del N
     return row_sum(f), row_sum(t), histories, ratio
 
@@ -166,7 +170,9 @@ def compute(model, params, state, wall_aux) -> ForceResult:
     f_w, t_w, wall_histories, ratio_w = wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects)
     force = f_p + f_w + mass[:, None] * jnp.asarray(model.gravity, mass.dtype)
     torque = t_p + t_w
-    ctx = BodyContext(state.position, state.velocity, state.angular_velocity, state.radius, mass, state.type_id, state.active)
+    ctx = BodyContext(
+        state.position, state.velocity, state.angular_velocity, state.radius, mass, state.type_id, state.active
+    )
     for effect, p in _pair_effects(model, params, "body"):
         f_e, t_e = effect.fn(ctx, p)
         force = force + f_e

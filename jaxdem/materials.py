@@ -68,9 +68,7 @@ def _si_params(d: dict) -> dict:
         source = {"shear_modulus": "shear_modulus_MPa", "surface_energy": "jkr_surface_energy_J_m2"}.get(key, key)
         value = d[source]
         factor = 1e6 if source.endswith("_MPa") else 1.0
-        out[key] = (
-            tuple(float(v) * factor for v in value) if isinstance(value, list) else float(value) * factor
-        )
+        out[key] = tuple(float(v) * factor for v in value) if isinstance(value, list) else float(value) * factor
     return out
 
 
@@ -168,10 +166,11 @@ def particle_set(
     if np.any(fractions <= 0) or not np.isclose(fractions.sum(), 1.0):
         raise ParameterError(f"mass fractions must be positive and sum to 1, got {fractions.tolist()}")
     rho = np.array([(particle_density or {}).get(c[0], c[2] / packing_fraction) for c in components], float)
-    ratio = np.array([(size_ratio or {}).get(n, rho_k ** (-1.0 / 3.0)) for n, rho_k in zip(names, rho)], float)
+    default_ratio = rho ** (-1.0 / 3.0)
+    ratio = np.array([(size_ratio or {}).get(n, r) for n, r in zip(names, default_ratio, strict=True)], float)
     rng = np.random.default_rng(seed)
     # unit-scale sample: counts split by mass, E[r^3] of the uniform spread included
-    third_moment = (1 + radius_spread**2)  # E[(1+s u)^3] for u ~ U(-1, 1): 1 + s² (odd terms vanish)
+    third_moment = 1 + radius_spread**2  # E[(1+s u)^3] for u ~ U(-1, 1): 1 + s² (odd terms vanish)
     per_particle = rho * ratio**3 * third_moment  # mass per particle at unit scale (x 4/3 π)
     count_weight = fractions / per_particle
     counts = np.floor(n_particles * count_weight / count_weight.sum()).astype(int)
@@ -193,8 +192,9 @@ def particle_set(
     )
 
 
-def material_params(p: MaterialPreset, particles: ParticleSet, values: dict | None = None, dtype=None,
-                    effects: dict | None = None) -> Params:
+def material_params(
+    p: MaterialPreset, particles: ParticleSet, values: dict | None = None, dtype=None, effects: dict | None = None
+) -> Params:
     """Params for a preset: the best-fit set, overridden by ``values`` (SI keys).
 
     One set of particle-particle values is applied to all pair types (the paper
@@ -203,8 +203,12 @@ def material_params(p: MaterialPreset, particles: ParticleSet, values: dict | No
     """
     v = dict(p.best_fit)
     for key, value in (values or {}).items():
-        if key not in v and key not in ("wall_static_friction", "wall_rolling_friction", "wall_restitution",
-                                         "wall_surface_energy"):
+        if key not in v and key not in (
+            "wall_static_friction",
+            "wall_rolling_friction",
+            "wall_restitution",
+            "wall_surface_energy",
+        ):
             raise ParameterError(f"unknown parameter '{key}'; known: {sorted(v)} and wall_* variants")
         v[key] = value
     T = len(particles.type_names)

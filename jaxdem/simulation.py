@@ -33,13 +33,12 @@ import numpy as np
 
 from . import forces as forces_mod
 from . import neighbors
-from .contact.geometry import ContactHistory
+from .contact.geometry import ContactHistory, pair_constants
 from .contact.jkr import jkr_separation_overlap
-from .contact.geometry import pair_constants
 from .errors import ErrorCode, ParameterError, SimulationError, describe
 from .model import Model
 from .params import Params, batch_size, broadcast_batch, validate
-from .state import State, WallState
+from .state import State, WallState  # noqa: F401  (WallState: built in init)
 from .timestep import check_time_step
 
 
@@ -81,9 +80,7 @@ class Simulation:
             capacity_multiplier=model.capacity_multiplier,
         )
         self._nbr_fns = neighbors.make_neighbor_fns(self.spec)
-        self.wall_aux = tuple(
-            w.device_arrays(self.dtype) if hasattr(w, "device_arrays") else None for w in model.walls
-        )
+        self.wall_aux = tuple(w.device_arrays(self.dtype) if hasattr(w, "device_arrays") else None for w in model.walls)
         self._jit_step = jax.jit(self.step)
         self._jit_chunk = jax.jit(self._chunk)
         self._jit_rebuild = jax.jit(jax.vmap(self._rebuild))
@@ -102,8 +99,15 @@ class Simulation:
         assert layers >= 1
         return np.stack([x, y, z], axis=1)
 
-    def init(self, params: Params, position, velocity=None, angular_velocity=None, batch: int | None = None,
-             overlap_tolerance: float = 0.05) -> State:
+    def init(
+        self,
+        params: Params,
+        position,
+        velocity=None,
+        angular_velocity=None,
+        batch: int | None = None,
+        overlap_tolerance: float = 0.05,
+    ) -> State:
         """Initial batched state. ``position`` is [N,3] (shared) or [B,N,3]."""
         position = np.asarray(position, float)
         B = batch or (position.shape[0] if position.ndim == 3 else batch_size(params) or 1)
@@ -120,7 +124,9 @@ class Simulation:
             raise ParameterError(f"particle {i} (member {b}) starts outside the domain at {position[b, i].tolist()}")
         zeros = np.zeros_like(position)
         velocity = zeros if velocity is None else np.broadcast_to(np.asarray(velocity, float), position.shape)
-        angular_velocity = zeros if angular_velocity is None else np.broadcast_to(np.asarray(angular_velocity, float), position.shape)
+        angular_velocity = (
+            zeros if angular_velocity is None else np.broadcast_to(np.asarray(angular_velocity, float), position.shape)
+        )
         dt = self.dtype
         nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, jnp.asarray(position, dt))
         self._check_initial_overlaps(position, nbrs, overlap_tolerance)
@@ -130,14 +136,16 @@ class Simulation:
         for wall in self.model.walls:
             S = wall.n_slots
             M = S if hasattr(wall, "candidates") else 0
-            walls.append(WallState(
-                enabled=jnp.ones((B,), dt),
-                offset=jnp.zeros((B, 3), dt),
-                velocity=jnp.zeros((B, 3), dt),
-                offset_at_build=jnp.zeros((B, 3), dt),
-                history=ContactHistory.zeros((B, N, S), dt),
-                candidates=jnp.zeros((B, N, M), jnp.int32),
-            ))
+            walls.append(
+                WallState(
+                    enabled=jnp.ones((B,), dt),
+                    offset=jnp.zeros((B, 3), dt),
+                    velocity=jnp.zeros((B, 3), dt),
+                    offset_at_build=jnp.zeros((B, 3), dt),
+                    history=ContactHistory.zeros((B, N, S), dt),
+                    candidates=jnp.zeros((B, N, M), jnp.int32),
+                )
+            )
         state = State(
             position=jnp.asarray(position, dt),
             velocity=jnp.asarray(velocity, dt),
@@ -182,7 +190,9 @@ class Simulation:
         """Validate a parameter batch against this simulation; returns it in the run dtype."""
         validate(params)
         if params.n_types != self.n_types:
-            raise ParameterError(f"parameters describe {params.n_types} particle types, the particles use {self.n_types}")
+            raise ParameterError(
+                f"parameters describe {params.n_types} particle types, the particles use {self.n_types}"
+            )
         n_mat = params.n_wall_materials
         for wall in self.model.walls:
             if wall.material >= n_mat:
@@ -192,19 +202,33 @@ class Simulation:
             self._check_attraction_range(params)
         for name in params.effects:
             if name not in self.model.effects:
-                raise ParameterError(f"parameters name effect '{name}' which the model does not enable {self.model.effects}")
+                raise ParameterError(
+                    f"parameters name effect '{name}' which the model does not enable {self.model.effects}"
+                )
         return params.astype(self.dtype)
 
     def _check_attraction_range(self, params):
         p = params.particles
         r = self.max_radius / 2.0  # R* of the two largest particles; δ_c grows with R*
-        table = pair_constants(p.shear_modulus[..., :, None], p.poisson[..., :, None],
-                               p.shear_modulus[..., None, :], p.poisson[..., None, :], params.pp)
+        table = pair_constants(
+            p.shear_modulus[..., :, None],
+            p.poisson[..., :, None],
+            p.shear_modulus[..., None, :],
+            p.poisson[..., None, :],
+            params.pp,
+        )
         reach = -float(jnp.min(jkr_separation_overlap(table.surface_energy, table.youngs_eff, r)))
         w = params.walls
-        wtable = pair_constants(p.shear_modulus[..., :, None], p.poisson[..., :, None],
-                                w.shear_modulus[..., None, :], w.poisson[..., None, :], params.pw)
-        reach = max(reach, -float(jnp.min(jkr_separation_overlap(wtable.surface_energy, wtable.youngs_eff, self.max_radius))))
+        wtable = pair_constants(
+            p.shear_modulus[..., :, None],
+            p.poisson[..., :, None],
+            w.shear_modulus[..., None, :],
+            w.poisson[..., None, :],
+            params.pw,
+        )
+        reach = max(
+            reach, -float(jnp.min(jkr_separation_overlap(wtable.surface_energy, wtable.youngs_eff, self.max_radius)))
+        )
         if reach > self.model.attraction_margin * (1 + 1e-6):
             raise ParameterError(
                 f"JKR attraction reaches {reach:.3e} m beyond contact, more than the model's attraction_margin "
@@ -221,24 +245,21 @@ class Simulation:
     def _rebuild(self, state: State) -> State:
         N = self.n_particles
         nbrs = state.nbrs.update(neighbors.to_box(self.spec, state.position))
-        history = jax.tree_util.tree_map(
-            lambda h: neighbors.remap_slots(state.nbrs.idx, nbrs.idx, h, N), state.history
-        )
+        history = jax.tree_util.tree_map(lambda h: neighbors.remap_slots(state.nbrs.idx, nbrs.idx, h, N), state.history)
         error = jnp.where(neighbors.overflowed(nbrs), ErrorCode.NEIGHBOR_OVERFLOW, 0)
         walls = []
         reach = self.skin + self.model.attraction_margin
         pos = jax.lax.stop_gradient(state.position)
-        for wall, ws, aux in zip(self.model.walls, state.walls, self.wall_aux):
+        for wall, ws, aux in zip(self.model.walls, state.walls, self.wall_aux, strict=True):
             if hasattr(wall, "candidates"):
                 cand, over = wall.candidates(pos, state.radius, ws.offset, reach, aux)
+                old, n_faces = ws.candidates, wall.n_faces
                 hist = jax.tree_util.tree_map(
-                    lambda h: neighbors.remap_slots(ws.candidates, cand, h, wall.n_faces), ws.history
+                    lambda h, o=old, c=cand, f=n_faces: neighbors.remap_slots(o, c, h, f), ws.history
                 )
                 error = error | jnp.where(over, ErrorCode.WALL_OVERFLOW, 0)
-                ws = ws.__class__(ws.enabled, ws.offset, ws.velocity, ws.offset, hist, cand)
-            else:
-                ws = ws.__class__(ws.enabled, ws.offset, ws.velocity, ws.offset, ws.history, ws.candidates)
-            walls.append(ws)
+                ws = ws.replace(history=hist, candidates=cand)
+            walls.append(ws.replace(offset_at_build=ws.offset))
         state = self._record_error(state, error.astype(jnp.int32), jnp.int32(-1))
         return state.replace(nbrs=nbrs, history=history, walls=tuple(walls), n_rebuilds=state.n_rebuilds + 1)
 
@@ -271,8 +292,8 @@ class Simulation:
         velocity = jnp.where(keep, velocity, 0.0)
         angular_velocity = jnp.where(keep, angular_velocity, 0.0)
         walls = tuple(
-            ws.__class__(ws.enabled, ws.offset + dt * ws.velocity, ws.velocity, ws.offset_at_build, h, ws.candidates)
-            for ws, h in zip(state.walls, result.wall_histories)
+            ws.replace(offset=ws.offset + dt * ws.velocity, history=h)
+            for ws, h in zip(state.walls, result.wall_histories, strict=True)
         )
         # errors: NaN first (it also poisons the overlap test), then blown-up overlaps
         bad = state.active & ~finite
@@ -334,9 +355,13 @@ class Simulation:
         # the overflow that asked for this reallocation is resolved by it
         error = state.error & ~jnp.int32(ErrorCode.NEIGHBOR_OVERFLOW)
         clean = error == 0
-        return state.replace(nbrs=nbrs, history=history, error=error,
-                             error_step=jnp.where(clean, -1, state.error_step),
-                             error_particle=jnp.where(clean, -1, state.error_particle))
+        return state.replace(
+            nbrs=nbrs,
+            history=history,
+            error=error,
+            error_step=jnp.where(clean, -1, state.error_step),
+            error_particle=jnp.where(clean, -1, state.error_particle),
+        )
 
     def check(self, state: State) -> None:
         """Raise SimulationError if any member has an error bit set."""
@@ -352,11 +377,21 @@ class Simulation:
         batch = f" in batch member {member}" if error.shape[0] > 1 else ""
         raise SimulationError(
             f"simulation stopped {where}{who}{batch}: {describe(code)}",
-            code=code, step=step, particle=particle, member=member,
+            code=code,
+            step=step,
+            particle=particle,
+            member=member,
         )
 
-    def run(self, params: Params, state: State, n_steps: int, chunk: int = 2000,
-            callback: Callable[[State, int], None] | None = None, max_reallocations: int = 8) -> State:
+    def run(
+        self,
+        params: Params,
+        state: State,
+        n_steps: int,
+        chunk: int = 2000,
+        callback: Callable[[State, int], None] | None = None,
+        max_reallocations: int = 8,
+    ) -> State:
         """Advance ``n_steps`` with error checks after every chunk (see module docstring)."""
         B = state.position.shape[0]
         params = self.check_params(broadcast_batch(params, B))
@@ -365,14 +400,18 @@ class Simulation:
             n = min(chunk, n_steps - done)
             new = self._jit_chunk(params, state, n)
             code = int(np.bitwise_or.reduce(np.asarray(new.error)))
-            if code & (ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.WALL_OVERFLOW) and not code & (ErrorCode.NAN | ErrorCode.OVERLAP):
+            if code & (ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.WALL_OVERFLOW) and not code & (
+                ErrorCode.NAN | ErrorCode.OVERLAP
+            ):
                 reallocations += 1
                 if reallocations > max_reallocations:
                     self.check(new)
                 if code & ErrorCode.WALL_OVERFLOW:
                     raise SimulationError(
                         "a particle touched more mesh triangles than the wall's contact capacity; "
-                        "raise MeshWall.capacity", code=code)
+                        "raise MeshWall.capacity",
+                        code=code,
+                    )
                 state = self.reallocate(state)  # rerun this chunk from its start
                 continue
             self.check(new)
@@ -399,17 +438,11 @@ class Simulation:
         ws = state.walls[k]
         B = ws.enabled.shape[0]
         if enabled is not None:
-            ws = ws.__class__(jnp.full((B,), 1.0 if enabled else 0.0, ws.enabled.dtype), *_fields(ws)[1:])
+            ws = ws.replace(enabled=jnp.full((B,), 1.0 if enabled else 0.0, ws.enabled.dtype))
         if velocity is not None:
-            v = jnp.broadcast_to(jnp.asarray(velocity, ws.velocity.dtype), (B, 3))
-            ws = ws.__class__(ws.enabled, ws.offset, v, *_fields(ws)[3:])
+            ws = ws.replace(velocity=jnp.broadcast_to(jnp.asarray(velocity, ws.velocity.dtype), (B, 3)))
         if offset is not None:
-            o = jnp.broadcast_to(jnp.asarray(offset, ws.offset.dtype), (B, 3))
-            ws = ws.__class__(ws.enabled, o, *_fields(ws)[2:])
+            ws = ws.replace(offset=jnp.broadcast_to(jnp.asarray(offset, ws.offset.dtype), (B, 3)))
         walls = list(state.walls)
         walls[k] = ws
         return state.replace(walls=tuple(walls))
-
-
-def _fields(ws: WallState):
-    return (ws.enabled, ws.offset, ws.velocity, ws.offset_at_build, ws.history, ws.candidates)

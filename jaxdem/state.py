@@ -35,6 +35,9 @@ class WallState:
     history: ContactHistory  # [N, S, 3]
     candidates: jax.Array  # [N, M] int32 mesh triangle per slot (M = 0 for analytic walls)
 
+    def replace(self, **changes) -> WallState:
+        return dataclasses.replace(self, **changes)
+
 
 @_pytree_dataclass
 class State:

@@ -37,8 +37,20 @@ def test_result_file_has_every_member_and_key(run_dir):
     result = json.loads((run_dir / "result.json").read_text())
     assert result["complete"] is True
     assert len(result["members"]) == 2
-    keys = {"aor_formula_deg", "aor_image_deg", "aor_image_std_deg", "heap_height_m", "bulk_density_kg_m3",
-            "discharge_time_s", "n_particles", "n_on_pad", "n_lost", "at_rest", "params", "seed"}
+    keys = {
+        "aor_formula_deg",
+        "aor_image_deg",
+        "aor_image_std_deg",
+        "heap_height_m",
+        "bulk_density_kg_m3",
+        "discharge_time_s",
+        "n_particles",
+        "n_on_pad",
+        "n_lost",
+        "at_rest",
+        "params",
+        "seed",
+    }
     for m in result["members"]:
         assert keys <= set(m)
         assert m["params"]["shear_modulus"] == pytest.approx(1e6)
@@ -104,7 +116,7 @@ def test_bad_input_is_refused_before_running(tmp_path, extra, message, capsys):
 
 def test_params_file_with_unknown_key(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
-    bad.write_text('[[set]]\nshear_modulus_GPa = 1.0\n')
+    bad.write_text("[[set]]\nshear_modulus_GPa = 1.0\n")
     rc = main(["aor", *SMALL, "--params-file", str(bad), "--out", str(tmp_path / "x")])
     assert rc == 2
     err = capsys.readouterr().err

@@ -240,6 +240,31 @@ def test_icosphere_outside_points_one_contact_at_true_distance():
     np.testing.assert_allclose(np.asarray(c.distance)[np.asarray(c.valid)], ref, atol=1e-9)
 
 
+def test_inside_convex_shell_matches_perpendicular_feet():
+    # Inside a closed convex shell every contact is concave: the exact local minima are the faces
+    # whose perpendicular foot lies inside the face (edges/vertices never are). Ids must match exactly;
+    # points include directions through mesh vertices, where 5-6 faces meet.
+    m = TriangleMesh.from_trimesh(trimesh.creation.icosphere(subdivisions=2), "shell")
+    rng = np.random.default_rng(5)
+    dirs = rng.normal(size=(120, 3))
+    dirs[:30] = m.vertices[rng.integers(0, len(m.vertices), 30)]
+    pos = (1 - rng.uniform(0.02, 0.12, (120, 1))) * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    radius, margin = 0.1, 0.02
+    tri = m.triangles()
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    c = run(m, pos, radius, capacity=48, margin=margin)
+    counts = []
+    for i, p in enumerate(pos):
+        foot = p - np.einsum("fk,fk->f", p - tri[:, 0], n)[:, None] / np.einsum("fk,fk->f", n, n)[:, None] * n
+        inside = np.ones(len(tri), bool)
+        for x, y in ((0, 1), (1, 2), (2, 0)):
+            inside &= np.einsum("fk,fk->f", np.cross(tri[:, y] - tri[:, x], foot - tri[:, x]), n) > 0
+        want = np.flatnonzero(inside & (np.linalg.norm(p - foot, axis=1) < radius + margin)).tolist()
+        assert valid_ids(c, i) == want
+        counts.append(len(want))
+    assert max(counts) >= 5  # the vertex cases really were hit
+
+
 def test_box_faces_edges_vertices_and_inside_corner():
     m = TriangleMesh.from_trimesh(trimesh.creation.box(extents=(1, 1, 1)), "box").translated([0.5, 0.5, 0.5])
     F, E = m.n_faces, m.n_edges
@@ -271,6 +296,8 @@ def test_load_errors(tmp_path):
     open_path = tmp_path / "open.stl"
     trimesh.Trimesh(box.vertices, box.faces[:-2]).export(open_path)
     TriangleMesh.load(open_path)  # open meshes are fine by default
+    with pytest.raises(MeshError, match="scale"):
+        TriangleMesh.load(open_path, scale=0.0)
     with pytest.raises(MeshError, match="watertight"):
         TriangleMesh.load(open_path, require_watertight=True)
     with pytest.raises(MeshError, match="watertight"):

@@ -32,7 +32,6 @@ import math
 import time
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -111,8 +110,14 @@ def prepare(config: AorConfig) -> PreparedRun:
         raise ParameterError(f"need at least 2 particles, got {n}")
     # a smaller count keeps the particle size of the paper's count and scales the sample mass
     sample_mass = mat.sample_mass * n / mat.particle_count
-    particles = particle_set(mat.components, sample_mass, n, packing_fraction=config.packing_fraction,
-                             radius_spread=config.radius_spread, seed=config.size_seed)
+    particles = particle_set(
+        mat.components,
+        sample_mass,
+        n,
+        packing_fraction=config.packing_fraction,
+        radius_spread=config.radius_spread,
+        seed=config.size_seed,
+    )
     geometry = config.geometry
     warnings = geometry.validate(max_particle_radius_m=float(particles.radius.max()))
     t_discharge = beverloo_discharge_time(geometry, mat.bulk_density, sample_mass, 2 * particles.radius.mean())
@@ -129,8 +134,16 @@ def prepare(config: AorConfig) -> PreparedRun:
     fill_top = max(f[1]["fill_top_z_m"] for f in fills)
     law = ContactLaw(normal="jkr", rolling=config.rolling)
     margin = _attraction_margin(params, particles)
-    model = build_model(geometry, float(particles.radius.max()), dt, fill_top_z=fill_top, law=law,
-                        attraction_margin=margin, effects=tuple(config.effects), dtype=config.dtype)
+    model = build_model(
+        geometry,
+        float(particles.radius.max()),
+        dt,
+        fill_top_z=fill_top,
+        law=law,
+        attraction_margin=margin,
+        effects=tuple(config.effects),
+        dtype=config.dtype,
+    )
     sim = Simulation(model, particles.radius, particles.type_id, n_types=len(particles.type_names))
     sim.check_params(params)
     return PreparedRun(config, particles, sim, params, positions, warnings, [f[1] for f in fills])
@@ -141,8 +154,13 @@ def _attraction_margin(params, particles) -> float:
     from ..contact.jkr import jkr_separation_overlap
 
     p = params.particles
-    table = pair_constants(p.shear_modulus[..., :, None], p.poisson[..., :, None], p.shear_modulus[..., None, :],
-                           p.poisson[..., None, :], params.pp)
+    table = pair_constants(
+        p.shear_modulus[..., :, None],
+        p.poisson[..., :, None],
+        p.shear_modulus[..., None, :],
+        p.poisson[..., None, :],
+        params.pp,
+    )
     reach = -float(jnp.min(jkr_separation_overlap(table.surface_energy, table.youngs_eff, particles.radius.max())))
     return max(1.5 * reach, 1e-3 * float(particles.radius.min()))
 
@@ -158,8 +176,9 @@ def _kinetic(state, masses, radius):
     return 0.5 * masses * v2 + 0.5 * 0.4 * masses * radius**2 * w2
 
 
-def run_aor(config: AorConfig, out_dir, *, overwrite: bool = False, progress: bool = True,
-            prepared: PreparedRun | None = None) -> dict:
+def run_aor(
+    config: AorConfig, out_dir, *, overwrite: bool = False, progress: bool = True, prepared: PreparedRun | None = None
+) -> dict:
     out = Path(out_dir)
     ckpt_path = out / "checkpoint.npz"
     key = config.key()
@@ -193,10 +212,14 @@ def run_aor(config: AorConfig, out_dir, *, overwrite: bool = False, progress: bo
     from ..io.trajectory import TrajectoryWriter, write_xdmf
 
     traj_path = out / "trajectory.h5"
-    attrs = {"material": config.material, "member": 0, "params": config.members[0], "dt": dt,
-             **provenance()["versions"]}
-    writer = TrajectoryWriter(traj_path, particles.n, attrs, radius=particles.radius,
-                              particle_type=particles.type_id)
+    attrs = {
+        "material": config.material,
+        "member": 0,
+        "params": config.members[0],
+        "dt": dt,
+        **provenance()["versions"],
+    }
+    writer = TrajectoryWriter(traj_path, particles.n, attrs, radius=particles.radius, particle_type=particles.type_id)
     bar = _progress(total, done, progress, f"aor {config.material} B={B}")
     t0 = time.perf_counter()
     complete = False
@@ -214,15 +237,21 @@ def run_aor(config: AorConfig, out_dir, *, overwrite: bool = False, progress: bo
             if done > n_settle:
                 t = (done - n_settle) * dt
                 record["time_s"].append(t)
-                record["fraction_in_funnel"].append(np.asarray(_fraction_in_funnel(state, masses, geometry.outlet_z_m)).tolist())
+                record["fraction_in_funnel"].append(
+                    np.asarray(_fraction_in_funnel(state, masses, geometry.outlet_z_m)).tolist()
+                )
                 record["kinetic_energy_J"].append(np.asarray(jnp.sum(_kinetic(state, masses, radius), -1)).tolist())
                 if (done - n_settle) % frame_every < n or done == total:
-                    writer.write_frame(t, np.asarray(state.position[0]), np.asarray(state.velocity[0]),
-                                       np.asarray(state.active[0]))
+                    writer.write_frame(
+                        t, np.asarray(state.position[0]), np.asarray(state.velocity[0]), np.asarray(state.active[0])
+                    )
                 if config.stop_at_rest and _all_done(state, masses, radius, record, config):
                     total = done
-            checkpoint.save(ckpt_path, state, {"config_key": key, "record": record,
-                                               "wall_time_s": wall_before + time.perf_counter() - t0})
+            checkpoint.save(
+                ckpt_path,
+                state,
+                {"config_key": key, "record": record, "wall_time_s": wall_before + time.perf_counter() - t0},
+            )
             bar.update(n)
         complete = True
     except KeyboardInterrupt:
@@ -265,38 +294,48 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
     particles, geometry, sim = run.particles, config.geometry, run.sim
     masses = particles.mass()
     members = []
-    fractions = np.asarray(record["fraction_in_funnel"]) if record["fraction_in_funnel"] else np.zeros((0, len(config.members)))
+    fractions = (
+        np.asarray(record["fraction_in_funnel"]) if record["fraction_in_funnel"] else np.zeros((0, len(config.members)))
+    )
     for b, member in enumerate(config.members):
         pos = np.asarray(state.position[b], float)
         active = np.asarray(state.active[b])
         metrics = heap_metrics(pos, particles.radius, masses, active, geometry)
-        rest, ke_ratio = at_rest(np.asarray(state.velocity[b], float), np.asarray(state.angular_velocity[b], float),
-                                 masses, particles.radius, active, config.rest_threshold)
+        rest, ke_ratio = at_rest(
+            np.asarray(state.velocity[b], float),
+            np.asarray(state.angular_velocity[b], float),
+            masses,
+            particles.radius,
+            active,
+            config.rest_threshold,
+        )
         f_b = fractions[:, b].tolist() if len(fractions) else []
         mat = preset(config.material)
         values = dict(mat.best_fit)
         values.update(member.get("params") or {})
-        members.append({
-            "label": member.get("label", f"member{b}"),
-            "seed": int(member.get("seed", 0)),
-            "params": values,
-            "aor_formula_deg": metrics["aor_formula_deg"],
-            "aor_image_deg": metrics["aor_image_deg"],
-            "aor_image_std_deg": metrics["aor_image_std_deg"],
-            "heap_height_m": metrics["heap_height_m"],
-            "bulk_density_kg_m3": metrics["bulk_density_kg_m3"],
-            "discharge_time_s": _discharge_time(record["time_s"], f_b),
-            "fraction_left_in_funnel": f_b[-1] if f_b else 1.0,
-            "n_particles": particles.n,
-            "n_on_pad": metrics["n_on_pad"],
-            "n_lost": int(particles.n - active.sum()),
-            "mass_on_pad_kg": metrics["mass_on_pad_kg"],
-            "at_rest": bool(rest),
-            "kinetic_energy_ratio": float(ke_ratio),
-            "profile_r_m": metrics["profile_r_m"],
-            "profile_h_m": metrics["profile_h_m"],
-            "aor_image_flanks_deg": metrics.get("aor_image_flanks_deg"),
-        })
+        members.append(
+            {
+                "label": member.get("label", f"member{b}"),
+                "seed": int(member.get("seed", 0)),
+                "params": values,
+                "aor_formula_deg": metrics["aor_formula_deg"],
+                "aor_image_deg": metrics["aor_image_deg"],
+                "aor_image_std_deg": metrics["aor_image_std_deg"],
+                "heap_height_m": metrics["heap_height_m"],
+                "bulk_density_kg_m3": metrics["bulk_density_kg_m3"],
+                "discharge_time_s": _discharge_time(record["time_s"], f_b),
+                "fraction_left_in_funnel": f_b[-1] if f_b else 1.0,
+                "n_particles": particles.n,
+                "n_on_pad": metrics["n_on_pad"],
+                "n_lost": int(particles.n - active.sum()),
+                "mass_on_pad_kg": metrics["mass_on_pad_kg"],
+                "at_rest": bool(rest),
+                "kinetic_energy_ratio": float(ke_ratio),
+                "profile_r_m": metrics["profile_r_m"],
+                "profile_h_m": metrics["profile_h_m"],
+                "aor_image_flanks_deg": metrics.get("aor_image_flanks_deg"),
+            }
+        )
         on_pad = on_pad_mask(pos, particles.radius, active, geometry)
         name = "heap.png" if b == 0 else f"heap_{b}.png"
         title = f"{config.material} {members[-1]['label']} seed {members[-1]['seed']}"
@@ -329,5 +368,13 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
 def _progress(total, initial, enabled, desc):
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, disable=not enabled, desc=desc, unit="step", unit_scale=True,
-                dynamic_ncols=True, smoothing=0.05)
+    return tqdm(
+        total=total,
+        initial=initial,
+        disable=not enabled,
+        desc=desc,
+        unit="step",
+        unit_scale=True,
+        dynamic_ncols=True,
+        smoothing=0.05,
+    )

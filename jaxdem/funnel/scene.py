@@ -49,13 +49,27 @@ def build_model(
         extent = np.abs(funnel_mesh.vertices[:, :2]).max()
         top_mesh = float(funnel_mesh.vertices[:, 2].max())
     else:
-        funnel = ConeWall("funnel", geometry.cone_bottom_z_m, geometry.outlet_radius_m, geometry.top_z_m,
-                          geometry.top_radius_m, material=0)
+        funnel = ConeWall(
+            "funnel",
+            geometry.cone_bottom_z_m,
+            geometry.outlet_radius_m,
+            geometry.top_z_m,
+            geometry.top_radius_m,
+            material=0,
+        )
         extent, top_mesh = geometry.top_radius_m, geometry.top_z_m
     spout = ()
     if funnel_mesh is None and geometry.spout_length_m > 0:
-        spout = (ConeWall("spout", geometry.outlet_z_m, geometry.outlet_radius_m, geometry.cone_bottom_z_m,
-                          geometry.outlet_radius_m, material=0),)
+        spout = (
+            ConeWall(
+                "spout",
+                geometry.outlet_z_m,
+                geometry.outlet_radius_m,
+                geometry.cone_bottom_z_m,
+                geometry.outlet_radius_m,
+                material=0,
+            ),
+        )
     pad_z = geometry.pad_z_m
     walls = (
         funnel,

@@ -122,6 +122,7 @@ def _dummy_above(position, radius, axis=2):
 
 def _kinetic_energy(params, state):
     """Translational + rotational kinetic energy per member [B]."""
+
     def one(p, s):
         m, inertia = forces_mod.masses(p, s)
         act = s.active
@@ -139,15 +140,27 @@ def _kinetic_energy(params, state):
 
 def _hertz_model(dt, lower, upper, walls=(), law=None, **kw):
     law = law or ContactLaw(normal="hertz", rolling="none")
-    return Model(dt=dt, domain_lower=lower, domain_upper=upper, law=law, walls=walls, gravity=(0.0, 0.0, 0.0),
-                 dtype="float64", **kw)
+    return Model(
+        dt=dt,
+        domain_lower=lower,
+        domain_upper=upper,
+        law=law,
+        walls=walls,
+        gravity=(0.0, 0.0, 0.0),
+        dtype="float64",
+        **kw,
+    )
 
 
 def _impact_rows(test, material, peak_force, peak_overlap, duration, ref, dt, steps_per_contact):
-    why_force = (f"peak of the sampled force history; symplectic Euler with dt = t_c/{steps_per_contact:.0f} "
-                 "changes the peak by O((dt/t_c)^2) and sampling near the maximum by O((dt/t_c)^2)")
-    why_dur = (f"duration = (last - first step with non-zero normal force + 1) dt: the sampling error is up "
-               f"to one step at each end, 2 dt/t_c = {2 / steps_per_contact:.1e}, plus integration error")
+    why_force = (
+        f"peak of the sampled force history; symplectic Euler with dt = t_c/{steps_per_contact:.0f} "
+        "changes the peak by O((dt/t_c)^2) and sampling near the maximum by O((dt/t_c)^2)"
+    )
+    why_dur = (
+        f"duration = (last - first step with non-zero normal force + 1) dt: the sampling error is up "
+        f"to one step at each end, 2 dt/t_c = {2 / steps_per_contact:.1e}, plus integration error"
+    )
     tol_peak = 2e-3
     tol_dur = 2.0 / steps_per_contact + 1e-3
     return [
@@ -264,9 +277,11 @@ def chung_ooi_3(restitutions=(0.2, 0.4, 0.6, 0.8, 1.0), steps_per_contact: float
     n = int(2.0 * max(r["elastic_contact_duration_s"] for r in refs.values()) / dt) + 20
     v_after, _ = _wall_impact(params, R, vel, np.zeros((B, 3)), dt, n)
     rows = []
-    why = (f"restitution = rebound / impact speed after the contact ended; EDEM's β(e) is exact for the "
-           f"unclamped damped Hertz contact (theory.edem_damping_restitution = e to 1e-9), so the error is "
-           f"the time discretisation, O(dt/t_c) = {1 / steps_per_contact:.1e} (measured ~1e-4 at t_c/400)")
+    why = (
+        f"restitution = rebound / impact speed after the contact ended; EDEM's β(e) is exact for the "
+        f"unclamped damped Hertz contact (theory.edem_damping_restitution = e to 1e-9), so the error is "
+        f"the time discretisation, O(dt/t_c) = {1 / steps_per_contact:.1e} (measured ~1e-4 at t_c/400)"
+    )
     for b, (m, e) in enumerate(labels):
         k = list(restitutions).index(e)
         ref = refs[m]["edem_damping_restitution"][k]
@@ -284,8 +299,14 @@ def chung_ooi_4(angles=None, materials=None, steps_per_contact: float = 400.0) -
     angles = np.asarray(inp["incidence_deg"] if angles is None else angles, float)
     materials = tuple(materials or inp["materials"])
     refs = {m: T.chung_ooi_test4(m, incidence_deg=angles, tangential="total", damping="edem") for m in materials}
-    t_c = min(float(T.hertz_impact(r["E_star"], R, r["mass"], speed * math.cos(math.radians(angles.max())))
-                    ["contact_duration_s"]) for r in refs.values())
+    t_c = min(
+        float(
+            T.hertz_impact(r["E_star"], R, r["mass"], speed * math.cos(math.radians(angles.max())))[
+                "contact_duration_s"
+            ]
+        )
+        for r in refs.values()
+    )
     dt = t_c / steps_per_contact
     sets, labels, vel = [], [], []
     for m in materials:
@@ -295,8 +316,14 @@ def chung_ooi_4(angles=None, materials=None, steps_per_contact: float = 400.0) -
             a = math.radians(th)
             vel.append([speed * math.sin(a), 0.0, -speed * math.cos(a)])
     vel = np.array(vel)
-    t_max = max(float(T.hertz_impact(r["E_star"], R, r["mass"], speed * math.cos(math.radians(angles.max())))
-                      ["contact_duration_s"]) for r in refs.values())
+    t_max = max(
+        float(
+            T.hertz_impact(r["E_star"], R, r["mass"], speed * math.cos(math.radians(angles.max())))[
+                "contact_duration_s"
+            ]
+        )
+        for r in refs.values()
+    )
     n = int(1.5 * t_max / dt) + 20
     v_after, w_after = _wall_impact(stack(sets), R, vel, np.zeros_like(vel), dt, n)
     rows = []
@@ -315,24 +342,55 @@ def chung_ooi_4(angles=None, materials=None, steps_per_contact: float = 400.0) -
         disc = 2.0 / steps_per_contact
         if ref["regime"][k] == "gross_sliding":
             tol_et, tol_w = disc, disc + lever
-            why = (f"gross sliding: closed form, exact for any tangential stiffness; error: time discretisation "
-                   f"O(dt/t_c) (tolerance {disc:.0e}); omega and angle also differ by the lever arm: the engine "
-                   f"applies F_t at the contact point R - delta (as EDEM), theory at R: <= delta_max/R = "
-                   f"{lever:.1e}")
+            why = (
+                f"gross sliding: closed form, exact for any tangential stiffness; error: time discretisation "
+                f"O(dt/t_c) (tolerance {disc:.0e}); omega and angle also differ by the lever arm: the engine "
+                f"applies F_t at the contact point R - delta (as EDEM), theory at R: <= delta_max/R = "
+                f"{lever:.1e}"
+            )
         else:
             beta = abs(float(T.edem_beta(e)))
             tol_et = tol_w = disc + 2 * lever + 2 * beta
-            why = (f"partial slip: stick/slip ODE reference; relative to the friction-impulse scale mu(1+e)v_n "
-                   f"(the quantity crosses or nears zero). Differences: lever R - delta vs R, O(delta_max/R) = "
-                   f"{lever:.1e} (vanishes as E grows: checked), jaxdem's tangential damping that the ODE omits, "
-                   f"O(|beta|) = {beta:.1e}, discretisation {disc:.0e}")
+            why = (
+                f"partial slip: stick/slip ODE reference; relative to the friction-impulse scale mu(1+e)v_n "
+                f"(the quantity crosses or nears zero). Differences: lever R - delta vs R, O(delta_max/R) = "
+                f"{lever:.1e} (vanishes as E grows: checked), jaxdem's tangential damping that the ODE omits, "
+                f"O(|beta|) = {beta:.1e}, discretisation {disc:.0e}"
+            )
         tag = f"theta={th:g}"
-        rows.append(row("chung_ooi_4", f"{m} tangential_restitution {tag}", et, ref["tangential_restitution"][k],
-                        tol_et, why, floor=f_et))
-        rows.append(row("chung_ooi_4", f"{m} rebound_angular_velocity_rad_s {tag}", w,
-                        ref["rebound_angular_velocity_rad_s"][k], tol_w, why, floor=f_w))
-        rows.append(row("chung_ooi_4", f"{m} rebound_angle_deg {tag}", patch, ref["rebound_angle_deg"][k], tol_w,
-                        why, floor=f_angle))
+        rows.append(
+            row(
+                "chung_ooi_4",
+                f"{m} tangential_restitution {tag}",
+                et,
+                ref["tangential_restitution"][k],
+                tol_et,
+                why,
+                floor=f_et,
+            )
+        )
+        rows.append(
+            row(
+                "chung_ooi_4",
+                f"{m} rebound_angular_velocity_rad_s {tag}",
+                w,
+                ref["rebound_angular_velocity_rad_s"][k],
+                tol_w,
+                why,
+                floor=f_w,
+            )
+        )
+        rows.append(
+            row(
+                "chung_ooi_4",
+                f"{m} rebound_angle_deg {tag}",
+                patch,
+                ref["rebound_angle_deg"][k],
+                tol_w,
+                why,
+                floor=f_angle,
+            )
+        )
     return rows
 
 
@@ -347,8 +405,7 @@ def _pair_impact(params, R1, R2, v1, v2, w1, w2, dt, n_steps):
     pos = np.array([[-R1 - gap / 2, 0.0, 0.0], [R2 + gap / 2, 0.0, 0.0]])
     vel = np.zeros((B, 2, 3))
     vel[:, 0, 0], vel[:, 1, 0] = v1, v2
-    st = sim.init(params, np.broadcast_to(pos, (B, 2, 3)), velocity=vel,
-                  angular_velocity=np.stack([w1, w2], axis=1))
+    st = sim.init(params, np.broadcast_to(pos, (B, 2, 3)), velocity=vel, angular_velocity=np.stack([w1, w2], axis=1))
     st = sim.run(params, st, n_steps)
     sep = np.asarray(st.position[:, 1, 0] - st.position[:, 0, 0])
     if np.any(sep < R1 + R2):
@@ -376,18 +433,44 @@ def chung_ooi_7(n_spins: int = 17, steps_per_contact: float = 400.0) -> list[dic
     vel, spin = _pair_impact(params, R, R, v, -v, w1, -w1, dt, int(1.6 * steps_per_contact) + 20)
     rows = []
     disc = 2.5 / steps_per_contact
-    why_exact = ("no slip at the contact (equal and opposite spins): the tangential force is exactly zero, so "
-                 "the spin and the tangential velocity are unchanged to round-off")
+    why_exact = (
+        "no slip at the contact (equal and opposite spins): the tangential force is exactly zero, so "
+        "the spin and the tangential velocity are unchanged to round-off"
+    )
     why_n = f"normal restitution of the damped Hertz contact; first-order time discretisation, 2.5 dt/t_c = {disc:.1e}"
     for b, th in enumerate(theta):
         tag = f"theta={th:g}"
-        rows.append(row("chung_ooi_7", f"final_angular_velocity_rad_s {tag}", spin[b, 0, 2],
-                        ref["final_angular_velocity_rad_s"][b], 1e-9, why_exact))
-        rows.append(row("chung_ooi_7", f"final_tangential_velocity_m_s {tag}", vel[b, 0, 1],
-                        ref["final_tangential_velocity_m_s"][b], 1e-9, why_exact + " (relative to omega R)",
-                        floor=omega[b] * R))
-        rows.append(row("chung_ooi_7", f"final_normal_velocity_m_s {tag}", vel[b, 0, 0],
-                        ref["final_normal_velocity_m_s"][b], disc, why_n))
+        rows.append(
+            row(
+                "chung_ooi_7",
+                f"final_angular_velocity_rad_s {tag}",
+                spin[b, 0, 2],
+                ref["final_angular_velocity_rad_s"][b],
+                1e-9,
+                why_exact,
+            )
+        )
+        rows.append(
+            row(
+                "chung_ooi_7",
+                f"final_tangential_velocity_m_s {tag}",
+                vel[b, 0, 1],
+                ref["final_tangential_velocity_m_s"][b],
+                1e-9,
+                why_exact + " (relative to omega R)",
+                floor=omega[b] * R,
+            )
+        )
+        rows.append(
+            row(
+                "chung_ooi_7",
+                f"final_normal_velocity_m_s {tag}",
+                vel[b, 0, 0],
+                ref["final_normal_velocity_m_s"][b],
+                disc,
+                why_n,
+            )
+        )
     return rows
 
 
@@ -429,22 +512,56 @@ def chung_ooi_8(angles=None, steps_per_contact: float = 400.0) -> list[dict]:
     for b, th in enumerate(angles):
         tag = f"theta={th:g}"
         psi1 = float(T.normalised_incidence(math.tan(math.radians(th)), kappa, mu, e))
-        rows.append(row("chung_ooi_8", f"final_normal_velocity_m_s {tag}", vel[b, 0, 0],
-                        ref["final_normal_velocity_m_s"][b], disc,
-                        f"normal restitution, first-order time discretisation 2.5 dt/t_c = {disc:.1e}"))
+        rows.append(
+            row(
+                "chung_ooi_8",
+                f"final_normal_velocity_m_s {tag}",
+                vel[b, 0, 0],
+                ref["final_normal_velocity_m_s"][b],
+                disc,
+                f"normal restitution, first-order time discretisation 2.5 dt/t_c = {disc:.1e}",
+            )
+        )
         if psi1 < psi_gs:
             continue
-        why = (f"gross sliding (psi1 = {psi1:.2f} >= {psi_gs:.2f}): impulse mu m*(1+e)V_n exactly; "
-               f"discretisation {disc:.0e}; spin and slip also carry the lever arm R - delta/2 vs R, "
-               f"<= delta_max/R1 = {lever:.1e}; relative to the gross-sliding change (floor)")
-        rows.append(row("chung_ooi_8", f"final_tangential_velocity_m_s {tag}", vel[b, 0, 1],
-                        ref["final_tangential_velocity_m_s"][b], disc, why, floor=scale_v))
-        rows.append(row("chung_ooi_8", f"final_angular_velocity_rad_s {tag}", spin[b, 0, 2],
-                        ref["final_angular_velocity_rad_s"][b], disc + lever, why,
-                        floor=2.5 * scale_v / R1))
-        rows.append(row("chung_ooi_8", f"contact_tangential_restitution {tag}", slip[b] / V_s[b],
-                        ref["contact_tangential_restitution"][b], disc + lever, why,
-                        floor=3.5 * scale_v / V_s[b]))
+        why = (
+            f"gross sliding (psi1 = {psi1:.2f} >= {psi_gs:.2f}): impulse mu m*(1+e)V_n exactly; "
+            f"discretisation {disc:.0e}; spin and slip also carry the lever arm R - delta/2 vs R, "
+            f"<= delta_max/R1 = {lever:.1e}; relative to the gross-sliding change (floor)"
+        )
+        rows.append(
+            row(
+                "chung_ooi_8",
+                f"final_tangential_velocity_m_s {tag}",
+                vel[b, 0, 1],
+                ref["final_tangential_velocity_m_s"][b],
+                disc,
+                why,
+                floor=scale_v,
+            )
+        )
+        rows.append(
+            row(
+                "chung_ooi_8",
+                f"final_angular_velocity_rad_s {tag}",
+                spin[b, 0, 2],
+                ref["final_angular_velocity_rad_s"][b],
+                disc + lever,
+                why,
+                floor=2.5 * scale_v / R1,
+            )
+        )
+        rows.append(
+            row(
+                "chung_ooi_8",
+                f"contact_tangential_restitution {tag}",
+                slip[b] / V_s[b],
+                ref["contact_tangential_restitution"][b],
+                disc + lever,
+                why,
+                floor=3.5 * scale_v / V_s[b],
+            )
+        )
     return rows
 
 
@@ -461,17 +578,28 @@ def _jkr_law_force(E_star, G_star, R_star, gamma):
     from ..contact.geometry import PairConstants
 
     c = PairConstants(
-        youngs_eff=jnp.float64(E_star), shear_eff=jnp.float64(G_star), beta=jnp.float64(0.0),
-        static_friction=jnp.float64(0.0), rolling_friction=jnp.float64(0.0),
-        surface_energy=jnp.float64(gamma), rolling_damping=jnp.float64(0.0),
+        youngs_eff=jnp.float64(E_star),
+        shear_eff=jnp.float64(G_star),
+        beta=jnp.float64(0.0),
+        static_friction=jnp.float64(0.0),
+        rolling_friction=jnp.float64(0.0),
+        surface_energy=jnp.float64(gamma),
+        rolling_damping=jnp.float64(0.0),
     )
     zero3 = jnp.zeros(3)
 
     def force(delta):
         g = ContactGeometry(
-            overlap=delta, normal=jnp.array([1.0, 0.0, 0.0]), rel_velocity=zero3, rel_angular_velocity=zero3,
-            radius_eff=jnp.float64(R_star), mass_eff=jnp.float64(1.0), inertia_eff=jnp.float64(1.0),
-            rolling_inertia=jnp.float64(1.0), lever=jnp.float64(R_star), in_range=jnp.bool_(True),
+            overlap=delta,
+            normal=jnp.array([1.0, 0.0, 0.0]),
+            rel_velocity=zero3,
+            rel_angular_velocity=zero3,
+            radius_eff=jnp.float64(R_star),
+            mass_eff=jnp.float64(1.0),
+            inertia_eff=jnp.float64(1.0),
+            rolling_inertia=jnp.float64(1.0),
+            lever=jnp.float64(R_star),
+            in_range=jnp.bool_(True),
         )
         n = jkr_normal(g, c)
         return n.force, n.contact_radius, n.active
@@ -510,24 +638,56 @@ def jkr_law() -> list[dict]:
     f_law = np.asarray(jax.vmap(lambda d: law(d)[0])(jnp.asarray(sweep)))
     f_ref = T.jkr_force(T.jkr_contact_radius(sweep, gamma, R_star, E_star), gamma, R_star, E_star)
     sweep_err = float(np.max(np.abs(f_law - f_ref)))
-    why_min = ("minimum of the law's force over a bounded scalar search (xatol 1e-12 |δ_c|); F is flat there, so the "
-               "error is the Newton solve's round-off (12 iterations + 1 differentiable step)")
+    why_min = (
+        "minimum of the law's force over a bounded scalar search (xatol 1e-12 |δ_c|); F is flat there, so the "
+        "error is the Newton solve's round-off (12 iterations + 1 differentiable step)"
+    )
     rows = [
         row("jkr_pull_off", "pull_off_force_N (law, sphere pair)", -res.fun, ref["pull_off_force_N"], 1e-9, why_min),
-        row("jkr_zero_load_radius", "zero_load_contact_radius_m (law, sphere pair)", a_zero,
-            ref["zero_load_radius_m"], 1e-9, "root of F(δ) = 0 by brentq to round-off; a from the law's Newton solve"),
-        row("jkr_zero_load_radius", "zero_load_overlap_m (law, sphere pair)", d_zero, ref["zero_load_overlap_m"], 1e-9,
-            "root of F(δ) = 0 by brentq to round-off"),
-        row("jkr_force_curve", "max |F_law - F_theory| over δ in [δ_c(1-1e-4), 20 δ0] (400 points), N",
-            sweep_err, 0.0, 1e-10, "law vs theory's brentq inverse of δ(a), relative to the pull-off force: "
-            "round-off of the Newton solve", floor=ref["pull_off_force_N"]),
-        row("jkr_separation", "force_near_separation_N (law, δ = δ_c (1 - 1e-10))", inside,
-            float(T.jkr_force(T.jkr_contact_radius(d_near, gamma, R_star, E_star), gamma, R_star, E_star)), 1e-3,
+        row(
+            "jkr_zero_load_radius",
+            "zero_load_contact_radius_m (law, sphere pair)",
+            a_zero,
+            ref["zero_load_radius_m"],
+            1e-9,
+            "root of F(δ) = 0 by brentq to round-off; a from the law's Newton solve",
+        ),
+        row(
+            "jkr_zero_load_radius",
+            "zero_load_overlap_m (law, sphere pair)",
+            d_zero,
+            ref["zero_load_overlap_m"],
+            1e-9,
+            "root of F(δ) = 0 by brentq to round-off",
+        ),
+        row(
+            "jkr_force_curve",
+            "max |F_law - F_theory| over δ in [δ_c(1-1e-4), 20 δ0] (400 points), N",
+            sweep_err,
+            0.0,
+            1e-10,
+            "law vs theory's brentq inverse of δ(a), relative to the pull-off force: round-off of the Newton solve",
+            floor=ref["pull_off_force_N"],
+        ),
+        row(
+            "jkr_separation",
+            "force_near_separation_N (law, δ = δ_c (1 - 1e-10))",
+            inside,
+            float(T.jkr_force(T.jkr_contact_radius(d_near, gamma, R_star, E_star), gamma, R_star, E_star)),
+            1e-3,
             "same δ through theory's brentq inverse; within ~1e-6 |δ_c| of the branch point the two roots of "
             "δ(a) = δ nearly coincide and the law's 12 Newton steps converge only linearly (halving the error): "
-            "2^-12 = 2.4e-4 (engine finding, physically negligible)"),
-        row("jkr_separation", "contact_active_beyond_separation (law, δ = δ_c (1 + 1e-10), 1 = yes)",
-            float(outside_active), 0.0, 0.0, "beyond δ_c no JKR contact exists (EDEM convention)", floor=1.0),
+            "2^-12 = 2.4e-4 (engine finding, physically negligible)",
+        ),
+        row(
+            "jkr_separation",
+            "contact_active_beyond_separation (law, δ = δ_c (1 + 1e-10), 1 = yes)",
+            float(outside_active),
+            0.0,
+            0.0,
+            "beyond δ_c no JKR contact exists (EDEM convention)",
+            floor=1.0,
+        ),
     ]
     return rows
 
@@ -536,9 +696,16 @@ def _jkr_wall_sim(dt, margin):
     m = JKR_MATERIAL
     R = m["R"]
     floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-    model = Model(dt=dt, domain_lower=(-3 * R, -3 * R, -R), domain_upper=(3 * R, 3 * R, 6 * R),
-                  law=ContactLaw(normal="jkr", rolling="none"), walls=(floor,), gravity=(0.0, 0.0, 0.0),
-                  attraction_margin=margin, dtype="float64")
+    model = Model(
+        dt=dt,
+        domain_lower=(-3 * R, -3 * R, -R),
+        domain_upper=(3 * R, 3 * R, 6 * R),
+        law=ContactLaw(normal="jkr", rolling="none"),
+        walls=(floor,),
+        gravity=(0.0, 0.0, 0.0),
+        attraction_margin=margin,
+        dtype="float64",
+    )
     return Simulation(model, [R, R], [0, 0])
 
 
@@ -559,9 +726,17 @@ def jkr_wall(settle_steps: int = 8000, pull_speed: float = 1.0e-3) -> list[dict]
     sim = _jkr_wall_sim(dt, 1.2 * abs(ref["separation_overlap_m"]))
 
     def params(rho, e):
-        return make_params(shear_modulus=[G], poisson=[m["nu"]], density=[rho], restitution=e, static_friction=0.0,
-                           surface_energy=0.0, wall_surface_energy=gamma, wall_shear_modulus=(RIGID_WALL_G,),
-                           wall_poisson=(0.25,))
+        return make_params(
+            shear_modulus=[G],
+            poisson=[m["nu"]],
+            density=[rho],
+            restitution=e,
+            static_friction=0.0,
+            surface_energy=0.0,
+            wall_surface_energy=gamma,
+            wall_shear_modulus=(RIGID_WALL_G,),
+            wall_poisson=(0.25,),
+        )
 
     p0 = np.array([0.0, 0.0, R])
     pos = np.stack([p0, _dummy_above(p0, R)])
@@ -589,19 +764,40 @@ def jkr_wall(settle_steps: int = 8000, pull_speed: float = 1.0e-3) -> list[dict]
     step = pull_speed * dt
     osc = v_left
     return [
-        row("jkr_zero_load_radius", "settled_overlap_m (sphere on cohesive wall, zero gravity)", d_settle,
-            ref["zero_load_overlap_m"], 1e-6,
+        row(
+            "jkr_zero_load_radius",
+            "settled_overlap_m (sphere on cohesive wall, zero gravity)",
+            d_settle,
+            ref["zero_load_overlap_m"],
+            1e-6,
             f"damped (e = 0.3) oscillation about the F = 0 point, {settle_steps} steps ~ 25 e-folding times; "
-            f"residual speed {osc:.1e} m/s"),
-        row("jkr_zero_load_radius", "settled_contact_radius_m (sphere on cohesive wall, zero gravity)", a_settle,
-            ref["zero_load_radius_m"], 1e-6, "a from the settled overlap through the inverse of δ(a) (theory)"),
-        row("jkr_pull_off", "pull_off_force_N (wall drawn away at constant speed)", -fz.min(),
-            ref["pull_off_force_N"], 1e-6,
+            f"residual speed {osc:.1e} m/s",
+        ),
+        row(
+            "jkr_zero_load_radius",
+            "settled_contact_radius_m (sphere on cohesive wall, zero gravity)",
+            a_settle,
+            ref["zero_load_radius_m"],
+            1e-6,
+            "a from the settled overlap through the inverse of δ(a) (theory)",
+        ),
+        row(
+            "jkr_pull_off",
+            "pull_off_force_N (wall drawn away at constant speed)",
+            -fz.min(),
+            ref["pull_off_force_N"],
+            1e-6,
             f"largest sampled tensile force; overlap steps of {step:.0e} m around a flat minimum, the sphere "
-            "moves < 1e-3 of the span (its density is 1e9 kg/m³), no damping (e = 1)"),
-        row("jkr_separation", "last_overlap_in_contact_m (wall drawn away)", last, ref["separation_overlap_m"],
+            "moves < 1e-3 of the span (its density is 1e9 kg/m³), no damping (e = 1)",
+        ),
+        row(
+            "jkr_separation",
+            "last_overlap_in_contact_m (wall drawn away)",
+            last,
+            ref["separation_overlap_m"],
             step / abs(ref["separation_overlap_m"]) + 1e-6,
-            "the contact must persist down to δ_c; sampling error one overlap step v dt"),
+            "the contact must persist down to δ_c; sampling error one overlap step v dt",
+        ),
     ]
 
 
@@ -613,27 +809,48 @@ def jkr_wall(settle_steps: int = 8000, pull_speed: float = 1.0e-3) -> list[dict]
 def _box_walls(L):
     return tuple(
         PlaneWall(f"{name}", tuple(-L * np.asarray(n, float)), n)
-        for name, n in (("x-", (1, 0, 0)), ("x+", (-1, 0, 0)), ("y-", (0, 1, 0)), ("y+", (0, -1, 0)),
-                        ("z-", (0, 0, 1)), ("z+", (0, 0, -1)))
+        for name, n in (
+            ("x-", (1, 0, 0)),
+            ("x+", (-1, 0, 0)),
+            ("y-", (0, 1, 0)),
+            ("y+", (0, -1, 0)),
+            ("z-", (0, 0, 1)),
+            ("z+", (0, 0, -1)),
+        )
     )
 
 
-def energy_conservation(n_spheres: int = 8, duration: float = 0.06, steps_per_contact: float = 100.0,
-                        seed: int = 0) -> list[dict]:
+def energy_conservation(
+    n_spheres: int = 8, duration: float = 0.06, steps_per_contact: float = 100.0, seed: int = 0
+) -> list[dict]:
     """e = 1, μ = 0, no gravity: spheres in a box of six planes. The kinetic energy at
     every instant without any contact equals the initial one."""
     rng = np.random.default_rng(seed)
     R, E, nu, rho, speed = 5e-3, 1.0e9, 0.25, 2800.0, 1.0
     L = 5 * R
     G = float(T.shear_modulus(E, nu))
-    params = make_params(shear_modulus=[G], poisson=[nu], density=[rho], restitution=1.0, static_friction=0.0,
-                         wall_shear_modulus=(RIGID_WALL_G,), wall_poisson=(0.25,))
+    params = make_params(
+        shear_modulus=[G],
+        poisson=[nu],
+        density=[rho],
+        restitution=1.0,
+        static_friction=0.0,
+        wall_shear_modulus=(RIGID_WALL_G,),
+        wall_poisson=(0.25,),
+    )
     m = float(T.sphere_mass(R, rho))
     E_pp = float(T.effective_modulus(E, nu, E, nu))
     t_c = float(T.hertz_impact(E_pp, R / 2, m / 2, 3 * speed)["contact_duration_s"])  # the fastest contacts
     dt = t_c / steps_per_contact
-    model = Model(dt=dt, domain_lower=(-L, -L, -L), domain_upper=(L, L, L), law=ContactLaw(rolling="none"),
-                  walls=_box_walls(L), gravity=(0.0, 0.0, 0.0), dtype="float64")
+    model = Model(
+        dt=dt,
+        domain_lower=(-L, -L, -L),
+        domain_upper=(L, L, L),
+        law=ContactLaw(rolling="none"),
+        walls=_box_walls(L),
+        gravity=(0.0, 0.0, 0.0),
+        dtype="float64",
+    )
     radii = np.full(n_spheres, R)
     sim = Simulation(model, radii, np.zeros(n_spheres, int))
     # start as a loose lattice (gaps 0.1 R: every sphere has neighbours in reach, which Simulation.init
@@ -658,12 +875,21 @@ def energy_conservation(n_spheres: int = 8, duration: float = 0.06, steps_per_co
     dev = float(np.max(np.abs(ke[free] - ke[0])) / ke[0])
     last = int(np.nonzero(free)[0][-1])
     tol = 0.4 / steps_per_contact**2
-    why = (f"symplectic Euler, dt = t_c/{steps_per_contact:g} (t_c of the fastest contacts): the energy error "
-           f"of a Hertz contact is bounded while it lasts and second order in dt/t_c after it (measured: 4.7e-6, "
-           f"5.8e-7, 1.2e-7 at t_c/100, /200, /400 for {onsets} contact episodes); tolerance 0.4 (dt/t_c)^2")
+    why = (
+        f"symplectic Euler, dt = t_c/{steps_per_contact:g} (t_c of the fastest contacts): the energy error "
+        f"of a Hertz contact is bounded while it lasts and second order in dt/t_c after it (measured: 4.7e-6, "
+        f"5.8e-7, 1.2e-7 at t_c/100, /200, /400 for {onsets} contact episodes); tolerance 0.4 (dt/t_c)^2"
+    )
     return [
-        row("energy_conservation", f"max |KE - KE0|/KE0 at contact-free steps ({n_spheres} spheres, box)", dev,
-            0.0, tol, why, floor=1.0),
+        row(
+            "energy_conservation",
+            f"max |KE - KE0|/KE0 at contact-free steps ({n_spheres} spheres, box)",
+            dev,
+            0.0,
+            tol,
+            why,
+            floor=1.0,
+        ),
         row("energy_conservation", "kinetic energy at the last contact-free step, J", ke[last], ke[0], tol, why),
     ]
 
@@ -698,16 +924,31 @@ def _cluster(n: int = 100, R0: float = 1.0e-3, seed: int = 1, overlap: float = 1
 def _cluster_sim(radii, pos, margin, skin=None, cell_list=True, dt=None, params=None):
     span = np.abs(pos).max() + 3 * radii.max()
     dt = dt or 0.1 * float(rayleigh_time(radii.min(), 1000.0, params.particles.shear_modulus[0], 0.3))
-    model = Model(dt=dt, domain_lower=(-span,) * 3, domain_upper=(span,) * 3,
-                  law=ContactLaw(normal="jkr", rolling="constant_torque"), gravity=(0.0, 0.0, 0.0),
-                  attraction_margin=margin, dtype="float64", skin=skin, cell_list=cell_list)
+    model = Model(
+        dt=dt,
+        domain_lower=(-span,) * 3,
+        domain_upper=(span,) * 3,
+        law=ContactLaw(normal="jkr", rolling="constant_torque"),
+        gravity=(0.0, 0.0, 0.0),
+        attraction_margin=margin,
+        dtype="float64",
+        skin=skin,
+        cell_list=cell_list,
+    )
     return Simulation(model, radii, np.zeros(len(radii), int))
 
 
 def _cluster_params():
     G = float(T.shear_modulus(1.0e7, 0.3))
-    return make_params(shear_modulus=[G], poisson=[0.3], density=[1000.0], restitution=0.5, static_friction=0.5,
-                       rolling_friction=0.1, surface_energy=0.05)
+    return make_params(
+        shear_modulus=[G],
+        poisson=[0.3],
+        density=[1000.0],
+        restitution=0.5,
+        static_friction=0.5,
+        rolling_friction=0.1,
+        surface_energy=0.05,
+    )
 
 
 def _member(tree, b=0):
@@ -738,11 +979,22 @@ def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
     n_contacts = int(np.asarray(res.n_contacts).sum()) // 2
     xi = float(np.abs(np.asarray(s0.history.tangential)).max())
     newton = float(np.linalg.norm(f.sum(0)) / np.linalg.norm(f, axis=1).sum())
-    why_n = (f"each pair is evaluated in both rows with the geometry written antisymmetrically and the history "
-             f"stored with opposite signs, so the pair forces cancel to round-off (N = {len(radii)}, "
-             f"{n_contacts} contacts, max |ξ| = {xi:.1e} m)")
-    rows = [row("newton_third_law", "|sum F| / sum |F| (JKR + friction + rolling cluster)", newton, 0.0, 1e-13,
-                why_n, floor=1.0)]
+    why_n = (
+        f"each pair is evaluated in both rows with the geometry written antisymmetrically and the history "
+        f"stored with opposite signs, so the pair forces cancel to round-off (N = {len(radii)}, "
+        f"{n_contacts} contacts, max |ξ| = {xi:.1e} m)"
+    )
+    rows = [
+        row(
+            "newton_third_law",
+            "|sum F| / sum |F| (JKR + friction + rolling cluster)",
+            newton,
+            0.0,
+            1e-13,
+            why_n,
+            floor=1.0,
+        )
+    ]
     # all pairs: every row lists all other particles
     N = len(radii)
     all_idx = np.array([[j for j in range(N) if j != i] for i in range(N)], np.int32)
@@ -752,13 +1004,29 @@ def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
     res_all = compute(p0, s_all)
     scale_f = np.abs(f).max()
     scale_t = np.abs(np.asarray(res.torque)).max()
-    why_a = ("same pair law on rows with all N-1 partners: only the order of the per-row sums differs "
-             "(padding slots add exact zeros), so round-off, relative to the largest force / torque")
+    why_a = (
+        "same pair law on rows with all N-1 partners: only the order of the per-row sums differs "
+        "(padding slots add exact zeros), so round-off, relative to the largest force / torque"
+    )
     rows += [
-        row("neighbour_list_vs_all_pairs", "max |F_list - F_all|, N", np.abs(f - np.asarray(res_all.force)).max(),
-            0.0, 1e-13, why_a, floor=scale_f),
-        row("neighbour_list_vs_all_pairs", "max |tau_list - tau_all|, N m",
-            np.abs(np.asarray(res.torque) - np.asarray(res_all.torque)).max(), 0.0, 1e-13, why_a, floor=scale_t),
+        row(
+            "neighbour_list_vs_all_pairs",
+            "max |F_list - F_all|, N",
+            np.abs(f - np.asarray(res_all.force)).max(),
+            0.0,
+            1e-13,
+            why_a,
+            floor=scale_f,
+        ),
+        row(
+            "neighbour_list_vs_all_pairs",
+            "max |tau_list - tau_all|, N m",
+            np.abs(np.asarray(res.torque) - np.asarray(res_all.torque)).max(),
+            0.0,
+            1e-13,
+            why_a,
+            floor=scale_t,
+        ),
     ]
     # rebuild at the same positions. jax-md rebuilds in the same slot order when nothing moved, so the
     # slots of every row are first shuffled (partner ids and history together: still a valid state),
@@ -766,20 +1034,37 @@ def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
     rng = np.random.default_rng(7)
     perm = np.argsort(rng.random(np.asarray(st.nbrs.idx).shape), axis=-1)
     shuffled_idx = jnp.asarray(np.take_along_axis(np.asarray(st.nbrs.idx), perm, -1))
-    shuffled_hist = ContactHistory(*(jnp.asarray(np.take_along_axis(np.asarray(h), perm[..., None], -2))
-                                     for h in st.history))
+    shuffled_hist = ContactHistory(
+        *(jnp.asarray(np.take_along_axis(np.asarray(h), perm[..., None], -2)) for h in st.history)
+    )
     st_s = st.replace(nbrs=st.nbrs.set(idx=shuffled_idx), history=shuffled_hist)
     st_r = sim._jit_rebuild(st_s)
     s_r = _member(st_r)
     moved = int(np.sum(np.asarray(st_r.nbrs.idx) != shuffled_idx))
     res_r = compute(p0, s_r)
-    why_r = (f"rebuild at the same positions from shuffled slots ({moved} slots changed partner); the history "
-             f"is carried by partner id, so the forces equal the original ones to round-off")
+    why_r = (
+        f"rebuild at the same positions from shuffled slots ({moved} slots changed partner); the history "
+        f"is carried by partner id, so the forces equal the original ones to round-off"
+    )
     rows += [
-        row("rebuild_invariance", "max |F_before - F_after| across a rebuild, N",
-            np.abs(f - np.asarray(res_r.force)).max(), 0.0, 1e-13, why_r, floor=scale_f),
-        row("rebuild_invariance", "max |tau_before - tau_after| across a rebuild, N m",
-            np.abs(np.asarray(res.torque) - np.asarray(res_r.torque)).max(), 0.0, 1e-13, why_r, floor=scale_t),
+        row(
+            "rebuild_invariance",
+            "max |F_before - F_after| across a rebuild, N",
+            np.abs(f - np.asarray(res_r.force)).max(),
+            0.0,
+            1e-13,
+            why_r,
+            floor=scale_f,
+        ),
+        row(
+            "rebuild_invariance",
+            "max |tau_before - tau_after| across a rebuild, N m",
+            np.abs(np.asarray(res.torque) - np.asarray(res_r.torque)).max(),
+            0.0,
+            1e-13,
+            why_r,
+            floor=scale_t,
+        ),
     ]
     return rows
 
@@ -799,9 +1084,16 @@ def skin_invariance(n: int = 60, n_steps: int = 300, skins=(0.01, 0.6)) -> list[
     floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
     out, sims = [], []  # final states, simulations
     for skin in skins:
-        model = Model(dt=dt, domain_lower=(-span, -span, -radii.max()), domain_upper=(span, span, 2 * span),
-                      law=ContactLaw(normal="jkr", rolling="constant_torque"), walls=(floor,),
-                      attraction_margin=margin, dtype="float64", skin=skin * radii.max())
+        model = Model(
+            dt=dt,
+            domain_lower=(-span, -span, -radii.max()),
+            domain_upper=(span, span, 2 * span),
+            law=ContactLaw(normal="jkr", rolling="constant_torque"),
+            walls=(floor,),
+            attraction_margin=margin,
+            dtype="float64",
+            skin=skin * radii.max(),
+        )
         sim = Simulation(model, radii, np.zeros(n, int))
         st = sim.init(params, pos, velocity=vel, angular_velocity=omega)
         st = sim.run(params, st, n_steps)
@@ -822,15 +1114,23 @@ def skin_invariance(n: int = 60, n_steps: int = 300, skins=(0.01, 0.6)) -> list[
     moved = float(np.abs(np.asarray(a.position[0]) - pos).max())
     rebuilds = [int(s.n_rebuilds[0]) for s in out]
     xi = float(np.abs(np.asarray(a.history.tangential)).max())
-    why = (f"skins {skins[0]:g} and {skins[1]:g} R_max: {rebuilds[0]} vs {rebuilds[1]} rebuilds in {n_steps} steps "
-           f"(spheres moved up to {moved / radii.max():.2f} R, max |ξ| = {xi:.1e} m); only the order of the "
-           f"per-row force sums differs, so round-off (1e-16) amplified by the contact dynamics over the run; "
-           f"control: wiping the history once half-way moves the spheres by {control:.1e} R")
+    why = (
+        f"skins {skins[0]:g} and {skins[1]:g} R_max: {rebuilds[0]} vs {rebuilds[1]} rebuilds in {n_steps} steps "
+        f"(spheres moved up to {moved / radii.max():.2f} R, max |ξ| = {xi:.1e} m); only the order of the "
+        f"per-row force sums differs, so round-off (1e-16) amplified by the contact dynamics over the run; "
+        f"control: wiping the history once half-way moves the spheres by {control:.1e} R"
+    )
     return [
-        row("skin_invariance", "max |x_skin1 - x_skin2| / R_max after the run", dx / radii.max(), 0.0, 1e-9, why,
-            floor=1.0),
-        row("skin_invariance", "max |w_skin1 - w_skin2| / max |w| after the run", dw, 0.0, 1e-9, why,
-            floor=w_scale),
+        row(
+            "skin_invariance",
+            "max |x_skin1 - x_skin2| / R_max after the run",
+            dx / radii.max(),
+            0.0,
+            1e-9,
+            why,
+            floor=1.0,
+        ),
+        row("skin_invariance", "max |w_skin1 - w_skin2| / max |w| after the run", dw, 0.0, 1e-9, why, floor=w_scale),
     ]
 
 
@@ -839,11 +1139,20 @@ def skin_invariance(n: int = 60, n_steps: int = 300, skins=(0.01, 0.6)) -> list[
 # ---------------------------------------------------------------------------
 
 GRAD_FIELDS = (
-    ("particles", "shear_modulus"), ("particles", "poisson"), ("particles", "density"),
-    ("walls", "shear_modulus"), ("walls", "poisson"),
-    ("pp", "restitution"), ("pp", "static_friction"), ("pp", "rolling_friction"), ("pp", "surface_energy"),
+    ("particles", "shear_modulus"),
+    ("particles", "poisson"),
+    ("particles", "density"),
+    ("walls", "shear_modulus"),
+    ("walls", "poisson"),
+    ("pp", "restitution"),
+    ("pp", "static_friction"),
+    ("pp", "rolling_friction"),
+    ("pp", "surface_energy"),
     ("pp", "rolling_damping"),
-    ("pw", "restitution"), ("pw", "static_friction"), ("pw", "rolling_friction"), ("pw", "surface_energy"),
+    ("pw", "restitution"),
+    ("pw", "static_friction"),
+    ("pw", "rolling_friction"),
+    ("pw", "surface_energy"),
     ("pw", "rolling_damping"),
 )
 
@@ -860,10 +1169,21 @@ def _set(params, group, field, value):
 def _grad_scene(n: int = 12, seed: int = 3):
     """A small cohesive aggregate resting on a floor, sliding and spinning (JKR, CDT rolling, gravity)."""
     G = float(T.shear_modulus(1.0e7, 0.3))
-    params = make_params(shear_modulus=[G], poisson=[0.3], density=[1000.0], restitution=0.5, static_friction=0.3,
-                         rolling_friction=0.05, surface_energy=0.05, wall_shear_modulus=(G,), wall_poisson=(0.25,),
-                         wall_restitution=0.6, wall_static_friction=0.4, wall_rolling_friction=0.08,
-                         wall_surface_energy=0.04)
+    params = make_params(
+        shear_modulus=[G],
+        poisson=[0.3],
+        density=[1000.0],
+        restitution=0.5,
+        static_friction=0.3,
+        rolling_friction=0.05,
+        surface_energy=0.05,
+        wall_shear_modulus=(G,),
+        wall_poisson=(0.25,),
+        wall_restitution=0.6,
+        wall_static_friction=0.4,
+        wall_rolling_friction=0.08,
+        wall_surface_energy=0.04,
+    )
     radii, pos, vel, omega = _cluster(n, seed=seed)
     pos[:, 2] += -np.min(pos[:, 2] - radii) - 1e-3 * radii.min()  # lowest sphere slightly in contact
     vel[:, 2] = 0.0
@@ -872,9 +1192,15 @@ def _grad_scene(n: int = 12, seed: int = 3):
     span = np.abs(pos).max() + 3 * radii.max()
     dt = 0.2 * float(rayleigh_time(radii.min(), 1000.0, G, 0.3))
     floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-    model = Model(dt=dt, domain_lower=(-span, -span, -radii.max()), domain_upper=(span, span, 2 * span),
-                  law=ContactLaw(normal="jkr", rolling="constant_torque"), walls=(floor,),
-                  attraction_margin=margin, dtype="float64")
+    model = Model(
+        dt=dt,
+        domain_lower=(-span, -span, -radii.max()),
+        domain_upper=(span, span, 2 * span),
+        law=ContactLaw(normal="jkr", rolling="constant_torque"),
+        walls=(floor,),
+        attraction_margin=margin,
+        dtype="float64",
+    )
     return Simulation(model, radii, np.zeros(n, int)), params, pos, vel, omega
 
 
@@ -940,30 +1266,48 @@ def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[d
         names.append(f"{group}.{field}")
     floor = 1e-6 * max(abs(x) for x in sens_fd)
     rows = []
-    why = (f"central differences with step {rel_step:g} p: truncation O(step^2) = 1e-12, round-off "
-           f"eps f / step ~ 1e-10 f, plus rare stick/slip or contact-onset switches between p - h and p + h; "
-           f"tolerance 1e-4 of the sensitivity (floor 1e-6 of the largest, for parameters the scene hardly uses); "
-           f"f = KE after {n_steps} steps = {float(f0):.3e} J")
+    why = (
+        f"central differences with step {rel_step:g} p: truncation O(step^2) = 1e-12, round-off "
+        f"eps f / step ~ 1e-10 f, plus rare stick/slip or contact-onset switches between p - h and p + h; "
+        f"tolerance 1e-4 of the sensitivity (floor 1e-6 of the largest, for parameters the scene hardly uses); "
+        f"f = KE after {n_steps} steps = {float(f0):.3e} J"
+    )
     for name, g, fd in zip(names, sens_g, sens_fd, strict=True):
         unused = " (unused by constant-torque rolling: both exactly zero)" if name.endswith("rolling_damping") else ""
         rows.append(row("gradient_vs_fd", f"p dKE/dp, {name}{unused}", g, fd, 1e-4, why, floor=floor))
     # NaN-freedom at the singular points, with the same compiled gradient
     chain, exact = _touching_chain(sim.radius)
-    st0 = st1.replace(position=jnp.asarray(chain[None]), velocity=jnp.zeros_like(st1.velocity),
-                      angular_velocity=jnp.zeros_like(st1.angular_velocity),
-                      history=jax.tree_util.tree_map(jnp.zeros_like, st1.history))
+    st0 = st1.replace(
+        position=jnp.asarray(chain[None]),
+        velocity=jnp.zeros_like(st1.velocity),
+        angular_velocity=jnp.zeros_like(st1.angular_velocity),
+        history=jax.tree_util.tree_map(jnp.zeros_like, st1.history),
+    )
     st0 = sim._jit_rebuild(st0)
     for label, gamma in (("with cohesion", None), ("cohesionless (JKR law with gamma = 0: Hertz)", 0.0)):
         p = p1
         if gamma is not None:
-            p = _set(_set(p, "pp", "surface_energy", jnp.zeros_like(p.pp.surface_energy)),
-                      "pw", "surface_energy", jnp.zeros_like(p.pw.surface_energy))
+            p = _set(
+                _set(p, "pp", "surface_energy", jnp.zeros_like(p.pp.surface_energy)),
+                "pw",
+                "surface_energy",
+                jnp.zeros_like(p.pw.surface_energy),
+            )
         _, g0 = value_and_grad(p, st0)
         bad = sum(int(np.sum(~np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(g0))
-        rows.append(row("gradient_nan_free", f"non-finite gradient entries, zero overlap and velocity, {label}",
-                        bad, 0.0, 0.0, f"double-where guards at overlap 0, |v_t| = 0, |w| = 0 (safe_math): the "
-                        f"gradient of the rollout must be finite ({n} floor contacts and {exact} sphere pairs at "
-                        f"overlap exactly 0, all at rest)", floor=1.0))
+        rows.append(
+            row(
+                "gradient_nan_free",
+                f"non-finite gradient entries, zero overlap and velocity, {label}",
+                bad,
+                0.0,
+                0.0,
+                f"double-where guards at overlap 0, |v_t| = 0, |w| = 0 (safe_math): the "
+                f"gradient of the rollout must be finite ({n} floor contacts and {exact} sphere pairs at "
+                f"overlap exactly 0, all at rest)",
+                floor=1.0,
+            )
+        )
     return rows
 
 
@@ -978,17 +1322,24 @@ def law_nan_free() -> list[dict]:
     for normal in ("hertz", "jkr"):
         for rolling in ("none", "constant_torque", "epsd"):
             law = ContactLaw(normal=normal, rolling=rolling)
-            for gamma in ((0.0, 0.05) if normal == "jkr" else (0.0,)):
+            for gamma in (0.0, 0.05) if normal == "jkr" else (0.0,):
 
                 def f(x, law=law, gamma=gamma):
                     overlap, E, nu, e, mu, mu_r, ga, vt, w = x
                     inter = InteractionParams(e, mu, mu_r, ga + gamma, jnp.float64(0.3))
                     c = pair_constants(E, nu, E, nu, inter)
-                    g = ContactGeometry(overlap=overlap, normal=n, rel_velocity=vt * jnp.array([1.0, 0, 0]),
-                                        rel_angular_velocity=w * jnp.array([0, 1.0, 0]),
-                                        radius_eff=jnp.float64(5e-4), mass_eff=jnp.float64(1e-6),
-                                        inertia_eff=jnp.float64(1e-13), rolling_inertia=jnp.float64(1e-12),
-                                        lever=jnp.float64(1e-3), in_range=jnp.bool_(True))
+                    g = ContactGeometry(
+                        overlap=overlap,
+                        normal=n,
+                        rel_velocity=vt * jnp.array([1.0, 0, 0]),
+                        rel_angular_velocity=w * jnp.array([0, 1.0, 0]),
+                        radius_eff=jnp.float64(5e-4),
+                        mass_eff=jnp.float64(1e-6),
+                        inertia_eff=jnp.float64(1e-13),
+                        rolling_inertia=jnp.float64(1e-12),
+                        lever=jnp.float64(1e-3),
+                        in_range=jnp.bool_(True),
+                    )
                     h = ContactHistory(zero3, zero3)
                     force, torque, hist, _ = pair_interaction(law, g, c, h, 1e-6)
                     return jnp.sum(force) + jnp.sum(torque) + jnp.sum(hist.tangential) + jnp.sum(hist.rolling)
@@ -996,10 +1347,19 @@ def law_nan_free() -> list[dict]:
                 x0 = jnp.array([0.0, 3.8e6, 0.3, 0.5, 0.5, 0.1, 0.0, 0.0, 0.0])
                 g = np.asarray(jax.grad(f)(x0))
                 bad = int(np.sum(~np.isfinite(g)))
-                rows.append(row("gradient_nan_free", f"non-finite law gradient entries, {normal} + {rolling}, "
-                                f"gamma = {gamma:g}, overlap = v = w = 0", bad, 0.0, 0.0,
-                                "d(force, torque, history)/d(overlap, moduli, e, mu, mu_r, gamma, v_t, w) at the "
-                                "singular point must be finite (double-where guards)", floor=1.0))
+                rows.append(
+                    row(
+                        "gradient_nan_free",
+                        f"non-finite law gradient entries, {normal} + {rolling}, "
+                        f"gamma = {gamma:g}, overlap = v = w = 0",
+                        bad,
+                        0.0,
+                        0.0,
+                        "d(force, torque, history)/d(overlap, moduli, e, mu, mu_r, gamma, v_t, w) at the "
+                        "singular point must be finite (double-where guards)",
+                        floor=1.0,
+                    )
+                )
     return rows
 
 
@@ -1013,9 +1373,16 @@ ROLL_MATERIAL = {"R": 5.0e-3, "E": 1.0e9, "nu": 0.3, "rho": 2500.0, "mu_s": 0.5,
 def _roll_params():
     m = ROLL_MATERIAL
     G = float(T.shear_modulus(m["E"], m["nu"]))
-    return make_params(shear_modulus=[G], poisson=[m["nu"]], density=[m["rho"]], restitution=m["e"],
-                       static_friction=m["mu_s"], rolling_friction=m["mu_r"], wall_shear_modulus=(RIGID_WALL_G,),
-                       wall_poisson=(0.25,))
+    return make_params(
+        shear_modulus=[G],
+        poisson=[m["nu"]],
+        density=[m["rho"]],
+        restitution=m["e"],
+        static_friction=m["mu_s"],
+        rolling_friction=m["mu_r"],
+        wall_shear_modulus=(RIGID_WALL_G,),
+        wall_poisson=(0.25,),
+    )
 
 
 def _resting_overlap(load):
@@ -1046,12 +1413,17 @@ def rolling_constant_torque(n_steps: int = 10000, v0: float = 0.05, tilt_ratio: 
     dt = 0.2 * float(rayleigh_time(R, m["rho"], G, m["nu"]))
     alpha = math.atan(tilt_ratio * mu_r)
     n_disc = (math.sin(alpha), 0.0, math.cos(alpha))
-    c_disc = np.array([0.0, 0.3 * 0 + 20 * R, 10 * R])
-    walls = (PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
-             DiscWall("slope", tuple(c_disc), n_disc, 2 * R))
-    model = Model(dt=dt, domain_lower=(-5 * R, -5 * R, -R), domain_upper=(30 * R, 30 * R, 20 * R),
-                  law=ContactLaw(normal="hertz", rolling="constant_torque"), walls=walls, gravity=(0.0, 0.0, -g),
-                  dtype="float64")
+    c_disc = np.array([0.0, 20 * R, 10 * R])
+    walls = (PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), DiscWall("slope", tuple(c_disc), n_disc, 2 * R))
+    model = Model(
+        dt=dt,
+        domain_lower=(-5 * R, -5 * R, -R),
+        domain_upper=(30 * R, 30 * R, 20 * R),
+        law=ContactLaw(normal="hertz", rolling="constant_torque"),
+        walls=walls,
+        gravity=(0.0, 0.0, -g),
+        dtype="float64",
+    )
     sim = Simulation(model, [R, R, R], [0, 0, 0])
     d_flat = _resting_overlap(mass * g)
     d_slope = _resting_overlap(mass * g * math.cos(alpha))
@@ -1065,7 +1437,7 @@ def rolling_constant_torque(n_steps: int = 10000, v0: float = 0.05, tilt_ratio: 
         return s.velocity[:, 0, 0], s.position[:, 1:], s.angular_velocity[:, 1:]
 
     final, (vx, p_rest, w_rest) = _trace(sim, params, st, n_steps, observe)
-    vx = vx[:, 0]
+    vx, p_rest, w_rest = vx[:, 0], p_rest[:, 0], w_rest[:, 0]  # member 0; spheres 1, 2
     t = np.arange(n_steps) * dt
     a_ref = -mu_r * g * lever**2 / (0.4 * R**2 + lever**2)
     t_stop = v0 / abs(a_ref)
@@ -1073,30 +1445,276 @@ def rolling_constant_torque(n_steps: int = 10000, v0: float = 0.05, tilt_ratio: 
     a_sim = float(np.polyfit(t[fit], vx[fit], 1)[0])
     after = t > 1.2 * t_stop
     v_after = float(np.abs(vx[after]).max()) if np.any(after) else math.nan
-    drift_flat = float(np.abs(p_rest[:, 0, 0] - pos[1]).max())
-    drift_slope = float(np.linalg.norm(p_rest[-1, 0, 1] - pos[2]))
-    spin_slope = float(np.abs(w_rest[:, 0, 1]).max())
+    drift_flat = float(np.abs(p_rest[:, 0] - pos[1]).max())
+    drift_slope = float(np.linalg.norm(p_rest[-1, 1] - pos[2]))
+    spin_slope = float(np.linalg.norm(w_rest[-1, 1]))
     T_run = n_steps * dt
     free_roll = 0.5 * (5.0 / 7.0) * g * math.sin(alpha) * T_run**2  # how far it would roll without resistance
     rows = [
-        row("rolling_constant_torque", "deceleration of a sphere rolling without slip, m/s^2", a_sim, a_ref, 2e-3,
-            f"least-squares slope of v(t) over 0.1..0.8 t_stop; the tangential spring's start-up oscillation "
-            f"(period ~50 steps, damped) and the normal settling average out; (5/7) mu_r g = "
-            f"{5 / 7 * mu_r * g:.4f} m/s^2 differs from the lever-corrected reference by {d_flat / R:.0e}"),
-        row("rolling_constant_torque", "speed after stopping (t > 1.2 t_stop), m/s", v_after, 0.0, 1e-9,
+        row(
+            "rolling_constant_torque",
+            "deceleration of a sphere rolling without slip, m/s^2",
+            a_sim,
+            a_ref,
+            1e-6,
+            f"least-squares slope of v(t) over 0.1..0.8 t_stop, after the tangential spring's start-up "
+            f"oscillation (period ~50 steps) has been damped out: the forces are then constant, and symplectic "
+            f"Euler is exact for constant acceleration (round-off and the residual oscillation); (5/7) mu_r g = "
+            f"{5 / 7 * mu_r * g:.4f} m/s^2 differs from the lever-corrected reference by {d_flat / R:.0e}",
+        ),
+        row(
+            "rolling_constant_torque",
+            "speed after stopping (t > 1.2 t_stop), m/s",
+            v_after,
+            0.0,
+            1e-9,
             "the torque cap I*|w|/dt stops the rotation within a step instead of reversing it: no oscillation "
-            "about rest (relative to v0)", floor=v0),
-        row("rolling_constant_torque", f"drift of a sphere at rest on a flat plane over {n_steps} steps, m",
-            drift_flat, 0.0, 1e-12, "gravity is normal to the plane: no tangential force, no torque; exact "
-                                    "(relative to R)", floor=R),
-        row("rolling_constant_torque", f"drift of a sphere at rest on a slope (tan a = {tilt_ratio:g} mu_r) over "
-            f"{n_steps} steps, m", drift_slope, 0.0, 1e-3,
+            "about rest (relative to v0)",
+            floor=v0,
+        ),
+        row(
+            "rolling_constant_torque",
+            f"drift of a sphere at rest on a flat plane over {n_steps} steps, m",
+            drift_flat,
+            0.0,
+            1e-12,
+            "gravity is normal to the plane: no tangential force, no torque; exact (relative to R)",
+            floor=R,
+        ),
+        row(
+            "rolling_constant_torque",
+            f"drift of a sphere at rest on a slope (tan a = {tilt_ratio:g} mu_r) over {n_steps} steps, m",
+            drift_slope,
+            0.0,
+            1e-4,
             f"inside the rolling-resistance cone the sphere must stay put; relative to the distance it would roll "
-            f"freely in the same time, {free_roll:.2e} m (the friction spring's static deflection is ~1e-9 m)",
-            floor=free_roll),
-        row("rolling_constant_torque", "max spin of the sphere resting on the slope, rad/s", spin_slope, 0.0, 1e-3,
+            f"freely in the same time, {free_roll:.2e} m (the friction spring's static deflection, ~1e-8 m, is "
+            f"1e-5 of it)",
+            floor=free_roll,
+        ),
+        row(
+            "rolling_constant_torque",
+            "spin of the sphere resting on the slope at the end, rad/s",
+            spin_slope,
+            0.0,
+            1e-4,
             "relative to the spin it would reach rolling freely for the whole run, (5/7) g sin(a) T / R",
-            floor=5.0 / 7.0 * g * math.sin(alpha) * T_run / R),
+            floor=5.0 / 7.0 * g * math.sin(alpha) * T_run / R,
+        ),
     ]
     del final
+    return rows
+
+
+def rolling_epsd(n_steps: int = 10000, omega0: float = 2.0) -> list[dict]:
+    """EPSD rolling resistance (Ai et al. 2011, model C): a sphere resting on a plane and
+    given a small rolling spin ``omega0`` about y comes to rest (the elastic rolling spring
+    with viscous damping η_r = 0.3 dissipates the rotation; no creep afterwards)."""
+    m = ROLL_MATERIAL
+    R = m["R"]
+    g = 9.81
+    params = _roll_params()
+    mass = float(T.sphere_mass(R, m["rho"]))
+    G = float(T.shear_modulus(m["E"], m["nu"]))
+    dt = 0.2 * float(rayleigh_time(R, m["rho"], G, m["nu"]))
+    model = Model(
+        dt=dt,
+        domain_lower=(-5 * R, -5 * R, -R),
+        domain_upper=(5 * R, 5 * R, 5 * R),
+        law=ContactLaw(normal="hertz", rolling="epsd"),
+        walls=(PlaneWall("floor", (0, 0, 0), (0, 0, 1)),),
+        gravity=(0.0, 0.0, -g),
+        dtype="float64",
+    )
+    sim = Simulation(model, [R, R], [0, 0])
+    lever = R - _resting_overlap(mass * g)
+    pos = np.array([[0.0, 0.0, lever], [0.0, 2.1 * R, lever]])
+    st = sim.init(params, pos, angular_velocity=np.array([[0.0, omega0, 0.0], [0.0, 0.0, 0.0]]))
+
+    def observe(s, f):
+        return jnp.linalg.norm(s.angular_velocity[:, 0], axis=-1), jnp.linalg.norm(s.velocity[:, 0], axis=-1)
+
+    final, (w, v) = _trace(sim, params, st, n_steps, observe)
+    w, v = w[:, 0], v[:, 0]
+    tail = slice(int(0.9 * n_steps), None)
+    moved = float(np.linalg.norm(np.asarray(final.position[0, 0]) - pos[0]))
+    return [
+        row(
+            "rolling_epsd",
+            f"max spin over the last 10 % of {n_steps} steps / initial spin",
+            w[tail].max(),
+            0.0,
+            1e-6,
+            "EPSD: the rolling spring (k_r = 2.25 S_n mu_r^2 R*^2) with damping 0.3 of critical stops the "
+            "rotation within ~1000 steps and holds it (no creep)",
+            floor=omega0,
+        ),
+        row(
+            "rolling_epsd",
+            "max speed over the last 10 % / initial contact speed omega0 R",
+            v[tail].max(),
+            0.0,
+            1e-6,
+            f"the sphere comes to rest (it rolled {moved:.1e} m before stopping)",
+            floor=omega0 * R,
+        ),
+    ]
+
+
+# ---------------------------------------------------------------------------
+# pluggable effect: air drag
+# ---------------------------------------------------------------------------
+
+
+def _with_drag(params, drag_coefficient):
+    """Params with ``effects = {"air_drag": {"drag_coefficient": C_d}}``.
+
+    make_params(effects={"air_drag": {...}}) raises (it converts each effect entry with
+    jnp.asarray; a dict fails) and a flat float passes make_params but then fails in
+    Effect.resolve (dict(array)), so the nested dict the effect needs is set directly."""
+    return dataclasses.replace(params, effects={"air_drag": {"drag_coefficient": jnp.asarray(drag_coefficient)}})
+
+
+def _drag_trace(sim, params, state, n_steps):
+    """sim.step scan without check_params (validate() cannot read the nested effect dict)."""
+    params = broadcast_batch(params, state.position.shape[0]).astype(sim.dtype)
+
+    def run(p, s0):
+        def body(s, _):
+            return sim.step(p, s), (s.position[:, 0], s.velocity[:, 0])
+
+        return jax.lax.scan(body, s0, None, length=n_steps)
+
+    final, trace = jax.jit(run)(params, state)
+    sim.check(final)
+    return final, jax.tree_util.tree_map(np.asarray, trace)
+
+
+def air_drag(duration: float = 0.6) -> list[dict]:
+    """Air drag plugin (Model(effects=("air_drag",))): a light sphere falling from rest
+    reaches v_t = sqrt(2 m g / (ρ_air C_d π R²)); with C_d = 0 the trajectory of a sphere
+    bouncing on the floor equals, bit for bit, that of a model without the effect."""
+    R, rho, C_d, rho_air, g = 1.0e-3, 20.0, 0.47, 1.2, 9.81
+    G = 1.0e5
+    params = make_params(
+        shear_modulus=[G],
+        poisson=[0.3],
+        density=[rho],
+        restitution=0.5,
+        static_friction=0.3,
+        wall_shear_modulus=(RIGID_WALL_G,),
+        wall_poisson=(0.25,),
+    )
+    mass = float(T.sphere_mass(R, rho))
+    v_t = math.sqrt(2 * mass * g / (rho_air * C_d * math.pi * R**2))
+    tau = v_t / g
+    fall = v_t * tau * math.log(math.cosh(duration / tau))  # z(t) = v_t tau ln cosh(t / tau)
+    dt = 0.2 * float(rayleigh_time(R, rho, G, 0.3))
+    n = int(duration / dt)
+    z_floor = -(fall + 10 * R)
+    floor = PlaneWall("floor", (0.0, 0.0, z_floor), (0.0, 0.0, 1.0))
+    sims = {}
+    for effects in (("air_drag",), ()):
+        model = Model(
+            dt=dt,
+            domain_lower=(-3 * R, -3 * R, z_floor - R),
+            domain_upper=(3 * R, 6 * R, 3 * R),
+            walls=(floor,),
+            effects=effects,
+            dtype="float64",
+            cell_list=False,
+        )
+        sims[effects] = Simulation(model, [R, R], [0, 0])
+    # two spheres side by side (0.1 R apart) move together: Simulation.init needs a neighbour in reach
+    pos = np.array([[0.0, 0.0, 0.0], [0.0, 2.1 * R, 0.0]])
+    sim = sims[("air_drag",)]
+    st = sim.init(params, pos)
+    _, (x, v) = _drag_trace(sim, _with_drag(params, C_d), st, n)
+    v_end = -float(v[-1, 0, 2])
+    rows = [
+        row(
+            "air_drag",
+            "terminal velocity of a falling sphere, m/s",
+            v_end,
+            v_t,
+            1e-2,
+            f"after {duration:g} s = {duration / tau:.1f} time constants v_t/g: v = v_t tanh(t g/v_t) is "
+            f"within {2 * math.exp(-2 * duration / tau):.0e} of v_t; the explicit step's fixed point is exactly "
+            f"v_t (drag = weight); O(dt g / v_t) = {dt / tau:.0e} lag",
+        )
+    ]
+    # strength 0 vs no effect: spheres dropped onto the floor, bouncing to rest
+    low = pos + np.array([0.0, 0.0, z_floor + 1.5 * R])
+    vel = np.tile([0.0, 0.0, -0.1], (2, 1))
+    st0 = sim.init(params, low, velocity=vel)
+    _, (x0, _) = _drag_trace(sim, _with_drag(params, 0.0), st0, n)
+    plain = sims[()]
+    _, (x1, _) = _drag_trace(plain, params, plain.init(params, low, velocity=vel), n)
+    bounces = int(np.sum(np.diff((x1[:, 0, 2] < z_floor + R).astype(int)) == 1))
+    diff = float(np.abs(x0 - x1).max())
+    rows.append(
+        row(
+            "air_drag",
+            "max |x(C_d = 0) - x(no effect)| over the trajectory, m",
+            diff,
+            0.0,
+            0.0,
+            f"the effect must add exactly zero force at strength 0 ({n} steps, {bounces} contacts with the floor)",
+            floor=R,
+        )
+    )
+    return rows
+
+
+# ---------------------------------------------------------------------------
+# driver
+# ---------------------------------------------------------------------------
+
+
+def cases(quick: bool = False) -> list[tuple[str, Callable[[], list[dict]]]]:
+    """The verification cases as (name, zero-argument function); ``quick`` picks fewer
+    angles / restitution values / spins."""
+    if quick:
+        restitutions, angles4, materials4, spins7, angles8 = (0.2, 0.6, 1.0), (5, 20, 45, 70), None, 3, (85, 70, 40)
+    else:
+        restitutions, angles4, materials4, spins7, angles8 = (0.2, 0.4, 0.6, 0.8, 1.0), None, None, 17, None
+    if quick:
+        materials4 = ("aluminium_oxide",)
+    return [
+        ("chung_ooi_1", chung_ooi_1),
+        ("chung_ooi_2", chung_ooi_2),
+        ("chung_ooi_3", lambda: chung_ooi_3(restitutions)),
+        ("chung_ooi_4", lambda: chung_ooi_4(angles4, materials4)),
+        ("chung_ooi_7", lambda: chung_ooi_7(spins7)),
+        ("chung_ooi_8", lambda: chung_ooi_8(angles8)),
+        ("jkr_law", jkr_law),
+        ("jkr_wall", jkr_wall),
+        ("energy_conservation", energy_conservation),
+        ("invariances", invariances),
+        ("skin_invariance", skin_invariance),
+        ("law_nan_free", law_nan_free),
+        ("gradients", gradients),
+        ("rolling_constant_torque", rolling_constant_torque),
+        ("rolling_epsd", rolling_epsd),
+        ("air_drag", air_drag),
+    ]
+
+
+def run_verification(quick: bool = False, progress: Callable[[str], None] | None = None) -> list[dict]:
+    """Run every case and return all rows (see the module docstring).
+
+    ``progress(message)`` is called before and after each case (e.g. ``print``)."""
+    rows = []
+    todo = cases(quick)
+    for k, (name, fn) in enumerate(todo):
+        if progress is not None:
+            progress(f"[{k + 1}/{len(todo)}] {name} ...")
+        t0 = time.perf_counter()
+        new = fn()
+        for r in new:
+            r.setdefault("case", name)
+        rows += new
+        if progress is not None:
+            bad = sum(not r["passed"] for r in new)
+            progress(f"[{k + 1}/{len(todo)}] {name}: {len(new)} rows, {bad} failed, {time.perf_counter() - t0:.1f} s")
     return rows

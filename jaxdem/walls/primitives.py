@@ -90,9 +90,7 @@ class DiscWall:
         distance = safe_norm(to_centre)
         # exactly on the face (distance 0) the face normal, signed by side, is used
         side = jnp.where(height >= 0, 1.0, -1.0)
-        normal = jnp.where(
-            (distance > 0)[:, None], safe_divide(to_centre, distance[:, None]), side[:, None] * n
-        )
+        normal = jnp.where((distance > 0)[:, None], safe_divide(to_centre, distance[:, None]), side[:, None] * n)
         return WallContacts(distance[:, None], normal[:, None, :], (distance < radius + margin)[:, None])
 
 
