@@ -18,6 +18,19 @@ The same scene runs in both codes, for several fill seeds:
 * the same measurement: ``jaxdem.funnel.measure.heap_metrics`` on the final
   positions of both codes (LIGGGHTS: its final dump).
 
+Known, unavoidable differences (see also the report in crosscheck.json):
+
+* LIGGGHTS 3.8 takes only one mesh ``wall/gran`` fix, so the plug is a primitive
+  plane in the outlet plane (removed at release); jaxdem's plug is a disc there.
+  The pad is the 48-gon pad.stl in LIGGGHTS and an analytic disc in jaxdem.
+* LIGGGHTS' ``cdt`` removes the torque component along the contact normal (no
+  resistance to twisting) and has no cap; jaxdem's constant torque acts along
+  the full relative spin and is capped at I*|w|/dt. Resting LIGGGHTS particles
+  keep spinning about the vertical.
+* LIGGGHTS' Coulomb limit uses |F_n| including damping and compares only the
+  tangential spring force; jaxdem uses the elastic Hertz force and spring + damping.
+* LIGGGHTS needs ``hard_particles yes`` for the steel wall (E > 1e9 Pa).
+
 LIGGGHTS refuses a coefficient of restitution <= 0.05, so the matched scene uses
 e = 0.1 particle-particle by default (``--restitution``) in both codes; all
 other values are the material's best fit (sawdust F5) and the paper's steel
@@ -45,7 +58,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import re
 import shutil
@@ -408,6 +420,7 @@ def run_liggghts(binary: str, scene: Scene, folder: Path, *, timeout_s: float | 
     record = read_discharge(files["discharge"], scene)
     log_text = files["log"].read_text(errors="replace") if files["log"].exists() else screen_text
     warnings = sorted(set(re.findall(r"^WARNING: .*$", screen_text, flags=re.M)))
+    version = re.search(r"^LIGGGHTS \(Version ([^,)]*)", screen_text, flags=re.M)
     return {
         **_member_numbers(metrics, rest, ke_ratio, p.n, a),
         "discharge_time_s": discharge_time(record["time_s"], record["fraction_in_funnel"]),
@@ -417,6 +430,7 @@ def run_liggghts(binary: str, scene: Scene, folder: Path, *, timeout_s: float | 
         "steps": scene.settle_steps + scene.main_steps,
         "checks": checks,
         "warnings": warnings[:20],
+        "version": version.group(1) if version else None,
         "record": record,
         "folder": str(folder),
     }
@@ -565,6 +579,8 @@ def main(argv=None) -> int:
             print(not_found_message())
             return 0
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    if binary:
+        print(f"LIGGGHTS: {binary} (serial, one process)")
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}

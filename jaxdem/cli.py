@@ -99,6 +99,8 @@ def _aor(args) -> int:
         rolling=args.rolling,
         dtype=args.dtype,
         stop_at_rest=args.stop_at_rest,
+        funnel_stl=args.funnel_stl,
+        stl_scale=args.stl_scale,
     )
     try:
         result = run_aor(config, args.out, overwrite=args.overwrite, progress=not args.no_progress)
@@ -168,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--pad-diameter-mm", type=float, default=150.0)
     a.add_argument("--cone-angle-deg", type=float, default=60.0, help="included angle of the funnel cone")
     a.add_argument("--top-diameter-mm", type=float, default=150.0)
+    a.add_argument("--funnel-stl", help="use this STL/OBJ mesh as the funnel wall (give matching --outlet/--top sizes)")
+    a.add_argument("--stl-scale", type=float, default=1.0, help="multiply STL coordinates (1e-3 for mm files)")
     a.add_argument("--stop-at-rest", action="store_true", help="stop once every funnel is empty and heap at rest")
     a.add_argument("--out", required=True, help="output folder (refused if it exists, unless --overwrite)")
     a.add_argument("--overwrite", action="store_true")

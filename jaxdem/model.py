@@ -35,6 +35,7 @@ class Model:
     dtype: str = "float32"
     cell_list: bool = True
     capacity_multiplier: float = 1.25
+    batch_mode: str | None = None  # "map" (members in turn; CPU default) or "vmap" (GPU default)
 
     def __post_init__(self):
         if not (np.isfinite(self.dt) and self.dt > 0):

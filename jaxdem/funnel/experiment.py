@@ -70,6 +70,8 @@ class AorConfig:
     stop_at_rest: bool = False
     rest_threshold: float = 1e-4
     effects: dict = dataclasses.field(default_factory=dict)  # {effect name: {param: value}}
+    funnel_stl: str | None = None  # user funnel mesh (the fill still uses ``geometry``: give matching sizes)
+    stl_scale: float = 1.0  # multiplies the STL coordinates (1e-3 for a file in mm)
 
     def key(self) -> str:
         """Hash of everything that determines the result (for resuming)."""
@@ -101,6 +103,14 @@ class PreparedRun:
 def prepare(config: AorConfig) -> PreparedRun:
     """Validate everything and build the batch (no simulation yet)."""
     mat = preset(config.material)
+    mesh = None
+    if config.funnel_stl:
+        from ..walls.mesh import MeshError, TriangleMesh
+
+        try:
+            mesh = TriangleMesh.load(config.funnel_stl, scale=config.stl_scale, name="funnel")
+        except MeshError as e:
+            raise ParameterError(str(e)) from None
     if not config.members:
         raise ParameterError("no members to run (give at least one parameter set and seed)")
     if config.duration_s <= 0 or config.settle_s < 0:
@@ -143,6 +153,7 @@ def prepare(config: AorConfig) -> PreparedRun:
         attraction_margin=margin,
         effects=tuple(config.effects),
         dtype=config.dtype,
+        funnel_mesh=mesh,
     )
     sim = Simulation(model, particles.radius, particles.type_id, n_types=len(particles.type_names))
     sim.check_params(params)

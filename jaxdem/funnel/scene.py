@@ -39,7 +39,7 @@ def build_model(
     attraction_margin: float = 0.0,
     effects: tuple = (),
     dtype: str = "float32",
-    mesh_capacity: int = 6,
+    mesh_capacity: int = 16,
     use_mesh: bool = False,
 ) -> Model:
     if funnel_mesh is None and use_mesh:

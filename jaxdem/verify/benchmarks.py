@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import weakref
 from collections.abc import Callable
 
 import jax
@@ -82,27 +83,35 @@ def _material_params(name: str, **kw):
     return make_params(shear_modulus=[G], poisson=[m["nu"]], density=[m["rho"]], **kw)
 
 
+_TRACES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Simulation -> {(observe, n): jitted scan}
+
+
 def _trace(sim: Simulation, params, state, n_steps: int, observe: Callable):
     """Advance ``n_steps`` with ``sim.step`` and record ``observe(state, forces)``
     before every step (forces = the ForceResult that step uses, per member).
 
     Returns (final state, trace as numpy arrays with a leading step axis).
     Raises SimulationError if any member failed (the trace cannot reallocate:
-    the neighbour capacity from ``init`` must suffice -- small scenes only)."""
+    the neighbour capacity from ``init`` must suffice -- small scenes only).
+    The compiled scan is kept per (simulation, observe, n_steps) for reuse."""
     params = sim.check_params(broadcast_batch(params, state.position.shape[0]))
-    model = sim.model
+    cache = _TRACES.setdefault(sim, {})
+    key = (observe, n_steps)
+    if key not in cache:
+        model = sim.model
 
-    def member_forces(p, s):
-        return forces_mod.compute(model, p, s, sim.wall_aux)
+        def member_forces(p, s):
+            return forces_mod.compute(model, p, s, sim.wall_aux)
 
-    def run(p, s0):
-        def body(s, _):
-            res = jax.vmap(member_forces)(p, s)
-            return sim.step(p, s), observe(s, res)
+        def run(p, s0):
+            def body(s, _):
+                res = jax.vmap(member_forces)(p, s)
+                return sim.step(p, s), observe(s, res)
 
-        return jax.lax.scan(body, s0, None, length=n_steps)
+            return jax.lax.scan(body, s0, None, length=n_steps)
 
-    final, trace = jax.jit(run)(params, state)
+        cache[key] = jax.jit(run)
+    final, trace = cache[key](params, state)
     sim.check(final)
     return final, jax.tree_util.tree_map(np.asarray, trace)
 
@@ -148,6 +157,7 @@ def _hertz_model(dt, lower, upper, walls=(), law=None, **kw):
         walls=walls,
         gravity=(0.0, 0.0, 0.0),
         dtype="float64",
+        cell_list=False,  # brute-force pairs: small scene, half the compile time
         **kw,
     )
 
@@ -234,164 +244,149 @@ def chung_ooi_2(steps_per_contact: float = 400.0) -> list[dict]:
     return rows
 
 
-def _wall_impact(material_params, R, velocity, omega, dt, n_steps, mu_model=True):
-    """Batch of single-sphere impacts on a rigid plane z = 0 (normal +z).
+def _wall_impacts(specs, dt, n_steps):
+    """Batch of single-sphere impacts on a rigid plane z = 0 (normal +z), all with the same radius.
 
-    material_params: batched Params [B]; velocity, omega: [B, 3]. Returns the
-    final velocity and angular velocity of the sphere [B, 3] (after contact)."""
+    specs: list of (params, velocity [3]) per member. Returns the sphere's final
+    velocity and angular velocity [B, 3] (after the contact ended)."""
+    R = T.CHUNG_OOI_INPUTS[3]["radius"]
     floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
     model = _hertz_model(dt, (-2 * R, -2 * R, -0.5 * R), (2 * R, 2 * R, 6 * R), walls=(floor,))
     sim = Simulation(model, [R, R], [0, 0])
-    B = velocity.shape[0]
-    vz = np.abs(velocity[:, 2]).max()
-    p0 = np.array([0.0, 0.0, R + 0.5 * vz * dt])
+    params = stack([p for p, _ in specs])
+    velocity = np.array([v for _, v in specs], float)
+    B = len(specs)
+    p0 = np.array([0.0, 0.0, R + 0.5 * np.abs(velocity[:, 2]).max() * dt])
     pos = np.broadcast_to(np.stack([p0, _dummy_above(p0, R)]), (B, 2, 3))
     vel = np.zeros((B, 2, 3))
     vel[:, 0] = velocity
-    w = np.zeros((B, 2, 3))
-    w[:, 0] = omega
-    st = sim.init(material_params, pos, velocity=vel, angular_velocity=w)
-    st = sim.run(material_params, st, n_steps)
-    touching = np.asarray(st.position[:, 0, 2]) < R
-    if np.any(touching):
-        raise RuntimeError("the sphere is still in contact with the wall at the end of the run")
+    st = sim.init(params, pos, velocity=vel)
+    st = sim.run(params, st, n_steps)
+    if np.any(np.asarray(st.position[:, 0, 2]) < R):
+        raise RuntimeError("a sphere is still in contact with the wall at the end of the run")
     return np.asarray(st.velocity[:, 0]), np.asarray(st.angular_velocity[:, 0])
 
 
-def chung_ooi_3(restitutions=(0.2, 0.4, 0.6, 0.8, 1.0), steps_per_contact: float = 400.0) -> list[dict]:
-    """Test 3: normal impact on a rigid wall at 3.9 m/s with e = 0.2 ... 1 (Al oxide, cast iron)."""
+def _wall_dt(steps_per_contact):
+    """Common step of tests 3 and 4: t_c of the stiffest, fastest impact (Al oxide, 3.9 m/s) / steps."""
+    assert T.CHUNG_OOI_INPUTS[3]["radius"] == T.CHUNG_OOI_INPUTS[4]["radius"]
+    return T.chung_ooi_test3("aluminium_oxide", (1.0,))["elastic_contact_duration_s"] / steps_per_contact
+
+
+def _test3_spec(restitutions, steps_per_contact):
     inp = T.CHUNG_OOI_INPUTS[3]
-    R, v = inp["radius"], inp["speed"]
-    materials = inp["materials"]
-    refs = {m: T.chung_ooi_test3(m, restitutions) for m in materials}
-    t_c = min(r["elastic_contact_duration_s"] for r in refs.values())
-    dt = t_c / steps_per_contact
-    sets, labels = [], []
-    for m in materials:
+    v = inp["speed"]
+    refs = {m: T.chung_ooi_test3(m, restitutions) for m in inp["materials"]}
+    specs, labels = [], []
+    for m in inp["materials"]:
         for e in restitutions:
-            sets.append(_material_params(m, restitution=e, static_friction=0.0))
+            specs.append((_material_params(m, restitution=e, static_friction=0.0), [0.0, 0.0, -v]))
             labels.append((m, e))
-    params = stack(sets)
-    B = len(sets)
-    vel = np.tile([0.0, 0.0, -v], (B, 1))
-    n = int(2.0 * max(r["elastic_contact_duration_s"] for r in refs.values()) / dt) + 20
-    v_after, _ = _wall_impact(params, R, vel, np.zeros((B, 3)), dt, n)
-    rows = []
-    why = (
-        f"restitution = rebound / impact speed after the contact ended; EDEM's β(e) is exact for the "
-        f"unclamped damped Hertz contact (theory.edem_damping_restitution = e to 1e-9), so the error is "
-        f"the time discretisation, O(dt/t_c) = {1 / steps_per_contact:.1e} (measured ~1e-4 at t_c/400)"
-    )
-    for b, (m, e) in enumerate(labels):
-        k = list(restitutions).index(e)
-        ref = refs[m]["edem_damping_restitution"][k]
-        rows.append(row("chung_ooi_3", f"{m} restitution e={e:g}", v_after[b, 2] / v, ref, 1e-3, why))
-    return rows
+    t_max = max(r["elastic_contact_duration_s"] for r in refs.values())
+    disc = 2.5 / steps_per_contact
+    why = (f"restitution = rebound / impact speed after the contact ended; EDEM's beta(e) is exact for the "
+           f"unclamped damped Hertz contact (theory.edem_damping_restitution = e to 1e-9), so the error is the "
+           f"time discretisation, first order because the damping force is explicit in v: 2.5 dt/t_c = "
+           f"{disc:.1e} (measured 1.2 dt/t_c at e = 0.2)")
+
+    def rows_of(v_after, w_after):
+        out = []
+        for b, (m, e) in enumerate(labels):
+            ref = refs[m]["edem_damping_restitution"][list(restitutions).index(e)]
+            out.append(row("chung_ooi_3", f"{m} restitution e={e:g}", v_after[b, 2] / v, ref, disc, why))
+        return out
+
+    return specs, 2.0 * t_max, rows_of
 
 
-def chung_ooi_4(angles=None, materials=None, steps_per_contact: float = 400.0) -> list[dict]:
-    """Test 4: oblique impact on a rigid wall, 3.9 m/s, μ = 0.092, e = 0.98, no initial spin.
-
-    Compared with theory.chung_ooi_test4 (EDEM total-displacement spring, β from
-    EDEM's formula): the closed form in gross sliding, the stick/slip ODE below."""
+def _test4_spec(angles, materials, steps_per_contact):
     inp = T.CHUNG_OOI_INPUTS[4]
     R, speed, mu, e = inp["radius"], inp["speed"], inp["friction"], inp["restitution"]
     angles = np.asarray(inp["incidence_deg"] if angles is None else angles, float)
     materials = tuple(materials or inp["materials"])
     refs = {m: T.chung_ooi_test4(m, incidence_deg=angles, tangential="total", damping="edem") for m in materials}
-    t_c = min(
-        float(
-            T.hertz_impact(r["E_star"], R, r["mass"], speed * math.cos(math.radians(angles.max())))[
-                "contact_duration_s"
-            ]
-        )
-        for r in refs.values()
-    )
-    dt = t_c / steps_per_contact
-    sets, labels, vel = [], [], []
+    specs, labels = [], []
     for m in materials:
         for th in angles:
-            sets.append(_material_params(m, restitution=e, static_friction=mu))
-            labels.append((m, th))
             a = math.radians(th)
-            vel.append([speed * math.sin(a), 0.0, -speed * math.cos(a)])
-    vel = np.array(vel)
-    t_max = max(
-        float(
-            T.hertz_impact(r["E_star"], R, r["mass"], speed * math.cos(math.radians(angles.max())))[
-                "contact_duration_s"
-            ]
-        )
-        for r in refs.values()
-    )
-    n = int(1.5 * t_max / dt) + 20
-    v_after, w_after = _wall_impact(stack(sets), R, vel, np.zeros_like(vel), dt, n)
-    rows = []
-    for b, (m, th) in enumerate(labels):
-        ref = refs[m]
-        k = int(np.argmin(np.abs(angles - th)))
-        vt, vn = vel[b, 0], -vel[b, 2]
-        et = v_after[b, 0] / vt
-        w = w_after[b, 1]  # forward-rolling sense for motion along +x on a floor with normal +z
-        patch = math.degrees(math.atan2(v_after[b, 0] - w * R, v_after[b, 2]))
-        # scales of the friction impulse mu m (1+e) v_n in each quantity's units (the gross-sliding values)
-        f_et = mu * (1 + e) * vn / vt
-        f_w = 2.5 * mu * (1 + e) * vn / R
-        f_angle = math.degrees(math.atan(ref["K"] * mu * (1 + e) / e))
-        lever = float(T.hertz_impact(ref["E_star"], R, ref["mass"], vn)["peak_overlap_m"]) / R
-        disc = 2.0 / steps_per_contact
-        if ref["regime"][k] == "gross_sliding":
-            tol_et, tol_w = disc, disc + lever
-            why = (
-                f"gross sliding: closed form, exact for any tangential stiffness; error: time discretisation "
-                f"O(dt/t_c) (tolerance {disc:.0e}); omega and angle also differ by the lever arm: the engine "
-                f"applies F_t at the contact point R - delta (as EDEM), theory at R: <= delta_max/R = "
-                f"{lever:.1e}"
-            )
-        else:
-            beta = abs(float(T.edem_beta(e)))
-            tol_et = tol_w = disc + 2 * lever + 2 * beta
-            why = (
-                f"partial slip: stick/slip ODE reference; relative to the friction-impulse scale mu(1+e)v_n "
-                f"(the quantity crosses or nears zero). Differences: lever R - delta vs R, O(delta_max/R) = "
-                f"{lever:.1e} (vanishes as E grows: checked), jaxdem's tangential damping that the ODE omits, "
-                f"O(|beta|) = {beta:.1e}, discretisation {disc:.0e}"
-            )
-        tag = f"theta={th:g}"
-        rows.append(
-            row(
-                "chung_ooi_4",
-                f"{m} tangential_restitution {tag}",
-                et,
-                ref["tangential_restitution"][k],
-                tol_et,
-                why,
-                floor=f_et,
-            )
-        )
-        rows.append(
-            row(
-                "chung_ooi_4",
-                f"{m} rebound_angular_velocity_rad_s {tag}",
-                w,
-                ref["rebound_angular_velocity_rad_s"][k],
-                tol_w,
-                why,
-                floor=f_w,
-            )
-        )
-        rows.append(
-            row(
-                "chung_ooi_4",
-                f"{m} rebound_angle_deg {tag}",
-                patch,
-                ref["rebound_angle_deg"][k],
-                tol_w,
-                why,
-                floor=f_angle,
-            )
-        )
+            specs.append((_material_params(m, restitution=e, static_friction=mu),
+                          [speed * math.sin(a), 0.0, -speed * math.cos(a)]))
+            labels.append((m, th))
+    v_n_min = speed * math.cos(math.radians(angles.max()))
+    t_max = max(float(T.hertz_impact(r["E_star"], R, r["mass"], v_n_min)["contact_duration_s"])
+                for r in refs.values())
+    disc = 2.0 / steps_per_contact
+
+    def rows_of(v_after, w_after):
+        out = []
+        for b, (m, th) in enumerate(labels):
+            ref = refs[m]
+            k = int(np.argmin(np.abs(angles - th)))
+            vt, vn = specs[b][1][0], -specs[b][1][2]
+            et = v_after[b, 0] / vt
+            w = w_after[b, 1]  # forward-rolling sense for motion along +x on a floor with normal +z
+            patch = math.degrees(math.atan2(v_after[b, 0] - w * R, v_after[b, 2]))
+            # the friction impulse mu m (1+e) v_n in each quantity's units (its gross-sliding value)
+            f_et = mu * (1 + e) * vn / vt
+            f_w = 2.5 * mu * (1 + e) * vn / R
+            f_angle = math.degrees(math.atan(ref["K"] * mu * (1 + e) / e))
+            lever = float(T.hertz_impact(ref["E_star"], R, ref["mass"], vn)["peak_overlap_m"]) / R
+            if ref["regime"][k] == "gross_sliding":
+                tol_et, tol_w = disc, disc + lever
+                why = (f"gross sliding: closed form, exact for any tangential stiffness; time discretisation "
+                       f"O(dt/t_c) (tolerance {disc:.0e}); omega and the angle also carry the lever arm: the engine "
+                       f"applies F_t at the contact point R - delta (as EDEM), theory at R: <= delta_max/R = "
+                       f"{lever:.1e}")
+            else:
+                beta = abs(float(T.edem_beta(e)))
+                tol_et = tol_w = disc + 2 * lever + 2 * beta
+                why = (f"partial slip: stick/slip ODE reference, error relative to the friction-impulse scale "
+                       f"mu(1+e)v_n (the quantities cross or near zero). Differences: lever R - delta vs R, "
+                       f"O(delta_max/R) = {lever:.1e} (checked: vanishes as E grows), jaxdem's tangential damping "
+                       f"that the ODE omits, O(|beta|) = {beta:.1e}, discretisation {disc:.0e}")
+            tag = f"theta={th:g}"
+            out.append(row("chung_ooi_4", f"{m} tangential_restitution {tag}", et, ref["tangential_restitution"][k],
+                           tol_et, why, floor=f_et))
+            out.append(row("chung_ooi_4", f"{m} rebound_angular_velocity_rad_s {tag}", w,
+                           ref["rebound_angular_velocity_rad_s"][k], tol_w, why, floor=f_w))
+            out.append(row("chung_ooi_4", f"{m} rebound_angle_deg {tag}", patch, ref["rebound_angle_deg"][k], tol_w,
+                           why, floor=f_angle))
+        return out
+
+    return specs, 1.5 * t_max, rows_of
+
+
+def _run_wall_specs(parts, steps_per_contact):
+    dt = _wall_dt(steps_per_contact)
+    specs = [s for p in parts for s in p[0]]
+    n = int(max(p[1] for p in parts) / dt) + 20
+    v_after, w_after = _wall_impacts(specs, dt, n)
+    rows, start = [], 0
+    for p_specs, _, rows_of in parts:
+        stop = start + len(p_specs)
+        rows += rows_of(v_after[start:stop], w_after[start:stop])
+        start = stop
     return rows
+
+
+def chung_ooi_3(restitutions=(0.2, 0.4, 0.6, 0.8, 1.0), steps_per_contact: float = 400.0) -> list[dict]:
+    """Test 3: normal impact on a rigid wall at 3.9 m/s with e = 0.2 ... 1 (Al oxide, cast iron)."""
+    return _run_wall_specs([_test3_spec(restitutions, steps_per_contact)], steps_per_contact)
+
+
+def chung_ooi_4(angles=None, materials=None, steps_per_contact: float = 400.0) -> list[dict]:
+    """Test 4: oblique impact on a rigid wall, 3.9 m/s, mu = 0.092, e = 0.98, no initial spin.
+
+    Compared with theory.chung_ooi_test4 (EDEM total-displacement spring, beta from
+    EDEM's formula): the closed form in gross sliding, the stick/slip ODE below."""
+    return _run_wall_specs([_test4_spec(angles, materials, steps_per_contact)], steps_per_contact)
+
+
+def chung_ooi_3_and_4(restitutions=(0.2, 0.4, 0.6, 0.8, 1.0), angles=None, materials=None,
+                      steps_per_contact: float = 400.0) -> list[dict]:
+    """Tests 3 and 4 in one batch (same sphere, wall and step: one compilation)."""
+    parts = [_test3_spec(restitutions, steps_per_contact), _test4_spec(angles, materials, steps_per_contact)]
+    return _run_wall_specs(parts, steps_per_contact)
 
 
 def _pair_impact(params, R1, R2, v1, v2, w1, w2, dt, n_steps):
@@ -524,10 +519,16 @@ def chung_ooi_8(angles=None, steps_per_contact: float = 400.0) -> list[dict]:
         )
         if psi1 < psi_gs:
             continue
+        beta = abs(float(T.edem_beta(e)))
+        tol = disc + 0.1 * beta
         why = (
-            f"gross sliding (psi1 = {psi1:.2f} >= {psi_gs:.2f}): impulse mu m*(1+e)V_n exactly; "
-            f"discretisation {disc:.0e}; spin and slip also carry the lever arm R - delta/2 vs R, "
-            f"<= delta_max/R1 = {lever:.1e}; relative to the gross-sliding change (floor)"
+            f"gross sliding (psi1 = {psi1:.2f} >= {psi_gs:.2f}): rigid-body impulse mu m*(1+e)V_n; discretisation "
+            f"{disc:.0e}; spin and slip also carry the lever arm R - delta/2 vs R (<= delta_max/R1 = {lever:.1e}); "
+            f"relative to the gross-sliding change (floor). With tangential damping (|beta| = {beta:.2f}) the "
+            f"LAMMPS/LIGGGHTS rescale rule (spring + damping = Coulomb limit) stores a backward spring while "
+            f"c|v_t| > mu F_el early in the contact, and the force then dips below the limit: impulse deficit "
+            f"0.9-1.5 % at e = 0.5, 0.13 % at e = 0.8, 0.01 % at e = 0.95 (measured; a property of the rule, "
+            f"reported): tolerance + 0.1 |beta|"
         )
         rows.append(
             row(
@@ -535,7 +536,7 @@ def chung_ooi_8(angles=None, steps_per_contact: float = 400.0) -> list[dict]:
                 f"final_tangential_velocity_m_s {tag}",
                 vel[b, 0, 1],
                 ref["final_tangential_velocity_m_s"][b],
-                disc,
+                tol,
                 why,
                 floor=scale_v,
             )
@@ -546,7 +547,7 @@ def chung_ooi_8(angles=None, steps_per_contact: float = 400.0) -> list[dict]:
                 f"final_angular_velocity_rad_s {tag}",
                 spin[b, 0, 2],
                 ref["final_angular_velocity_rad_s"][b],
-                disc + lever,
+                tol + lever,
                 why,
                 floor=2.5 * scale_v / R1,
             )
@@ -557,7 +558,7 @@ def chung_ooi_8(angles=None, steps_per_contact: float = 400.0) -> list[dict]:
                 f"contact_tangential_restitution {tag}",
                 slip[b] / V_s[b],
                 ref["contact_tangential_restitution"][b],
-                disc + lever,
+                tol + lever,
                 why,
                 floor=3.5 * scale_v / V_s[b],
             )
@@ -705,18 +706,20 @@ def _jkr_wall_sim(dt, margin):
         gravity=(0.0, 0.0, 0.0),
         attraction_margin=margin,
         dtype="float64",
+        cell_list=False,  # brute-force pairs: small scene, half the compile time
     )
     return Simulation(model, [R, R], [0, 0])
 
 
-def jkr_wall(settle_steps: int = 8000, pull_speed: float = 1.0e-3) -> list[dict]:
+def jkr_wall(n_steps: int = 8000) -> list[dict]:
     """Dynamic JKR checks against a rigid cohesive plane (R* = R):
 
     * settling: a sphere released at rest touching the plane (δ = 0), zero gravity,
       e = 0.3, settles where F = 0: overlap a0²/(3R*) and contact radius a0;
     * pull-off: a sphere of huge density (it stands in for a held sphere) with the
-      plane drawn away at ``pull_speed``: displacement-controlled separation passes
-      the force minimum -3πγR* and lets go at δ_c = -3 a_c²/R*."""
+      plane drawn away at constant speed (through the JKR range in 0.8 ``n_steps``):
+      displacement-controlled separation passes the force minimum -3πγR* and lets
+      go at δ_c = -3 a_c²/R*. Both runs share one compiled trace of ``n_steps``."""
     m = JKR_MATERIAL
     R, gamma = m["R"], m["gamma"]
     G = float(T.shear_modulus(m["E"], m["nu"]))
@@ -740,24 +743,22 @@ def jkr_wall(settle_steps: int = 8000, pull_speed: float = 1.0e-3) -> list[dict]
 
     p0 = np.array([0.0, 0.0, R])
     pos = np.stack([p0, _dummy_above(p0, R)])
+    def observe(s, f):
+        return f.force[:, 0, 2], R - (s.position[:, 0, 2] - s.walls[0].offset[:, 2]), s.velocity[:, 0]
+
     # settling
     p_settle = params(m["rho"], 0.3)
-    st = sim.init(p_settle, pos)
-    st = sim.run(p_settle, st, settle_steps)
-    d_settle = R - float(st.position[0, 0, 2])
-    v_left = float(np.abs(np.asarray(st.velocity[0, 0])).max())
+    _, (_, overlap, v) = _trace(sim, p_settle, sim.init(p_settle, pos), n_steps, observe)
+    d_settle = float(overlap[-1, 0])
+    v_left = float(np.abs(v[-1, 0]).max())
     a_settle = float(T.jkr_contact_radius(d_settle, gamma, R, E_star))
     # pull-off, starting from the zero-load overlap
     p_pull = params(1.0e9, 1.0)
+    span = ref["zero_load_overlap_m"] - ref["separation_overlap_m"]
+    pull_speed = span / (0.8 * n_steps * dt)
     st = sim.init(p_pull, pos - np.array([0.0, 0.0, ref["zero_load_overlap_m"]]))
     st = sim.set_wall(st, "floor", velocity=(0.0, 0.0, -pull_speed))
-    span = ref["zero_load_overlap_m"] - ref["separation_overlap_m"]
-    n = int(1.2 * span / (pull_speed * dt))
-
-    def observe(s, f):
-        return f.force[:, 0, 2], R - (s.position[:, 0, 2] - s.walls[0].offset[:, 2])
-
-    _, (fz, overlap) = _trace(sim, p_pull, st, n, observe)
+    _, (fz, overlap, _) = _trace(sim, p_pull, st, n_steps, observe)
     fz, overlap = fz[:, 0], overlap[:, 0]
     on = np.nonzero(fz != 0)[0]
     last = overlap[on[-1]]
@@ -770,7 +771,7 @@ def jkr_wall(settle_steps: int = 8000, pull_speed: float = 1.0e-3) -> list[dict]
             d_settle,
             ref["zero_load_overlap_m"],
             1e-6,
-            f"damped (e = 0.3) oscillation about the F = 0 point, {settle_steps} steps ~ 25 e-folding times; "
+            f"damped (e = 0.3) oscillation about the F = 0 point, {n_steps} steps ~ 25 e-folding times; "
             f"residual speed {osc:.1e} m/s",
         ),
         row(
@@ -850,6 +851,7 @@ def energy_conservation(
         walls=_box_walls(L),
         gravity=(0.0, 0.0, 0.0),
         dtype="float64",
+        cell_list=False,  # brute-force pairs: small scene, half the compile time
     )
     radii = np.full(n_spheres, R)
     sim = Simulation(model, radii, np.zeros(n_spheres, int))
@@ -1189,7 +1191,7 @@ def _grad_scene(n: int = 12, seed: int = 3):
     vel[:, 2] = 0.0
     E_star = float(T.effective_modulus(1.0e7, 0.3, 1.0e7, 0.3))
     margin = 1.2 * abs(T.jkr_separation_overlap(0.05, radii.max(), E_star))
-    span = np.abs(pos).max() + 3 * radii.max()
+    span = max(np.abs(pos).max(), radii.sum()) + 3 * radii.max()  # also room for the touching chain
     dt = 0.2 * float(rayleigh_time(radii.min(), 1000.0, G, 0.3))
     floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
     model = Model(
@@ -1200,6 +1202,7 @@ def _grad_scene(n: int = 12, seed: int = 3):
         walls=(floor,),
         attraction_margin=margin,
         dtype="float64",
+        cell_list=False,  # brute-force pairs: small scene, half the compile time
     )
     return Simulation(model, radii, np.zeros(n, int)), params, pos, vel, omega
 
@@ -1232,7 +1235,7 @@ def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[d
     (n_steps = k², so the default checkpoint segments divide it evenly).
 
     Compared as logarithmic sensitivities p ∂f/∂p; FD step ``rel_step`` × p (all
-    2 x 15 perturbed sets run as one batch). Then NaN-freedom: the gradient of a
+    2 x 15 perturbed runs). Then NaN-freedom: the gradient of a
     rollout that starts with every contact at overlap exactly 0 and every velocity
     and spin exactly 0 (with and without cohesion) is finite."""
     sim, params, pos, vel, omega = _grad_scene(n)
@@ -1246,16 +1249,12 @@ def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[d
 
     value_and_grad = jax.jit(jax.value_and_grad(loss))
     f0, grad = value_and_grad(p1, st1)
-    # finite differences: one batch of 2 x len(GRAD_FIELDS) members
-    sets = []
+    # finite differences with the same compiled function (same shapes: no recompilation)
+    fB = []
     for group, field in GRAD_FIELDS:
         for sign in (1.0, -1.0):
-            x = np.asarray(_get(params, group, field)) * (1.0 + sign * rel_step)
-            sets.append(_set(params, group, field, jnp.asarray(x)))
-    pB = sim.check_params(stack(sets))
-    B = len(sets)
-    stB = jax.tree_util.tree_map(lambda x: jnp.repeat(x, B, axis=0) if hasattr(x, "shape") and x.ndim else x, st1)
-    fB = np.asarray(jax.jit(lambda p, s: _observable(p, sim.rollout(p, s, n_steps)))(pB, stB))
+            x = np.asarray(_get(p1, group, field)) * (1.0 + sign * rel_step)
+            fB.append(float(value_and_grad(_set(p1, group, field, jnp.asarray(x)), st1)[0]))
     sens_g, sens_fd, names = [], [], []
     for k, (group, field) in enumerate(GRAD_FIELDS):
         v = float(np.asarray(_get(params, group, field)).ravel()[0])
@@ -1284,6 +1283,7 @@ def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[d
         history=jax.tree_util.tree_map(jnp.zeros_like, st1.history),
     )
     st0 = sim._jit_rebuild(st0)
+    assert bool(np.all(np.asarray(st0.active))), "the touching chain must lie inside the domain"
     for label, gamma in (("with cohesion", None), ("cohesionless (JKR law with gamma = 0: Hertz)", 0.0)):
         p = p1
         if gamma is not None:
@@ -1423,6 +1423,7 @@ def rolling_constant_torque(n_steps: int = 10000, v0: float = 0.05, tilt_ratio: 
         walls=walls,
         gravity=(0.0, 0.0, -g),
         dtype="float64",
+        cell_list=False,  # brute-force pairs: small scene, half the compile time
     )
     sim = Simulation(model, [R, R, R], [0, 0, 0])
     d_flat = _resting_overlap(mass * g)
@@ -1525,6 +1526,7 @@ def rolling_epsd(n_steps: int = 10000, omega0: float = 2.0) -> list[dict]:
         walls=(PlaneWall("floor", (0, 0, 0), (0, 0, 1)),),
         gravity=(0.0, 0.0, -g),
         dtype="float64",
+        cell_list=False,  # brute-force pairs: small scene, half the compile time
     )
     sim = Simulation(model, [R, R], [0, 0])
     lever = R - _resting_overlap(mass * g)
@@ -1575,17 +1577,26 @@ def _with_drag(params, drag_coefficient):
     return dataclasses.replace(params, effects={"air_drag": {"drag_coefficient": jnp.asarray(drag_coefficient)}})
 
 
+def _drag_observe(s, f):
+    return s.position[:, 0], s.velocity[:, 0]
+
+
 def _drag_trace(sim, params, state, n_steps):
-    """sim.step scan without check_params (validate() cannot read the nested effect dict)."""
+    """Like :func:`_trace` but without ``check_params`` (validate() cannot read the nested
+    effect dict; see :func:`_with_drag`)."""
     params = broadcast_batch(params, state.position.shape[0]).astype(sim.dtype)
+    cache = _TRACES.setdefault(sim, {})
+    key = ("drag", n_steps)
+    if key not in cache:
 
-    def run(p, s0):
-        def body(s, _):
-            return sim.step(p, s), (s.position[:, 0], s.velocity[:, 0])
+        def run(p, s0):
+            def body(s, _):
+                return sim.step(p, s), _drag_observe(s, None)
 
-        return jax.lax.scan(body, s0, None, length=n_steps)
+            return jax.lax.scan(body, s0, None, length=n_steps)
 
-    final, trace = jax.jit(run)(params, state)
+        cache[key] = jax.jit(run)
+    final, trace = cache[key](params, state)
     sim.check(final)
     return final, jax.tree_util.tree_map(np.asarray, trace)
 
@@ -1683,8 +1694,7 @@ def cases(quick: bool = False) -> list[tuple[str, Callable[[], list[dict]]]]:
     return [
         ("chung_ooi_1", chung_ooi_1),
         ("chung_ooi_2", chung_ooi_2),
-        ("chung_ooi_3", lambda: chung_ooi_3(restitutions)),
-        ("chung_ooi_4", lambda: chung_ooi_4(angles4, materials4)),
+        ("chung_ooi_3_and_4", lambda: chung_ooi_3_and_4(restitutions, angles4, materials4)),
         ("chung_ooi_7", lambda: chung_ooi_7(spins7)),
         ("chung_ooi_8", lambda: chung_ooi_8(angles8)),
         ("jkr_law", jkr_law),

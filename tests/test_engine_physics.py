@@ -1,0 +1,214 @@
+"""Engine invariances, gradients and bad-input errors.
+
+* Invariance and gradient cases of jaxdem.verify.benchmarks (Newton's third law,
+  neighbour list = all pairs, forces across a rebuild, trajectories independent of
+  the skin, jax.grad = finite differences, NaN-free gradients): every row passes its
+  own stated tolerance (``row["why"]``).
+* Bad input raises ParameterError before anything is compiled; an exploding run
+  raises SimulationError naming the step, the particle and the batch member.
+* Engine problems found while writing these tests are strict xfails (XPASS fails:
+  remove the mark when fixed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem.contact.law import ContactLaw
+from jaxdem.errors import ParameterError, SimulationError
+from jaxdem.model import Model
+from jaxdem.params import broadcast_batch, make_params, stack
+from jaxdem.simulation import Simulation
+from jaxdem.timestep import rayleigh_time
+from jaxdem.verify import benchmarks as B
+from jaxdem.verify.report import format_table
+
+PHYSICS_CASES = ("invariances", "skin_invariance", "law_nan_free", "gradients")
+
+R = 1.0e-3
+G, NU, RHO = 1.0e8, 0.3, 2500.0
+T_R = float(rayleigh_time(R, RHO, G, NU))
+
+
+@functools.cache
+def case_rows(name: str) -> tuple:
+    return tuple(dict(B.cases(quick=True))[name]())
+
+
+@pytest.mark.parametrize("name", PHYSICS_CASES)
+def test_case_rows_pass(name):
+    # tolerance: each row's own (stated in its "why")
+    rows = case_rows(name)
+    assert rows
+    failed = [r for r in rows if not r["passed"]]
+    assert not failed, "\n" + format_table(failed) + "\n" + "\n".join(r["why"] for r in failed)
+
+
+def test_gradient_rows_cover_every_calibratable_parameter():
+    # exact: one gradient row per leaf of Params (single type, single wall material, no effects)
+    names = {r["quantity"].split(", ")[1].split(" ")[0] for r in case_rows("gradients") if r["test"] == "gradient_vs_fd"}
+    p = make_params(shear_modulus=[G], poisson=[NU], density=[RHO], restitution=0.5, static_friction=0.5)
+    leaves = {f"{group}.{f.name}" for group in ("particles", "walls", "pp", "pw")
+              for f in dataclasses.fields(getattr(p, group))}
+    assert names == leaves
+
+
+# ---------------------------------------------------------------------------
+# bad input
+# ---------------------------------------------------------------------------
+
+
+def _params(**kw):
+    base = dict(shear_modulus=[G], poisson=[NU], density=[RHO], restitution=0.5, static_friction=0.5)
+    base.update(kw)
+    return make_params(**base)
+
+
+def _model(dt=0.2 * T_R, **kw):
+    return Model(dt=dt, domain_lower=(-0.05,) * 3, domain_upper=(0.05,) * 3, law=ContactLaw(rolling="none"),
+                 gravity=(0.0, 0.0, 0.0), dtype="float64", cell_list=False, **kw)
+
+
+@functools.cache
+def _pair_sim():
+    return Simulation(_model(), [R, R], [0, 0])
+
+
+PAIR = np.array([[-R - 1e-6, 0.0, 0.0], [R + 1e-6, 0.0, 0.0]])
+
+
+@pytest.mark.parametrize(
+    "kw, name",
+    [
+        (dict(poisson=[0.5]), "poisson"),
+        (dict(poisson=[0.7]), "poisson"),
+        (dict(poisson=[-1.0]), "poisson"),
+        (dict(restitution=0.0), "restitution"),
+        (dict(restitution=1.2), "restitution"),
+        (dict(restitution=-0.5), "restitution"),
+        (dict(shear_modulus=[-1e9]), "shear_modulus"),
+        (dict(shear_modulus=[0.0]), "shear_modulus"),
+        (dict(density=[-2500.0]), "density"),
+        (dict(static_friction=-0.1), "static_friction"),
+        (dict(surface_energy=-0.1), "surface_energy"),
+        (dict(density=[float("nan")]), "density"),
+    ],
+)
+def test_unphysical_parameters_are_refused(kw, name):
+    with pytest.raises(ParameterError, match=name):
+        _params(**kw)
+
+
+def test_boundary_values_are_accepted():
+    # e = 1 (elastic) and nu just below 0.5 are physical
+    _params(restitution=1.0, poisson=[0.4999])
+
+
+def test_non_positive_radius_is_refused():
+    with pytest.raises(ParameterError, match="particle 1 has a non-positive radius"):
+        Simulation(_model(), [R, -R], [0, 0])
+    with pytest.raises(ParameterError, match="non-positive radius"):
+        Simulation(_model(), [0.0, R], [0, 0])
+
+
+def test_time_step_above_rayleigh_limit_is_refused():
+    # the limit is 40 % of the Rayleigh time; sim.run checks it before compiling anything
+    p = _params()
+    st = _pair_sim().init(p, PAIR)
+    too_big = Simulation(_model(dt=0.41 * T_R), [R, R], [0, 0])
+    with pytest.raises(ParameterError, match="Rayleigh time"):
+        too_big.run(p, st, 1)
+    ok = Simulation(_model(dt=0.39 * T_R), [R, R], [0, 0])
+    ok.check_params(broadcast_batch(p, 1))  # below the limit: accepted
+
+
+def test_overlapping_initial_particles_are_refused():
+    pos = np.array([[-0.8 * R, 0.0, 0.0], [0.8 * R, 0.0, 0.0]])  # overlap 0.4 R = 40 % of R
+    with pytest.raises(ParameterError, match=r"particles 0 and 1 .*overlap by 40\.0%"):
+        _pair_sim().init(_params(), pos)
+
+
+def test_bad_parameter_batches_are_refused():
+    sim = _pair_sim()
+    p = _params()
+    batch = stack([p, _params(restitution=0.3)])
+    sim.check_params(batch)  # a valid batch of 2
+    wrong_shape = dataclasses.replace(batch, pp=dataclasses.replace(batch.pp, restitution=jnp.full((2, 2, 2), 0.5)))
+    with pytest.raises(ParameterError, match=r"pp\.restitution.*shape"):
+        sim.check_params(wrong_shape)
+    with_nan = dataclasses.replace(batch, pp=dataclasses.replace(
+        batch.pp, static_friction=batch.pp.static_friction.at[1].set(jnp.nan)))
+    with pytest.raises(ParameterError, match="not finite"):
+        sim.check_params(with_nan)
+    st = sim.init(batch, PAIR)  # B = 2
+    with pytest.raises(ParameterError, match="3 members, expected 2"):
+        sim.run(stack([p, p, p]), st, 1)
+
+
+def _fire(speeds):
+    """Two spheres fired at each other at relative speed ``speeds[b]`` in member b."""
+    sim = _pair_sim()
+    speeds = np.asarray(speeds, float)
+    p = stack([_params()] * len(speeds)) if len(speeds) > 1 else _params()
+    vel = np.zeros((len(speeds), 2, 3))
+    vel[:, 0, 0], vel[:, 1, 0] = speeds / 2, -speeds / 2
+    st = sim.init(p, PAIR, velocity=vel, batch=len(speeds))
+    return sim, p, st
+
+
+def test_exploding_run_names_step_and_particle():
+    # 400 m/s closes 1.4 R in one step (dt = 0.2 T_R): far too fast for this dt and stiffness; much faster
+    # spheres would pass through each other within one step unnoticed (v dt > 2 R)
+    sim, p, st = _fire([400.0])
+    with pytest.raises(SimulationError) as info:
+        sim.run(p, st, 200)
+    err = info.value
+    assert err.step >= 0 and err.particle in (0, 1)
+    assert f"step {err.step}" in str(err) and f"particle {err.particle}" in str(err)
+    assert "overlap" in str(err)
+
+
+def test_exploding_member_of_a_batch_is_named():
+    # member 0 is a gentle impact, member 1 explodes
+    sim, p, st = _fire([0.1, 400.0])
+    with pytest.raises(SimulationError) as info:
+        sim.run(p, st, 200)
+    err = info.value
+    assert err.member == 1
+    assert "batch member 1" in str(err)
+    assert f"step {err.step}" in str(err) and f"particle {err.particle}" in str(err)
+
+
+# ---------------------------------------------------------------------------
+# engine problems (strict xfails: they fail loudly once fixed)
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.xfail(
+    strict=True, raises=ValueError,
+    reason="engine: Simulation.init crashes when no particle has a neighbour in reach (empty neighbour list): "
+    "_check_initial_overlaps calls .max() on a zero-size array (jaxdem/simulation.py)",
+)
+def test_init_with_an_isolated_particle():
+    sim = Simulation(_model(), [R], [0])
+    st = sim.init(_params(), np.zeros((1, 3)))
+    assert st.position.shape == (1, 1, 3)
+
+
+@pytest.mark.xfail(
+    strict=True, raises=TypeError,
+    reason="engine: make_params(effects={'air_drag': {'drag_coefficient': C}}) fails (jnp.asarray of a dict), the "
+    "flat form {'air_drag': C} passes make_params but fails in Effect.resolve (dict(array)), and validate() "
+    "cannot read a nested effect dict (np.isfinite on an object array): no public way to set effect "
+    "parameters (jaxdem/params.py, jaxdem/effects.py)",
+)
+def test_effect_parameters_through_make_params():
+    p = _params(effects={"air_drag": {"drag_coefficient": 0.47}})
+    sim = Simulation(_model(effects=("air_drag",)), [R, R], [0, 0])
+    st = sim.run(p, sim.init(p, PAIR, velocity=np.array([[1.0, 0, 0], [1.0, 0, 0]])), 10)
+    assert float(st.velocity[0, 0, 0]) < 1.0  # drag slows the pair down
