@@ -184,6 +184,18 @@ def _pair_table(values, n: int, m: int, name: str) -> np.ndarray:
     return arr
 
 
+def _effect_params(name: str, value, arr) -> dict:
+    """``{param: value}`` as given, or a bare number as the effect's strength (its first parameter)."""
+    from .effects import get_effect  # effects import params' users; keep the import local
+
+    effect = get_effect(name)
+    given = dict(value) if isinstance(value, Mapping) else {effect.strength: value}
+    unknown = set(given) - set(effect.parameters)
+    if unknown:
+        raise ParameterError(f"effect '{name}' has no parameter(s) {sorted(unknown)}; it has {list(effect.parameters)}")
+    return {k: arr(x) for k, x in given.items()}
+
+
 def make_params(
     *,
     shear_modulus,
@@ -251,10 +263,7 @@ def make_params(
         walls=WallMaterialParams(arr(Gw), arr(nuw)),
         pp=InteractionParams(**{k: arr(v) for k, v in pp.items()}),
         pw=InteractionParams(**{k: arr(v) for k, v in pw.items()}),
-        effects={
-            name: {k: arr(x) for k, x in v.items()} if isinstance(v, Mapping) else {"strength": arr(v)}
-            for name, v in (effects or {}).items()
-        },
+        effects={name: _effect_params(name, v, arr) for name, v in (effects or {}).items()},
     )
     validate(params)
     return params

@@ -182,7 +182,7 @@ class Simulation:
             r = self.radius
             overlap = (r[:, None] + r[j] - d) / np.minimum(r[:, None], r[j])
             overlap = np.where(idx[b] < N, overlap, -np.inf)
-            if overlap.max() > tolerance:
+            if overlap.size and overlap.max() > tolerance:
                 i, k = np.unravel_index(np.argmax(overlap), overlap.shape)
                 raise ParameterError(
                     f"particles {i} and {idx[b][i, k]} (member {b}) overlap by {overlap[i, k]:.1%} of the smaller "
@@ -338,15 +338,20 @@ class Simulation:
         """Differentiable rollout of ``n_steps`` (static) steps.
 
         Reverse mode stores one state per segment and recomputes inside it
-        (``jax.checkpoint``); memory grows like n_steps/segment + segment states.
-        The default segment is about sqrt(n_steps).
+        (``jax.checkpoint`` on segments and on steps); memory grows like
+        n_steps/segment + segment states plus one step's intermediates. The
+        default segment is about sqrt(n_steps).
         """
         segment = segment or max(1, int(round(math.sqrt(n_steps))))
         n_seg, rest = divmod(n_steps, segment)
 
+        # two levels: states at segment starts are stored; inside a segment each step is
+        # checkpointed too, so the backward pass keeps one step's intermediates at a time
+        step = jax.checkpoint(self.step)
+
         def run_segment(s, length):
             def body(carry, _):
-                return self.step(params, carry), None
+                return step(params, carry), None
 
             return jax.lax.scan(body, s, None, length=length)[0]
 

@@ -8,6 +8,7 @@
   raises SimulationError naming the step, the particle and the batch member.
 * Engine problems found while writing these tests are strict xfails (XPASS fails:
   remove the mark when fixed).
+* Effect parameters through make_params, nested and as a bare strength.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from jaxdem.simulation import Simulation
 from jaxdem.timestep import rayleigh_time
 from jaxdem.verify import benchmarks as B
 from jaxdem.verify.report import format_table
+from jaxdem.walls import PlaneWall
 
 PHYSICS_CASES = ("invariances", "skin_invariance", "law_nan_free", "gradients")
 
@@ -51,10 +53,14 @@ def test_case_rows_pass(name):
 
 def test_gradient_rows_cover_every_calibratable_parameter():
     # exact: one gradient row per leaf of Params (single type, single wall material, no effects)
-    names = {r["quantity"].split(", ")[1].split(" ")[0] for r in case_rows("gradients") if r["test"] == "gradient_vs_fd"}
+    rows = [r for r in case_rows("gradients") if r["test"] == "gradient_vs_fd"]
+    names = {r["quantity"].split(", ")[1].split(" ")[0] for r in rows}
     p = make_params(shear_modulus=[G], poisson=[NU], density=[RHO], restitution=0.5, static_friction=0.5)
-    leaves = {f"{group}.{f.name}" for group in ("particles", "walls", "pp", "pw")
-              for f in dataclasses.fields(getattr(p, group))}
+    leaves = {
+        f"{group}.{f.name}"
+        for group in ("particles", "walls", "pp", "pw")
+        for f in dataclasses.fields(getattr(p, group))
+    }
     assert names == leaves
 
 
@@ -70,8 +76,16 @@ def _params(**kw):
 
 
 def _model(dt=0.2 * T_R, **kw):
-    return Model(dt=dt, domain_lower=(-0.05,) * 3, domain_upper=(0.05,) * 3, law=ContactLaw(rolling="none"),
-                 gravity=(0.0, 0.0, 0.0), dtype="float64", cell_list=False, **kw)
+    return Model(
+        dt=dt,
+        domain_lower=(-0.05,) * 3,
+        domain_upper=(0.05,) * 3,
+        law=ContactLaw(rolling="none"),
+        gravity=(0.0, 0.0, 0.0),
+        dtype="float64",
+        cell_list=False,
+        **kw,
+    )
 
 
 @functools.cache
@@ -141,8 +155,9 @@ def test_bad_parameter_batches_are_refused():
     wrong_shape = dataclasses.replace(batch, pp=dataclasses.replace(batch.pp, restitution=jnp.full((2, 2, 2), 0.5)))
     with pytest.raises(ParameterError, match=r"pp\.restitution.*shape"):
         sim.check_params(wrong_shape)
-    with_nan = dataclasses.replace(batch, pp=dataclasses.replace(
-        batch.pp, static_friction=batch.pp.static_friction.at[1].set(jnp.nan)))
+    with_nan = dataclasses.replace(
+        batch, pp=dataclasses.replace(batch.pp, static_friction=batch.pp.static_friction.at[1].set(jnp.nan))
+    )
     with pytest.raises(ParameterError, match="not finite"):
         sim.check_params(with_nan)
     st = sim.init(batch, PAIR)  # B = 2
@@ -190,25 +205,33 @@ def test_exploding_member_of_a_batch_is_named():
 
 
 @pytest.mark.xfail(
-    strict=True, raises=ValueError,
-    reason="engine: Simulation.init crashes when no particle has a neighbour in reach (empty neighbour list): "
-    "_check_initial_overlaps calls .max() on a zero-size array (jaxdem/simulation.py)",
+    strict=True,
+    raises=IndexError,
+    reason="engine: with no particle pair in reach at the start the neighbour capacity is K = 0; init now passes "
+    "(overlap.size check) but the first step fails in forces.particle_pairs -> safe_math.row_sum (index out of "
+    "bounds for axis 1 with size 0). The benchmarks work around it with a spectator particle",
 )
-def test_init_with_an_isolated_particle():
-    sim = Simulation(_model(), [R], [0])
-    st = sim.init(_params(), np.zeros((1, 3)))
-    assert st.position.shape == (1, 1, 3)
+def test_isolated_particle():
+    # a single sphere dropped on a floor: it must bounce (and not crash)
+    walls = (PlaneWall("floor", (0.0, 0.0, -0.01), (0.0, 0.0, 1.0)),)
+    sim = Simulation(_model(walls=walls), [R], [0])
+    st = sim.init(_params(), np.zeros((1, 3)), velocity=np.array([[0.0, 0.0, -1.0]]))
+    st = sim.run(_params(), st, int(0.012 / (0.2 * T_R)))
+    assert float(st.velocity[0, 0, 2]) > 0.0
 
 
-@pytest.mark.xfail(
-    strict=True, raises=TypeError,
-    reason="engine: make_params(effects={'air_drag': {'drag_coefficient': C}}) fails (jnp.asarray of a dict), the "
-    "flat form {'air_drag': C} passes make_params but fails in Effect.resolve (dict(array)), and validate() "
-    "cannot read a nested effect dict (np.isfinite on an object array): no public way to set effect "
-    "parameters (jaxdem/params.py, jaxdem/effects.py)",
-)
 def test_effect_parameters_through_make_params():
+    # the nested form {name: {parameter: value}} validates, runs, and drag slows a moving pair (no gravity)
     p = _params(effects={"air_drag": {"drag_coefficient": 0.47}})
     sim = Simulation(_model(effects=("air_drag",)), [R, R], [0, 0])
     st = sim.run(p, sim.init(p, PAIR, velocity=np.array([[1.0, 0, 0], [1.0, 0, 0]])), 10)
-    assert float(st.velocity[0, 0, 0]) < 1.0  # drag slows the pair down
+    assert 0.0 < float(st.velocity[0, 0, 0]) < 1.0
+
+
+def test_effect_strength_as_a_scalar():
+    # exact: a bare number is the effect's strength (its first parameter, drag_coefficient)
+    sim = Simulation(_model(effects=("air_drag",)), [R, R], [0, 0])
+    st0 = sim.init(_params(), PAIR, velocity=np.array([[1.0, 0, 0], [1.0, 0, 0]]))
+    flat = sim.run(_params(effects={"air_drag": 0.47}), st0, 10)
+    nested = sim.run(_params(effects={"air_drag": {"drag_coefficient": 0.47}}), st0, 10)
+    np.testing.assert_array_equal(np.asarray(flat.velocity), np.asarray(nested.velocity))

@@ -1,9 +1,8 @@
 """The verification benchmarks (jaxdem.verify.benchmarks) at quick sizes, and the report contract.
 
 Every row carries its own tolerance and the reason for it (``row["why"]``); a test
-here asserts that all rows of a case pass. Rows that expose a known engine problem
-are split off into a strict xfail, so that the fix is noticed (XPASS fails).
-The invariance and gradient cases run in tests/test_engine_physics.py.
+here asserts that all rows of a case pass. The invariance and gradient cases run
+in tests/test_engine_physics.py.
 """
 
 from __future__ import annotations
@@ -33,11 +32,6 @@ VERIFY_CASES = (
 PHYSICS_CASES = ("invariances", "skin_invariance", "law_nan_free", "gradients")  # test_engine_physics.py
 
 
-def _known_engine_issue(r: dict) -> bool:
-    # constant-torque rolling creeps on a slope at v = 2.5 g sin(a) dt (see test_cdt_no_creep_on_slope)
-    return r["test"] == "rolling_constant_torque" and "slope" in r["quantity"]
-
-
 @functools.cache
 def case_rows(name: str) -> tuple:
     """Rows of one case at quick sizes, computed once per test session."""
@@ -54,21 +48,8 @@ def test_case_rows_pass(name):
     # tolerance: each row's own (stated in its "why"); known engine issues are tested separately
     rows = case_rows(name)
     assert rows, f"case {name} returned no rows"
-    failed = [r for r in rows if not r["passed"] and not _known_engine_issue(r)]
+    failed = [r for r in rows if not r["passed"]]
     assert not failed, "\n" + format_table(failed) + "\n" + "\n".join(r["why"] for r in failed)
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="engine: the constant-torque rolling cap I*|w|/dt removes last step's spin but not the spin that the "
-    "current step's tangential force adds, so a sphere held on a slope by rolling resistance creeps at "
-    "v = dt F_t l^2 / I = 2.5 g sin(a) dt (jaxdem/contact/rolling.py)",
-)
-def test_cdt_no_creep_on_slope():
-    # tolerance: 1e-4 of the free-rolling distance / spin over the run (stated in the rows)
-    rows = [r for r in case_rows("rolling_constant_torque") if _known_engine_issue(r)]
-    assert len(rows) == 2
-    assert all(r["passed"] for r in rows), format_table(rows)
 
 
 def test_row_contract_and_json(tmp_path):

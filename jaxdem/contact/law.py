@@ -74,7 +74,7 @@ def pair_interaction(
     torque = g.lever * cross(g.normal, f_t)
     spring = history.rolling
     if law.rolling == "constant_torque":
-        torque = torque + constant_torque(g, c, normal, dt, law.radius_convention)
+        torque = torque + constant_torque(g, c, normal, dt, law.radius_convention, tangential_torque=torque)
     elif law.rolling == "epsd":
         t_r, spring = epsd(g, c, normal, spring, dt, law.radius_convention)
         torque = torque + t_r

@@ -11,11 +11,13 @@ EDEM's value, so LIGGGHTS' torque is half EDEM's for the same μ_r.
 
     τ_i = -μ_r F_c R_r ω̂,   ω = ω_i - ω_j
 
-capped at ``I* |ω| / dt`` (I* = I_i I_j / (I_i + I_j)), the torque that stops the
-relative rotation within one step. Without the cap the torque flips sign every
-step around ω = 0, and resting heaps creep or oscillate (a known defect of
-type-A models, Ai et al. 2011); with it a pair at rest stays at rest. The cap
-does not change the torque of a rolling contact (|ω| dt ≫ μ_r F_c R_r / I*).
+for a rolling contact. Near rest the torque is instead the one that stops the
+relative rotation within this step, ``-(I* ω / dt + τ_t)`` (I* = I_i I_j /
+(I_i + I_j), τ_t the torque of this contact's tangential force), whenever that
+is smaller than the limit μ_r F_c R_r: rolling resistance then acts as static
+resistance and holds a sphere on a slope exactly, instead of flipping sign every
+step around ω = 0 (the known creep/oscillation of type-A models, Ai et al.
+2011). For |ω| dt ≫ μ_r F_c R_r / I* this is the plain constant torque.
 
 **EPSD** (Ai et al. 2011, model C; as LIGGGHTS ``epsd2``)::
 
@@ -45,12 +47,16 @@ def rolling_radius(g: ContactGeometry, convention: str):
     raise ValueError(f"unknown rolling radius convention '{convention}' (use 'contact' or 'effective')")
 
 
-def constant_torque(g: ContactGeometry, c: PairConstants, normal: NormalResult, dt, convention="contact"):
-    omega = g.rel_angular_velocity
-    speed = safe_norm(omega)
-    magnitude = c.rolling_friction * normal.coulomb_load * rolling_radius(g, convention)
-    magnitude = jnp.minimum(magnitude, g.inertia_eff * speed / dt)
-    torque = -magnitude * safe_divide(omega, speed)
+def constant_torque(
+    g: ContactGeometry, c: PairConstants, normal: NormalResult, dt, convention="contact", tangential_torque=None
+):
+    """Rolling torque on *i*; ``tangential_torque`` is this contact's l_i n × F_t on *i*."""
+    limit = c.rolling_friction * normal.coulomb_load * rolling_radius(g, convention)
+    stopping = -g.inertia_eff * g.rel_angular_velocity / dt
+    if tangential_torque is not None:
+        stopping = stopping - tangential_torque
+    size = safe_norm(stopping)
+    torque = stopping * jnp.minimum(1.0, safe_divide(limit, size))
     return jnp.where(normal.active, torque, jnp.zeros_like(torque))
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import weakref
 from collections.abc import Callable
 
 import jax
@@ -83,9 +82,6 @@ def _material_params(name: str, **kw):
     return make_params(shear_modulus=[G], poisson=[m["nu"]], density=[m["rho"]], **kw)
 
 
-_TRACES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Simulation -> {(observe, n): jitted scan}
-
-
 def _trace(sim: Simulation, params, state, n_steps: int, observe: Callable):
     """Advance ``n_steps`` with ``sim.step`` and record ``observe(state, forces)``
     before every step (forces = the ForceResult that step uses, per member).
@@ -93,9 +89,10 @@ def _trace(sim: Simulation, params, state, n_steps: int, observe: Callable):
     Returns (final state, trace as numpy arrays with a leading step axis).
     Raises SimulationError if any member failed (the trace cannot reallocate:
     the neighbour capacity from ``init`` must suffice -- small scenes only).
-    The compiled scan is kept per (simulation, observe, n_steps) for reuse."""
+    The compiled scan is kept per (observe, n_steps) on the simulation object (it
+    references the simulation, so a module-level cache would keep it alive)."""
     params = sim.check_params(broadcast_batch(params, state.position.shape[0]))
-    cache = _TRACES.setdefault(sim, {})
+    cache = vars(sim).setdefault("_verify_trace_cache", {})
     key = (observe, n_steps)
     if key not in cache:
         model = sim.model
@@ -163,16 +160,18 @@ def _hertz_model(dt, lower, upper, walls=(), law=None, **kw):
 
 
 def _impact_rows(test, material, peak_force, peak_overlap, duration, ref, dt, steps_per_contact):
+    h = 1.0 / steps_per_contact
+    tol_peak = 10.0 * h**2 + 1e-7
+    tol_dur = 2.0 * h + 1e-4
     why_force = (
-        f"peak of the sampled force history; symplectic Euler with dt = t_c/{steps_per_contact:.0f} "
-        "changes the peak by O((dt/t_c)^2) and sampling near the maximum by O((dt/t_c)^2)"
+        f"peak of the sampled history, dt = t_c/{steps_per_contact:.0f}: symplectic Euler is time-symmetric "
+        f"for this conservative contact, so the peak is off by O((dt/t_c)^2), and so is sampling near the "
+        f"maximum (measured 1.4 (dt/t_c)^2): tolerance 10 (dt/t_c)^2 = {tol_peak:.1e}"
     )
     why_dur = (
-        f"duration = (last - first step with non-zero normal force + 1) dt: the sampling error is up "
-        f"to one step at each end, 2 dt/t_c = {2 / steps_per_contact:.1e}, plus integration error"
+        f"duration = (last - first step with non-zero normal force + 1) dt: sampling error up to one step "
+        f"at each end, 2 dt/t_c = {2 * h:.1e} (the O(dt^2) integration error is far smaller)"
     )
-    tol_peak = 2e-3
-    tol_dur = 2.0 / steps_per_contact + 1e-3
     return [
         row(test, f"{material} peak_force_N", peak_force, ref["peak_force_N"], tol_peak, why_force),
         row(test, f"{material} peak_overlap_m", peak_overlap, ref["peak_overlap_m"], tol_peak, why_force),
@@ -284,10 +283,12 @@ def _test3_spec(restitutions, steps_per_contact):
             labels.append((m, e))
     t_max = max(r["elastic_contact_duration_s"] for r in refs.values())
     disc = 2.5 / steps_per_contact
-    why = (f"restitution = rebound / impact speed after the contact ended; EDEM's beta(e) is exact for the "
-           f"unclamped damped Hertz contact (theory.edem_damping_restitution = e to 1e-9), so the error is the "
-           f"time discretisation, first order because the damping force is explicit in v: 2.5 dt/t_c = "
-           f"{disc:.1e} (measured 1.2 dt/t_c at e = 0.2)")
+    why = (
+        f"restitution = rebound / impact speed after the contact ended; EDEM's beta(e) is exact for the "
+        f"unclamped damped Hertz contact (theory.edem_damping_restitution = e to 1e-9), so the error is the "
+        f"time discretisation, first order because the damping force is explicit in v: 2.5 dt/t_c = "
+        f"{disc:.1e} (measured 1.2 dt/t_c at e = 0.2)"
+    )
 
     def rows_of(v_after, w_after):
         out = []
@@ -309,12 +310,15 @@ def _test4_spec(angles, materials, steps_per_contact):
     for m in materials:
         for th in angles:
             a = math.radians(th)
-            specs.append((_material_params(m, restitution=e, static_friction=mu),
-                          [speed * math.sin(a), 0.0, -speed * math.cos(a)]))
+            specs.append(
+                (
+                    _material_params(m, restitution=e, static_friction=mu),
+                    [speed * math.sin(a), 0.0, -speed * math.cos(a)],
+                )
+            )
             labels.append((m, th))
     v_n_min = speed * math.cos(math.radians(angles.max()))
-    t_max = max(float(T.hertz_impact(r["E_star"], R, r["mass"], v_n_min)["contact_duration_s"])
-                for r in refs.values())
+    t_max = max(float(T.hertz_impact(r["E_star"], R, r["mass"], v_n_min)["contact_duration_s"]) for r in refs.values())
     disc = 2.0 / steps_per_contact
 
     def rows_of(v_after, w_after):
@@ -333,24 +337,55 @@ def _test4_spec(angles, materials, steps_per_contact):
             lever = float(T.hertz_impact(ref["E_star"], R, ref["mass"], vn)["peak_overlap_m"]) / R
             if ref["regime"][k] == "gross_sliding":
                 tol_et, tol_w = disc, disc + lever
-                why = (f"gross sliding: closed form, exact for any tangential stiffness; time discretisation "
-                       f"O(dt/t_c) (tolerance {disc:.0e}); omega and the angle also carry the lever arm: the engine "
-                       f"applies F_t at the contact point R - delta (as EDEM), theory at R: <= delta_max/R = "
-                       f"{lever:.1e}")
+                why = (
+                    f"gross sliding: closed form, exact for any tangential stiffness; time discretisation "
+                    f"O(dt/t_c) (tolerance {disc:.0e}); omega and the angle also carry the lever arm: the engine "
+                    f"applies F_t at the contact point R - delta (as EDEM), theory at R: <= delta_max/R = "
+                    f"{lever:.1e}"
+                )
             else:
                 beta = abs(float(T.edem_beta(e)))
                 tol_et = tol_w = disc + 2 * lever + 2 * beta
-                why = (f"partial slip: stick/slip ODE reference, error relative to the friction-impulse scale "
-                       f"mu(1+e)v_n (the quantities cross or near zero). Differences: lever R - delta vs R, "
-                       f"O(delta_max/R) = {lever:.1e} (checked: vanishes as E grows), jaxdem's tangential damping "
-                       f"that the ODE omits, O(|beta|) = {beta:.1e}, discretisation {disc:.0e}")
+                why = (
+                    f"partial slip: stick/slip ODE reference, error relative to the friction-impulse scale "
+                    f"mu(1+e)v_n (the quantities cross or near zero). Differences: lever R - delta vs R, "
+                    f"O(delta_max/R) = {lever:.1e} (checked: vanishes as E grows), jaxdem's tangential damping "
+                    f"that the ODE omits, O(|beta|) = {beta:.1e}, discretisation {disc:.0e}"
+                )
             tag = f"theta={th:g}"
-            out.append(row("chung_ooi_4", f"{m} tangential_restitution {tag}", et, ref["tangential_restitution"][k],
-                           tol_et, why, floor=f_et))
-            out.append(row("chung_ooi_4", f"{m} rebound_angular_velocity_rad_s {tag}", w,
-                           ref["rebound_angular_velocity_rad_s"][k], tol_w, why, floor=f_w))
-            out.append(row("chung_ooi_4", f"{m} rebound_angle_deg {tag}", patch, ref["rebound_angle_deg"][k], tol_w,
-                           why, floor=f_angle))
+            out.append(
+                row(
+                    "chung_ooi_4",
+                    f"{m} tangential_restitution {tag}",
+                    et,
+                    ref["tangential_restitution"][k],
+                    tol_et,
+                    why,
+                    floor=f_et,
+                )
+            )
+            out.append(
+                row(
+                    "chung_ooi_4",
+                    f"{m} rebound_angular_velocity_rad_s {tag}",
+                    w,
+                    ref["rebound_angular_velocity_rad_s"][k],
+                    tol_w,
+                    why,
+                    floor=f_w,
+                )
+            )
+            out.append(
+                row(
+                    "chung_ooi_4",
+                    f"{m} rebound_angle_deg {tag}",
+                    patch,
+                    ref["rebound_angle_deg"][k],
+                    tol_w,
+                    why,
+                    floor=f_angle,
+                )
+            )
         return out
 
     return specs, 1.5 * t_max, rows_of
@@ -382,8 +417,9 @@ def chung_ooi_4(angles=None, materials=None, steps_per_contact: float = 400.0) -
     return _run_wall_specs([_test4_spec(angles, materials, steps_per_contact)], steps_per_contact)
 
 
-def chung_ooi_3_and_4(restitutions=(0.2, 0.4, 0.6, 0.8, 1.0), angles=None, materials=None,
-                      steps_per_contact: float = 400.0) -> list[dict]:
+def chung_ooi_3_and_4(
+    restitutions=(0.2, 0.4, 0.6, 0.8, 1.0), angles=None, materials=None, steps_per_contact: float = 400.0
+) -> list[dict]:
     """Tests 3 and 4 in one batch (same sphere, wall and step: one compilation)."""
     parts = [_test3_spec(restitutions, steps_per_contact), _test4_spec(angles, materials, steps_per_contact)]
     return _run_wall_specs(parts, steps_per_contact)
@@ -743,6 +779,7 @@ def jkr_wall(n_steps: int = 8000) -> list[dict]:
 
     p0 = np.array([0.0, 0.0, R])
     pos = np.stack([p0, _dummy_above(p0, R)])
+
     def observe(s, f):
         return f.force[:, 0, 2], R - (s.position[:, 0, 2] - s.walls[0].offset[:, 2]), s.velocity[:, 0]
 
@@ -1229,7 +1266,7 @@ def _touching_chain(radii):
     return np.stack([x, np.zeros_like(x), radii.copy()], -1), exact
 
 
-def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[dict]:
+def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-5) -> list[dict]:
     """jax.grad through ``sim.rollout`` vs central finite differences for every
     calibratable parameter (float64). Observable: kinetic energy after ``n_steps``
     (n_steps = k², so the default checkpoint segments divide it evenly).
@@ -1266,9 +1303,10 @@ def gradients(n: int = 12, n_steps: int = 144, rel_step: float = 1e-6) -> list[d
     floor = 1e-6 * max(abs(x) for x in sens_fd)
     rows = []
     why = (
-        f"central differences with step {rel_step:g} p: truncation O(step^2) = 1e-12, round-off "
-        f"eps f / step ~ 1e-10 f, plus rare stick/slip or contact-onset switches between p - h and p + h; "
-        f"tolerance 1e-4 of the sensitivity (floor 1e-6 of the largest, for parameters the scene hardly uses); "
+        f"central differences with step {rel_step:g} p: truncation O(step^2) ~ 1e-10, round-off of the simulated "
+        f"f (~1e-15 f: order of the force sums) / step ~ 1e-10 f (smaller steps are worse: measured), plus rare "
+        f"stick/slip or contact-onset switches between p - h and p + h; tolerance 1e-4 of the sensitivity "
+        f"(floor 1e-6 of the largest, for parameters the scene hardly uses); "
         f"f = KE after {n_steps} steps = {float(f0):.3e} J"
     )
     for name, g, fd in zip(names, sens_g, sens_fd, strict=True):
@@ -1469,8 +1507,8 @@ def rolling_constant_torque(n_steps: int = 10000, v0: float = 0.05, tilt_ratio: 
             v_after,
             0.0,
             1e-9,
-            "the torque cap I*|w|/dt stops the rotation within a step instead of reversing it: no oscillation "
-            "about rest (relative to v0)",
+            "near rest the rolling torque is the one that stops the relative rotation within the step (at most "
+            "the constant torque), so it does not reverse it: no oscillation about rest (relative to v0)",
             floor=v0,
         ),
         row(
@@ -1568,37 +1606,8 @@ def rolling_epsd(n_steps: int = 10000, omega0: float = 2.0) -> list[dict]:
 # ---------------------------------------------------------------------------
 
 
-def _with_drag(params, drag_coefficient):
-    """Params with ``effects = {"air_drag": {"drag_coefficient": C_d}}``.
-
-    make_params(effects={"air_drag": {...}}) raises (it converts each effect entry with
-    jnp.asarray; a dict fails) and a flat float passes make_params but then fails in
-    Effect.resolve (dict(array)), so the nested dict the effect needs is set directly."""
-    return dataclasses.replace(params, effects={"air_drag": {"drag_coefficient": jnp.asarray(drag_coefficient)}})
-
-
 def _drag_observe(s, f):
     return s.position[:, 0], s.velocity[:, 0]
-
-
-def _drag_trace(sim, params, state, n_steps):
-    """Like :func:`_trace` but without ``check_params`` (validate() cannot read the nested
-    effect dict; see :func:`_with_drag`)."""
-    params = broadcast_batch(params, state.position.shape[0]).astype(sim.dtype)
-    cache = _TRACES.setdefault(sim, {})
-    key = ("drag", n_steps)
-    if key not in cache:
-
-        def run(p, s0):
-            def body(s, _):
-                return sim.step(p, s), _drag_observe(s, None)
-
-            return jax.lax.scan(body, s0, None, length=n_steps)
-
-        cache[key] = jax.jit(run)
-    final, trace = cache[key](params, state)
-    sim.check(final)
-    return final, jax.tree_util.tree_map(np.asarray, trace)
 
 
 def air_drag(duration: float = 0.6) -> list[dict]:
@@ -1607,15 +1616,19 @@ def air_drag(duration: float = 0.6) -> list[dict]:
     bouncing on the floor equals, bit for bit, that of a model without the effect."""
     R, rho, C_d, rho_air, g = 1.0e-3, 20.0, 0.47, 1.2, 9.81
     G = 1.0e5
-    params = make_params(
-        shear_modulus=[G],
-        poisson=[0.3],
-        density=[rho],
-        restitution=0.5,
-        static_friction=0.3,
-        wall_shear_modulus=(RIGID_WALL_G,),
-        wall_poisson=(0.25,),
-    )
+
+    def params(drag=None):
+        return make_params(
+            shear_modulus=[G],
+            poisson=[0.3],
+            density=[rho],
+            restitution=0.5,
+            static_friction=0.3,
+            wall_shear_modulus=(RIGID_WALL_G,),
+            wall_poisson=(0.25,),
+            effects=None if drag is None else {"air_drag": {"drag_coefficient": drag}},
+        )
+
     mass = float(T.sphere_mass(R, rho))
     v_t = math.sqrt(2 * mass * g / (rho_air * C_d * math.pi * R**2))
     tau = v_t / g
@@ -1639,8 +1652,8 @@ def air_drag(duration: float = 0.6) -> list[dict]:
     # two spheres side by side (0.1 R apart) move together: Simulation.init needs a neighbour in reach
     pos = np.array([[0.0, 0.0, 0.0], [0.0, 2.1 * R, 0.0]])
     sim = sims[("air_drag",)]
-    st = sim.init(params, pos)
-    _, (x, v) = _drag_trace(sim, _with_drag(params, C_d), st, n)
+    st = sim.init(params(), pos)
+    _, (x, v) = _trace(sim, params(C_d), st, n, _drag_observe)
     v_end = -float(v[-1, 0, 2])
     rows = [
         row(
@@ -1657,10 +1670,10 @@ def air_drag(duration: float = 0.6) -> list[dict]:
     # strength 0 vs no effect: spheres dropped onto the floor, bouncing to rest
     low = pos + np.array([0.0, 0.0, z_floor + 1.5 * R])
     vel = np.tile([0.0, 0.0, -0.1], (2, 1))
-    st0 = sim.init(params, low, velocity=vel)
-    _, (x0, _) = _drag_trace(sim, _with_drag(params, 0.0), st0, n)
+    st0 = sim.init(params(), low, velocity=vel)
+    _, (x0, _) = _trace(sim, params(0.0), st0, n, _drag_observe)
     plain = sims[()]
-    _, (x1, _) = _drag_trace(plain, params, plain.init(params, low, velocity=vel), n)
+    _, (x1, _) = _trace(plain, params(), plain.init(params(), low, velocity=vel), n, _drag_observe)
     bounces = int(np.sum(np.diff((x1[:, 0, 2] < z_floor + R).astype(int)) == 1))
     diff = float(np.abs(x0 - x1).max())
     rows.append(
@@ -1683,24 +1696,26 @@ def air_drag(duration: float = 0.6) -> list[dict]:
 
 
 def cases(quick: bool = False) -> list[tuple[str, Callable[[], list[dict]]]]:
-    """The verification cases as (name, zero-argument function); ``quick`` picks fewer
-    angles / restitution values / spins."""
+    """The verification cases as (name, zero-argument function). ``quick`` picks fewer
+    restitution values, incidence angles, materials and spins (for tests and CI);
+    the full set also resolves every contact more finely (t_c/1000 for Chung & Ooi,
+    t_c/200 for the energy test) and uses a larger cluster for the invariances."""
     if quick:
-        restitutions, angles4, materials4, spins7, angles8 = (0.2, 0.6, 1.0), (5, 20, 45, 70), None, 3, (85, 70, 40)
+        restitutions, angles4, materials4 = (0.2, 0.6, 1.0), (5, 20, 45, 70), ("aluminium_oxide",)
+        spins7, angles8, spc12, spc, n_cluster, spc_energy = 3, (85, 70, 40), 400.0, 400.0, 100, 100.0
     else:
-        restitutions, angles4, materials4, spins7, angles8 = (0.2, 0.4, 0.6, 0.8, 1.0), None, None, 17, None
-    if quick:
-        materials4 = ("aluminium_oxide",)
+        restitutions, angles4, materials4 = (0.2, 0.4, 0.6, 0.8, 1.0), None, None
+        spins7, angles8, spc12, spc, n_cluster, spc_energy = 17, None, 1000.0, 1000.0, 200, 200.0
     return [
-        ("chung_ooi_1", chung_ooi_1),
-        ("chung_ooi_2", chung_ooi_2),
-        ("chung_ooi_3_and_4", lambda: chung_ooi_3_and_4(restitutions, angles4, materials4)),
-        ("chung_ooi_7", lambda: chung_ooi_7(spins7)),
-        ("chung_ooi_8", lambda: chung_ooi_8(angles8)),
+        ("chung_ooi_1", lambda: chung_ooi_1(spc12)),
+        ("chung_ooi_2", lambda: chung_ooi_2(spc12)),
+        ("chung_ooi_3_and_4", lambda: chung_ooi_3_and_4(restitutions, angles4, materials4, spc)),
+        ("chung_ooi_7", lambda: chung_ooi_7(spins7, spc)),
+        ("chung_ooi_8", lambda: chung_ooi_8(angles8, spc)),
         ("jkr_law", jkr_law),
         ("jkr_wall", jkr_wall),
-        ("energy_conservation", energy_conservation),
-        ("invariances", invariances),
+        ("energy_conservation", lambda: energy_conservation(steps_per_contact=spc_energy)),
+        ("invariances", lambda: invariances(n_cluster)),
         ("skin_invariance", skin_invariance),
         ("law_nan_free", law_nan_free),
         ("gradients", gradients),
