@@ -36,6 +36,7 @@ class ErrorCode(enum.IntFlag):
     NEIGHBOR_OVERFLOW = 4  # a neighbour row or cell-list buffer was too small
     WALL_OVERFLOW = 8  # a particle had more candidate mesh triangles than slots
     COHESION_RANGE = 16  # the JKR attraction range exceeds the neighbour cutoff margin
+    TOO_FAST = 32  # a particle moved more than the allowed fraction of its radius in one step
 
 
 _CAUSES = {
@@ -46,6 +47,8 @@ _CAUSES = {
     "reallocation failed)",
     ErrorCode.WALL_OVERFLOW: "a particle touched more mesh triangles than its wall-contact slots",
     ErrorCode.COHESION_RANGE: "the JKR attraction range exceeds the neighbour cutoff margin chosen at set-up",
+    ErrorCode.TOO_FAST: "a particle moved more than the allowed fraction of its radius in one step (it could pass "
+    "through another body unseen: time step too large for the velocities)",
 }
 
 

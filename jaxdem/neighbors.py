@@ -72,9 +72,29 @@ def allocate_batch(fns, spec: NeighborSpec, positions, extra_capacity: int = 0):
         occupancy += [int(jnp.max(jnp.sum(fns.allocate(p).idx < p.shape[0], axis=1))) for p in boxed[-1:]]
     worst = int(np.argmax(occupancy))
     base = fns.allocate(boxed[worst], extra_capacity=extra_capacity)
-    update = jax.jit(lambda p, n: n.update(p))
-    lists = [update(p, base) for p in boxed]
+    lists = [_update(p, base) for p in boxed]
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
+
+
+@jax.jit
+def _update(position, nbrs):
+    return nbrs.update(position)
+
+
+MAX_CELLS = 20_000_000  # a cell list larger than this would take gigabytes
+
+
+def check_cell_count(spec: NeighborSpec) -> None:
+    """Refuse a cell list that would not fit in memory, with the reason and the way out."""
+    if not spec.cell_list:
+        return
+    cells = np.prod(np.floor(np.asarray(spec.box_size) / (spec.cutoff + spec.skin)))
+    if cells > MAX_CELLS:
+        raise ValueError(
+            f"the domain {tuple(round(x, 4) for x in spec.box_size)} m holds {cells:.3g} neighbour cells of "
+            f"{spec.cutoff + spec.skin:.3g} m: too many to allocate. Shrink the domain to the region particles "
+            f"can reach, or use Model(cell_list=False) for a few hundred particles"
+        )
 
 
 def remap_slots(old_idx, new_idx, values, pad: int):

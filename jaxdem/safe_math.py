@@ -56,7 +56,7 @@ def vdot(a, b):
 def row_sum(x):
     """Sum over axis 1 (neighbour slots) as unrolled adds: XLA CPU's reduction
     kernels for short rows were measured 8x slower than one fused loop of adds."""
-    if x.shape[1] > 64:
+    if x.shape[1] > 64 or x.shape[1] == 0:  # no slots (isolated particles): a sum of nothing
         return jnp.sum(x, axis=1)
     out = x[:, 0]
     for k in range(1, x.shape[1]):
@@ -66,6 +66,8 @@ def row_sum(x):
 
 def row_max(x):
     """Max over axis 1 (neighbour slots), unrolled like :func:`row_sum`."""
+    if x.shape[1] == 0:
+        return jnp.zeros(x.shape[:1] + x.shape[2:], x.dtype)
     if x.shape[1] > 64:
         return jnp.max(x, axis=1)
     out = x[:, 0]

@@ -79,6 +79,10 @@ class Simulation:
             cell_list=model.cell_list,
             capacity_multiplier=model.capacity_multiplier,
         )
+        try:
+            neighbors.check_cell_count(self.spec)
+        except ValueError as e:
+            raise ParameterError(str(e)) from None
         self._nbr_fns = neighbors.make_neighbor_fns(self.spec)
         self.wall_aux = tuple(w.device_arrays(self.dtype) if hasattr(w, "device_arrays") else None for w in model.walls)
         self._jit_step = jax.jit(self.step)
@@ -302,8 +306,17 @@ class Simulation:
         bad = state.active & ~finite
         overlap = jnp.where(state.active, result.overlap_ratio, 0.0)
         exploded = overlap > model.max_overlap_fraction
-        bits = jnp.where(jnp.any(bad), ErrorCode.NAN, 0) | jnp.where(jnp.any(exploded), ErrorCode.OVERLAP, 0)
-        particle = jnp.where(jnp.any(bad), jnp.argmax(bad), jnp.argmax(overlap))
+        # a step longer than a fraction of the radius can tunnel through a contact unseen
+        stride = jnp.where(active, dt * jnp.sqrt(jnp.sum(velocity**2, -1)) / state.radius, 0.0)
+        too_fast = stride > model.max_overlap_fraction
+        bits = (
+            jnp.where(jnp.any(bad), ErrorCode.NAN, 0)
+            | jnp.where(jnp.any(exploded), ErrorCode.OVERLAP, 0)
+            | jnp.where(jnp.any(too_fast), ErrorCode.TOO_FAST, 0)
+        )
+        particle = jnp.where(
+            jnp.any(bad), jnp.argmax(bad), jnp.where(jnp.any(exploded), jnp.argmax(overlap), jnp.argmax(stride))
+        )
         state = self._record_error(state, bits.astype(jnp.int32), particle.astype(jnp.int32))
         return state.replace(
             position=position,
@@ -417,9 +430,8 @@ class Simulation:
             n = min(chunk, n_steps - done)
             new = self._jit_chunk(params, state, n)
             code = int(np.bitwise_or.reduce(np.asarray(new.error)))
-            if code & (ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.WALL_OVERFLOW) and not code & (
-                ErrorCode.NAN | ErrorCode.OVERLAP
-            ):
+            fatal = ErrorCode.NAN | ErrorCode.OVERLAP | ErrorCode.TOO_FAST
+            if code & (ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.WALL_OVERFLOW) and not code & fatal:
                 reallocations += 1
                 if reallocations > max_reallocations:
                     self.check(new)

@@ -200,17 +200,10 @@ def test_exploding_member_of_a_batch_is_named():
 
 
 # ---------------------------------------------------------------------------
-# engine problems (strict xfails: they fail loudly once fixed)
+# engine problems found while writing these tests (fixed; kept as regression tests)
 # ---------------------------------------------------------------------------
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=IndexError,
-    reason="engine: with no particle pair in reach at the start the neighbour capacity is K = 0; init now passes "
-    "(overlap.size check) but the first step fails in forces.particle_pairs -> safe_math.row_sum (index out of "
-    "bounds for axis 1 with size 0). The benchmarks work around it with a spectator particle",
-)
 def test_isolated_particle():
     # a single sphere dropped on a floor: it must bounce (and not crash)
     walls = (PlaneWall("floor", (0.0, 0.0, -0.01), (0.0, 0.0, 1.0)),)
@@ -235,3 +228,21 @@ def test_effect_strength_as_a_scalar():
     flat = sim.run(_params(effects={"air_drag": 0.47}), st0, 10)
     nested = sim.run(_params(effects={"air_drag": {"drag_coefficient": 0.47}}), st0, 10)
     np.testing.assert_array_equal(np.asarray(flat.velocity), np.asarray(nested.velocity))
+
+
+def test_tunnelling_step_is_an_error():
+    # a sphere that moves more than half its radius in one step could pass through another body unseen:
+    # the run stops and names the cause (no tolerance: the check is a threshold on |v| dt / R)
+    sim = Simulation(_model(), [R, R], [0, 0])
+    st = sim.init(_params(), np.array([[-0.3 * R * 10, 0, 0], [0.3 * R * 10, 0, 0]]),
+                  velocity=np.array([[0.6 * R / _model().dt, 0, 0], [0, 0, 0]]))
+    with pytest.raises(SimulationError, match="moved more than"):
+        sim.run(_params(), st, 5)
+
+
+def test_huge_domain_is_refused_with_the_reason():
+    import jaxdem.model as m
+
+    model = m.Model(dt=_model().dt, domain_lower=(-1.0, -1.0, -2.0), domain_upper=(1.0, 1.0, 2.0))
+    with pytest.raises(ParameterError, match="too many to allocate"):
+        Simulation(model, [R], [0])
