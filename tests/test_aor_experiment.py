@@ -68,7 +68,10 @@ def test_mass_is_conserved_and_the_funnel_empties(run_dir):
         assert m["n_on_pad"] > 0.5 * m["n_particles"]  # most of the sample lands on a 150 mm pad
         assert m["discharge_time_s"] is not None and 0 < m["discharge_time_s"] < 0.4
         assert m["fraction_left_in_funnel"] <= 0.01
-        assert 0 < m["heap_height_m"] < 0.15
+        # 100 particles make a one- or two-layer heap that may leave the axis bare (H = 0 is then correct);
+        # the axis height can never exceed the highest point of the surface profile, which must be > 0
+        assert 0 <= m["heap_height_m"] <= max(m["profile_h_m"]) + 1e-12
+        assert 0 < max(m["profile_h_m"]) < 0.15
 
 
 def test_different_seeds_give_different_heaps(run_dir):
