@@ -12,9 +12,6 @@ same forces even though the list's capacity may differ.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -22,6 +19,7 @@ import numpy as np
 
 from . import neighbors
 from .contact.geometry import ContactHistory
+from .io.results import atomic_write
 from .state import State, WallState
 
 _STATE_FIELDS = (
@@ -51,18 +49,7 @@ def save(path, state: State, meta: dict | None = None) -> None:
         arrays[f"wall{k}_history_tangential"] = np.asarray(ws.history.tangential)
         arrays[f"wall{k}_history_rolling"] = np.asarray(ws.history.rolling)
     arrays["meta"] = np.frombuffer(json.dumps(meta or {}).encode(), dtype=np.uint8)
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda f: np.savez(f, **arrays), binary=True)
 
 
 def read_meta(path) -> dict:

@@ -33,8 +33,8 @@ import numpy as np
 
 from . import forces as forces_mod
 from . import neighbors
-from .contact.geometry import ContactHistory, pair_constants
-from .contact.jkr import jkr_separation_overlap
+from .contact.geometry import ContactHistory
+from .contact.jkr import attraction_reach
 from .errors import ErrorCode, ParameterError, SimulationError, describe
 from .model import Model
 from .params import Params, batch_size, broadcast_batch, validate
@@ -215,27 +215,7 @@ class Simulation:
         return params.astype(self.dtype)
 
     def _check_attraction_range(self, params):
-        p = params.particles
-        r = self.max_radius / 2.0  # R* of the two largest particles; δ_c grows with R*
-        table = pair_constants(
-            p.shear_modulus[..., :, None],
-            p.poisson[..., :, None],
-            p.shear_modulus[..., None, :],
-            p.poisson[..., None, :],
-            params.pp,
-        )
-        reach = -float(jnp.min(jkr_separation_overlap(table.surface_energy, table.youngs_eff, r)))
-        w = params.walls
-        wtable = pair_constants(
-            p.shear_modulus[..., :, None],
-            p.poisson[..., :, None],
-            w.shear_modulus[..., None, :],
-            w.poisson[..., None, :],
-            params.pw,
-        )
-        reach = max(
-            reach, -float(jnp.min(jkr_separation_overlap(wtable.surface_energy, wtable.youngs_eff, self.max_radius)))
-        )
+        reach = attraction_reach(params, self.max_radius)
         if reach > self.model.attraction_margin * (1 + 1e-6):
             raise ParameterError(
                 f"JKR attraction reaches {reach:.3e} m beyond contact, more than the model's attraction_margin "

@@ -90,3 +90,18 @@ def jkr_normal(g: ContactGeometry, c: PairConstants) -> NormalResult:
         stiffness=jnp.where(active, stiffness, zero),
         active=active,
     )
+
+
+def attraction_reach(params, max_radius: float) -> float:
+    """Largest JKR attraction range |δ_c| (m) of any particle-particle (R* = R_max/2,
+    the two largest particles) or particle-wall (R* = R_max) pair of a parameter
+    set or batch: what the neighbour cutoff must reach beyond contact."""
+    from .geometry import pair_constants
+
+    p, w = params.particles, params.walls
+    G, nu = p.shear_modulus[..., :, None], p.poisson[..., :, None]
+    pairs = pair_constants(G, nu, p.shear_modulus[..., None, :], p.poisson[..., None, :], params.pp)
+    walls = pair_constants(G, nu, w.shear_modulus[..., None, :], w.poisson[..., None, :], params.pw)
+    reach_pairs = -jnp.min(jkr_separation_overlap(pairs.surface_energy, pairs.youngs_eff, max_radius / 2.0))
+    reach_walls = -jnp.min(jkr_separation_overlap(walls.surface_energy, walls.youngs_eff, max_radius))
+    return float(jnp.maximum(reach_pairs, reach_walls))

@@ -161,18 +161,9 @@ def prepare(config: AorConfig) -> PreparedRun:
 
 
 def _attraction_margin(params, particles) -> float:
-    from ..contact.geometry import pair_constants
-    from ..contact.jkr import jkr_separation_overlap
+    from ..contact.jkr import attraction_reach
 
-    p = params.particles
-    table = pair_constants(
-        p.shear_modulus[..., :, None],
-        p.poisson[..., :, None],
-        p.shear_modulus[..., None, :],
-        p.poisson[..., None, :],
-        params.pp,
-    )
-    reach = -float(jnp.min(jkr_separation_overlap(table.surface_energy, table.youngs_eff, particles.radius.max())))
+    reach = attraction_reach(params, float(particles.radius.max()))
     return max(1.5 * reach, 1e-3 * float(particles.radius.min()))
 
 

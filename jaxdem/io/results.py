@@ -42,14 +42,14 @@ def _clean(obj):
     return obj
 
 
-def write_json(path, data) -> None:
+def atomic_write(path, write, binary: bool = False) -> None:
+    """Call ``write(file)`` on a temporary file beside ``path``, fsync, then rename it to ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(_clean(json.loads(json.dumps(data, default=_default))), indent=2)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text + "\n")
+        with os.fdopen(fd, "wb" if binary else "w") as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -57,6 +57,11 @@ def write_json(path, data) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def write_json(path, data) -> None:
+    text = json.dumps(_clean(json.loads(json.dumps(data, default=_default))), indent=2)
+    atomic_write(path, lambda f: f.write(text + "\n"))
 
 
 def provenance() -> dict:
