@@ -58,9 +58,7 @@ def _interact(model, geometry, constants, history, effects):
     def one(g, c, h):
         return pair_interaction(model.law, g, c, h, model.dt, pair_fx)
 
-    geometry, constants, history = jax.lax.optimization_barrier((geometry, constants, history))
     force, torque, new_history, normal = jax.vmap(jax.vmap(one))(geometry, constants, history)
-    force, torque, new_history, normal = jax.lax.optimization_barrier((force, torque, new_history, normal))
     mask = geometry.in_range[..., None]
     return jnp.where(mask, force, 0.0), jnp.where(mask, torque, 0.0), new_history, normal
 
