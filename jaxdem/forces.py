@@ -106,7 +106,6 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
 def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     """All walls at once: their slots are concatenated into one [N, S] set so that
     the laws run as one fused computation instead of one per wall."""
-    N = state.radius.shape[0]
     if not model.walls:
         zero = jnp.zeros_like(state.position)
         return zero, zero, (), jnp.zeros_like(state.radius)
@@ -153,7 +152,6 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     splits = list(np.cumsum(sizes)[:-1])
     parts = [jnp.split(x, splits, axis=1) for x in h]
     histories = tuple(ContactHistory(*pieces) for pieces in zip(*parts, strict=True))
-    del N
     return row_sum(f), row_sum(t), histories, ratio
 
 

@@ -99,11 +99,9 @@ class Simulation:
         per_side = max(1, int((hi[0] - lo[0]) // spacing))
         n = self.n_particles
         k = np.arange(n)
-        layers = int(math.ceil(n / per_side**2))
         x = lo[0] + spacing * (0.5 + k % per_side)
         y = lo[1] + spacing * (0.5 + (k // per_side) % per_side)
         z = lo[2] - spacing * (1.5 + k // per_side**2)
-        assert layers >= 1
         return np.stack([x, y, z], axis=1)
 
     def init(

@@ -994,6 +994,30 @@ def _member(tree, b=0):
     return jax.tree_util.tree_map(lambda x: x[b], tree)
 
 
+def _same_forces_rows(test, quantities, a, b, why, scale_f, scale_t, tolerance=1e-13):
+    """Two rows asserting that force results ``a`` and ``b`` agree to round-off (force, torque)."""
+    return [
+        row(
+            test,
+            quantities[0],
+            np.abs(np.asarray(a.force) - np.asarray(b.force)).max(),
+            0.0,
+            tolerance,
+            why,
+            floor=scale_f,
+        ),
+        row(
+            test,
+            quantities[1],
+            np.abs(np.asarray(a.torque) - np.asarray(b.torque)).max(),
+            0.0,
+            tolerance,
+            why,
+            floor=scale_t,
+        ),
+    ]
+
+
 def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
     """On a dense polydisperse cluster with friction, constant-torque rolling and JKR
     (random velocities and spins, no walls, no gravity), after ``warm_steps`` steps
@@ -1047,26 +1071,15 @@ def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
         "same pair law on rows with all N-1 partners: only the order of the per-row sums differs "
         "(padding slots add exact zeros), so round-off, relative to the largest force / torque"
     )
-    rows += [
-        row(
-            "neighbour_list_vs_all_pairs",
-            "max |F_list - F_all|, N",
-            np.abs(f - np.asarray(res_all.force)).max(),
-            0.0,
-            1e-13,
-            why_a,
-            floor=scale_f,
-        ),
-        row(
-            "neighbour_list_vs_all_pairs",
-            "max |tau_list - tau_all|, N m",
-            np.abs(np.asarray(res.torque) - np.asarray(res_all.torque)).max(),
-            0.0,
-            1e-13,
-            why_a,
-            floor=scale_t,
-        ),
-    ]
+    rows += _same_forces_rows(
+        "neighbour_list_vs_all_pairs",
+        ("max |F_list - F_all|, N", "max |tau_list - tau_all|, N m"),
+        res,
+        res_all,
+        why_a,
+        scale_f,
+        scale_t,
+    )
     # rebuild at the same positions. jax-md rebuilds in the same slot order when nothing moved, so the
     # slots of every row are first shuffled (partner ids and history together: still a valid state),
     # and the rebuild has to carry the history back by partner id
@@ -1085,26 +1098,15 @@ def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
         f"rebuild at the same positions from shuffled slots ({moved} slots changed partner); the history "
         f"is carried by partner id, so the forces equal the original ones to round-off"
     )
-    rows += [
-        row(
-            "rebuild_invariance",
-            "max |F_before - F_after| across a rebuild, N",
-            np.abs(f - np.asarray(res_r.force)).max(),
-            0.0,
-            1e-13,
-            why_r,
-            floor=scale_f,
-        ),
-        row(
-            "rebuild_invariance",
-            "max |tau_before - tau_after| across a rebuild, N m",
-            np.abs(np.asarray(res.torque) - np.asarray(res_r.torque)).max(),
-            0.0,
-            1e-13,
-            why_r,
-            floor=scale_t,
-        ),
-    ]
+    rows += _same_forces_rows(
+        "rebuild_invariance",
+        ("max |F_before - F_after| across a rebuild, N", "max |tau_before - tau_after| across a rebuild, N m"),
+        res,
+        res_r,
+        why_r,
+        scale_f,
+        scale_t,
+    )
     return rows
 
 
