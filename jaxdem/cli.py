@@ -135,6 +135,46 @@ def _best_label(material):
     return seed_facts()["best_fit"][material]["set"]
 
 
+def _compare(args) -> int:
+    from .errors import ParameterError, SimulationError
+    from .study import StudyError, load_model, load_study
+    from .study.compare import compare
+
+    if args.seeds is not None and args.seeds < 1:
+        raise InputError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.max_particles is not None and args.max_particles < 2:
+        raise InputError(f"--max-particles must be >= 2, got {args.max_particles}")
+    if args.duration is not None and not args.duration > 0:
+        raise InputError(f"--duration must be > 0, got {args.duration}")
+    try:
+        study = load_study(args.study)
+        model = load_model(args.model)
+        result = compare(
+            study,
+            model,
+            args.out,
+            seeds=None if args.seeds is None else list(range(args.seeds)),
+            max_particles=args.max_particles,
+            duration_s=args.duration,
+            overwrite=args.overwrite,
+            progress=not args.no_progress,
+        )
+    except (StudyError, ParameterError, FileExistsError) as e:
+        raise InputError(str(e)) from None
+    except SimulationError as e:
+        print(f"jaxdem compare: {e}", file=sys.stderr)
+        return 1
+    for w in result["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    c = result["chi2"]
+    per_dof = "n/a" if c["chi2_per_dof"] is None else f"{c['chi2_per_dof']:.3g}"
+    print(f"chi2/dof = {per_dof} (chi2 = {c['total']:.3g}, {c['n_compared']} values, dof = {c['dof']})")
+    for line in result["failures"] or ["no measured value is off by more than 2 sigma"]:
+        print(f"  {line}")
+    print(f"-> {result['report']}, {Path(args.out) / 'compare.json'}")
+    return 0
+
+
 def _verify(args) -> int:
     from .verify.benchmarks import run_verification
     from .verify.report import format_table, write_json
@@ -178,11 +218,26 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--no-progress", action="store_true")
     a.set_defaults(func=_aor)
 
+    c = sub.add_parser("compare", help="simulate every experiment of a study and score a model against it")
+    c.add_argument("study", help="study folder (study.toml + measurements.csv), or 'seed' for the paper's")
+    c.add_argument("--model", help="model.toml: parameters, effects, calibrated parameters (default: presets)")
+    c.add_argument("--out", required=True, help="output folder: report.md, compare.json, runs/")
+    c.add_argument("--seeds", type=int, help="run seeds 0 .. N-1 for every experiment (default: the study's)")
+    c.add_argument("--max-particles", type=int, help="cap the particle count (radius kept): a quick look")
+    c.add_argument("--duration", type=float, help="simulated time after release, s (default: the study's)")
+    c.add_argument("--overwrite", action="store_true", help="redo the runs and the comparison")
+    c.add_argument("--no-progress", action="store_true")
+    c.set_defaults(func=_compare)
+
     v = sub.add_parser("verify", help="closed-form verification: Hertz, Chung & Ooi, JKR, conservation, gradients")
     v.add_argument("--quick", action="store_true", help="fewer cases (about 3 minutes)")
     v.add_argument("--json", help="also write the rows as a JSON list")
     v.add_argument("--no-progress", action="store_true")
     v.set_defaults(func=_verify)
+
+    from calibrate.cli import add_commands as add_calibration_commands
+
+    add_calibration_commands(sub)
     return parser
 
 

@@ -21,6 +21,27 @@ plug closed for ``settle_s``, release (plug removed, t = 0), discharge and heap
 formation until ``duration_s`` (or, with ``stop_at_rest``, until every member's
 funnel is empty and its heap is at rest). The discharge time is the first time
 the mass left above the outlet falls below 1 % of the sample.
+
+Particles and material (:func:`resolve_material`, :func:`make_particles`): by
+default the preset's paper count, sample mass and derived radius (see
+:mod:`jaxdem.materials`). Explicit specifications, all optional:
+
+* ``material_values`` (SI keys as in ``MaterialPreset.best_fit`` plus
+  ``bulk_density_kg_m3`` and ``wall_*`` keys): with a preset name in
+  ``material`` they override the preset's values; with any other name they
+  define a one-component custom material and must all be given.
+* ``particle_radius_m`` (mean radius): the count is ``n_particles`` if given
+  (then the radius is kept and the sample mass is ``n`` times the mean particle
+  mass), else the nearest integer to ``sample mass / mean particle mass`` (then
+  the sample mass is kept exactly and the radius follows, within the rounding).
+  The mean is the expectation over the uniform spread ``radius_spread``.
+* ``sample_mass_kg`` without a radius: the radii follow from it and the count.
+* ``particle_density_kg_m3``: default bulk density / ``packing_fraction``
+  (one-component materials only).
+
+Per-member effect values: a member may carry ``"effects": {name: {param:
+value}}`` overriding ``config.effects`` for that member; the set of effect
+names is the configuration's (it is static: it decides what is compiled).
 """
 
 from __future__ import annotations
@@ -39,7 +60,7 @@ from .. import checkpoint
 from ..contact.law import ContactLaw
 from ..errors import ParameterError
 from ..io.results import provenance, write_json
-from ..materials import ParticleSet, material_params, particle_set, preset
+from ..materials import MATERIALS, MaterialPreset, ParticleSet, material_params, particle_set, preset
 from ..params import stack
 from ..simulation import Simulation
 from ..timestep import DEFAULT_RAYLEIGH_FRACTION, choose_time_step
@@ -72,6 +93,11 @@ class AorConfig:
     effects: dict = dataclasses.field(default_factory=dict)  # {effect name: {param: value}}
     funnel_stl: str | None = None  # user funnel mesh (the fill still uses ``geometry``: give matching sizes)
     stl_scale: float = 1.0  # multiplies the STL coordinates (1e-3 for a file in mm)
+    # explicit particle specification (module docstring); None keeps the preset's derivation
+    particle_radius_m: float | None = None  # mean radius
+    particle_density_kg_m3: float | None = None  # default: bulk density / packing_fraction
+    sample_mass_kg: float | None = None  # default: the material's (paper: 100 g), scaled to a smaller count
+    material_values: dict | None = None  # SI values overriding the preset's, or a custom material's
 
     def key(self) -> str:
         """Hash of everything that determines the result (for resuming)."""
@@ -89,6 +115,163 @@ def beverloo_discharge_time(geometry: FunnelGeometry, bulk_density, sample_mass,
     return sample_mass / rate
 
 
+MATERIAL_KEYS = ("poisson", "shear_modulus", "restitution", "static_friction", "rolling_friction", "surface_energy")
+WALL_KEYS = ("wall_static_friction", "wall_rolling_friction", "wall_restitution", "wall_surface_energy")
+
+
+def resolve_material(config: AorConfig) -> MaterialPreset:
+    """The preset named by ``config.material``, with ``config.material_values`` applied (module docstring)."""
+    values = dict(config.material_values or {})
+    unknown = set(values) - set(MATERIAL_KEYS) - set(WALL_KEYS) - {"bulk_density_kg_m3"}
+    if unknown:
+        raise ParameterError(
+            f"material '{config.material}': unknown value(s) {sorted(unknown)}; known: "
+            f"{', '.join(MATERIAL_KEYS + WALL_KEYS)}, bulk_density_kg_m3"
+        )
+    bulk = values.pop("bulk_density_kg_m3", None)
+    if bulk is not None and not (math.isfinite(bulk) and bulk > 0):
+        raise ParameterError(f"material '{config.material}': bulk_density_kg_m3 must be positive, got {bulk}")
+    if config.material in MATERIALS:
+        mat = preset(config.material)
+        if bulk is not None and len(mat.components) > 1:
+            raise ParameterError(
+                f"material '{config.material}' has {len(mat.components)} components, each with its own bulk "
+                "density: bulk_density_kg_m3 cannot override it"
+            )
+        components = mat.components if bulk is None else ((mat.components[0][0], 1.0, bulk),)
+    elif config.material_values is None:
+        return preset(config.material)  # an unknown name: raises, naming the presets
+    else:
+        missing = [k for k in MATERIAL_KEYS if k not in values] + ([] if bulk is not None else ["bulk_density_kg_m3"])
+        if missing:
+            raise ParameterError(f"custom material '{config.material}' lacks value(s) {missing}")
+        # a custom material is one component; the wall (steel) and sample size are the paper's
+        mat = dataclasses.replace(
+            preset("sawdust"), name=config.material, best_fit={}, ranges={}, measured={}, bulk_density=bulk
+        )
+        components = ((config.material, 1.0, bulk),)
+    best = {k: float(values.pop(k, mat.best_fit.get(k, math.nan))) for k in MATERIAL_KEYS}
+    wall = dict(mat.wall)
+    wall.update({k[len("wall_") :]: float(v) for k, v in values.items()})
+    return dataclasses.replace(
+        mat, best_fit=best, wall=wall, components=components, bulk_density=mat.bulk_density if bulk is None else bulk
+    )
+
+
+def mean_particle_mass(
+    components,
+    mean_radius: float,
+    *,
+    packing_fraction: float,
+    radius_spread: float,
+    particle_density: dict | None = None,
+) -> float:
+    """Expected mass of one particle of :func:`jaxdem.materials.particle_set` whose mean radius is ``mean_radius``.
+
+    The same derivation as ``particle_set`` (counts split by mass, radius ratio
+    (1/ρ_p)^(1/3) between components), in expectation over the uniform spread
+    (E[(1 + s u)^3] = 1 + s²), so that it does not depend on a random sample.
+    """
+    fractions = np.array([c[1] for c in components], float)
+    rho = np.array([(particle_density or {}).get(c[0], c[2] / packing_fraction) for c in components], float)
+    ratio = rho ** (-1.0 / 3.0)
+    per_particle = rho * ratio**3 * (1 + radius_spread**2)
+    weight = fractions / per_particle
+    weight = weight / weight.sum()
+    scale = mean_radius / float(np.sum(weight * ratio))
+    return float(4.0 / 3.0 * math.pi * scale**3 * np.sum(weight * per_particle))
+
+
+def particle_budget(config: AorConfig, mat: MaterialPreset | None = None) -> tuple[int, float]:
+    """(particle count, sample mass in kg) of a configuration (module docstring)."""
+    mat = mat or resolve_material(config)
+    density = _particle_density(config, mat)
+    if mat.name not in MATERIALS and config.particle_radius_m is None and not config.n_particles:
+        raise ParameterError(f"custom material '{mat.name}': give particle_radius_m or n_particles")
+    if config.particle_radius_m is not None:
+        r = config.particle_radius_m
+        if not (math.isfinite(r) and r > 0):
+            raise ParameterError(f"particle_radius_m must be positive, got {r}")
+        mass = config.sample_mass_kg if config.sample_mass_kg is not None else mat.sample_mass
+        m1 = mean_particle_mass(
+            mat.components,
+            r,
+            packing_fraction=config.packing_fraction,
+            radius_spread=config.radius_spread,
+            particle_density=density,
+        )
+        if config.n_particles:  # count given: keep the radius, the sample mass follows
+            return int(config.n_particles), config.n_particles * m1
+        return max(1, int(round(mass / m1))), mass  # count derived: keep the sample mass
+    n = config.n_particles or mat.particle_count
+    if config.sample_mass_kg is not None:
+        return int(n), config.sample_mass_kg
+    # a smaller count keeps the particle size of the paper's count and scales the sample mass
+    return int(n), mat.sample_mass * n / mat.particle_count
+
+
+def _particle_density(config: AorConfig, mat: MaterialPreset) -> dict | None:
+    if config.particle_density_kg_m3 is None:
+        return None
+    rho = config.particle_density_kg_m3
+    if len(mat.components) > 1:
+        raise ParameterError(
+            f"particle_density_kg_m3 applies to one-component materials; '{mat.name}' has {len(mat.components)}"
+        )
+    if not (math.isfinite(rho) and rho > 0):
+        raise ParameterError(f"particle_density_kg_m3 must be positive, got {rho}")
+    return {mat.components[0][0]: float(rho)}
+
+
+def make_particles(config: AorConfig, mat: MaterialPreset | None = None) -> ParticleSet:
+    """The particle set of a configuration (module docstring); validates the specification."""
+    mat = mat or resolve_material(config)
+    n, sample_mass = particle_budget(config, mat)
+    if n < 2:
+        raise ParameterError(f"need at least 2 particles, got {n}")
+    return particle_set(
+        mat.components,
+        sample_mass,
+        n,
+        packing_fraction=config.packing_fraction,
+        radius_spread=config.radius_spread,
+        particle_density=_particle_density(config, mat),
+        seed=config.size_seed,
+    )
+
+
+def member_effects(config: AorConfig, member: dict) -> dict:
+    """All parameters of every enabled effect for one member: defaults < config.effects < member["effects"]."""
+    from ..effects import get_effect
+
+    own = member.get("effects") or {}
+    extra = set(own) - set(config.effects)
+    if extra:
+        raise ParameterError(
+            f"member '{member.get('label', '?')}' sets effect(s) {sorted(extra)} that config.effects does not "
+            f"enable ({sorted(config.effects)}): the set of effects is static, one per run"
+        )
+    out = {}
+    for name, value in config.effects.items():
+        try:
+            effect = get_effect(name)
+        except KeyError as e:
+            raise ParameterError(str(e.args[0])) from None
+        merged = dict(effect.parameters)
+        for given in (value, own.get(name)):
+            if given is None:
+                continue
+            given = dict(given) if isinstance(given, dict) else {effect.strength: given}
+            unknown = set(given) - set(effect.parameters)
+            if unknown:
+                raise ParameterError(
+                    f"effect '{name}' has no parameter(s) {sorted(unknown)}; it has {list(effect.parameters)}"
+                )
+            merged.update({k: float(v) for k, v in given.items()})
+        out[name] = merged  # every member gets every parameter: the batch needs one pytree structure
+    return out
+
+
 @dataclasses.dataclass
 class PreparedRun:
     config: AorConfig
@@ -98,11 +281,12 @@ class PreparedRun:
     positions: np.ndarray
     warnings: list
     fill_info: list
+    material: MaterialPreset | None = None
 
 
 def prepare(config: AorConfig) -> PreparedRun:
     """Validate everything and build the batch (no simulation yet)."""
-    mat = preset(config.material)
+    mat = resolve_material(config)
     mesh = None
     if config.funnel_stl:
         from ..walls.mesh import MeshError, TriangleMesh
@@ -115,19 +299,8 @@ def prepare(config: AorConfig) -> PreparedRun:
         raise ParameterError("no members to run (give at least one parameter set and seed)")
     if config.duration_s <= 0 or config.settle_s < 0:
         raise ParameterError(f"duration_s must be > 0 and settle_s >= 0, got {config.duration_s}, {config.settle_s}")
-    n = config.n_particles or mat.particle_count
-    if n < 2:
-        raise ParameterError(f"need at least 2 particles, got {n}")
-    # a smaller count keeps the particle size of the paper's count and scales the sample mass
-    sample_mass = mat.sample_mass * n / mat.particle_count
-    particles = particle_set(
-        mat.components,
-        sample_mass,
-        n,
-        packing_fraction=config.packing_fraction,
-        radius_spread=config.radius_spread,
-        seed=config.size_seed,
-    )
+    particles = make_particles(config, mat)
+    sample_mass = particles.sample_mass
     geometry = config.geometry
     warnings = geometry.validate(max_particle_radius_m=float(particles.radius.max()))
     t_discharge = beverloo_discharge_time(geometry, mat.bulk_density, sample_mass, 2 * particles.radius.mean())
@@ -136,7 +309,9 @@ def prepare(config: AorConfig) -> PreparedRun:
             f"duration {config.duration_s:g} s is shorter than the estimated discharge time {t_discharge:.2f} s "
             "(Beverloo correlation): the heap would not be complete"
         )
-    params = stack([material_params(mat, particles, m.get("params"), effects=config.effects) for m in config.members])
+    params = stack(
+        [material_params(mat, particles, m.get("params"), effects=member_effects(config, m)) for m in config.members]
+    )
     dt = choose_time_step(params, particles.radius, particles.type_id, config.rayleigh_fraction)
     seeds = [int(m.get("seed", 0)) for m in config.members]
     fills = [random_packing(geometry, particles.radius, seed=s) for s in seeds]
@@ -157,7 +332,7 @@ def prepare(config: AorConfig) -> PreparedRun:
     )
     sim = Simulation(model, particles.radius, particles.type_id, n_types=len(particles.type_names))
     sim.check_params(params)
-    return PreparedRun(config, particles, sim, params, positions, warnings, [f[1] for f in fills])
+    return PreparedRun(config, particles, sim, params, positions, warnings, [f[1] for f in fills], mat)
 
 
 def _attraction_margin(params, particles) -> float:
@@ -312,14 +487,14 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
             config.rest_threshold,
         )
         f_b = fractions[:, b].tolist() if len(fractions) else []
-        mat = preset(config.material)
-        values = dict(mat.best_fit)
+        values = dict((run.material or resolve_material(config)).best_fit)
         values.update(member.get("params") or {})
         members.append(
             {
                 "label": member.get("label", f"member{b}"),
                 "seed": int(member.get("seed", 0)),
                 "params": values,
+                "effects": member_effects(config, member),
                 "aor_formula_deg": metrics["aor_formula_deg"],
                 "aor_image_deg": metrics["aor_image_deg"],
                 "aor_image_std_deg": metrics["aor_image_std_deg"],

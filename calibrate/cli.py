@@ -1,0 +1,112 @@
+"""The ``jaxdem calibrate`` and ``jaxdem fidelity`` commands (registered by :mod:`jaxdem.cli`).
+
+Contract: :func:`add_commands` adds both sub-commands to the ``jaxdem`` parser.
+Everything is validated (:func:`calibrate.config.load_config`) before any
+simulation starts; a bad configuration exits with status 2 and one line.
+Heavy imports happen inside the commands.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def _config(args):
+    from jaxdem.errors import ParameterError
+
+    from .config import default_config, load_config
+
+    try:
+        if args.config:
+            cfg = load_config(args.config)
+            if args.material and args.material != cfg.material:
+                raise ParameterError(
+                    f"--material {args.material} contradicts material = {cfg.material} in {args.config}"
+                )
+            return cfg
+        if not args.material:
+            raise ParameterError("give --material (sawdust, tree_leaves, mixture) or --config FILE")
+        return default_config(args.material)
+    except ParameterError as e:
+        print(f"jaxdem {args.command}: error: {e}", file=sys.stderr)
+        return None
+
+
+def _calibrate(args) -> int:
+    cfg = _config(args)
+    if cfg is None:
+        return 2
+    from .job import run_calibration
+
+    try:
+        result = run_calibration(
+            cfg, args.out, full=True if args.full else None, overwrite=args.overwrite, progress=not args.no_progress
+        )
+    except FileExistsError as e:
+        print(f"jaxdem calibrate: error: {e}", file=sys.stderr)
+        return 2
+    print(f"calibrated {result['material']} ({result['confirm_scene']} scene confirmation):")
+    for k, v in result["params"].items():
+        print(f"  {k:<26} {v:10.4g} ± {result['param_std'][k]:.3g}")
+    for name, t in result["targets"].items():
+        c = result["confirm"][name]
+        print(
+            f"  {name:<26} {c['mean']:8.2f} ± {c['std']:.2f} (n={c['n_seeds']})  target {t['value']:g} ± {t['std']:g}"
+            f"  {'within std' if result['within_std'][name] else 'OUTSIDE std'}"
+        )
+    cost = result["cost"]
+    print(
+        f"  cost: {cost['particle_steps']:.3g} particle-steps, {cost['wall_time_s']:.0f} s, "
+        f"{cost['n_full_runs']} confirmation runs, {cost['n_gradient_evals']} gradient evaluations"
+    )
+    if result["stopped"]:
+        print(f"  stopped early: {result['stopped']}")
+    print(f"-> {args.out}/calibration.json")
+    return 0 if result["complete"] else 1
+
+
+def _fidelity(args) -> int:
+    cfg = _config(args)
+    if cfg is None:
+        return 2
+    from pathlib import Path
+
+    from jaxdem.io.results import provenance, write_json
+
+    from .fidelity import format_report, gradient_fidelity
+    from .problem import from_config
+
+    result = gradient_fidelity(
+        from_config(cfg), n_points=args.points, n_seeds=args.seeds, step=args.step, seed=args.seed
+    )
+    print(format_report(result))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "fidelity.json", {**result, "config": cfg.to_dict(), **provenance()})
+        print(f"-> {out / 'fidelity.json'}")
+    return 0
+
+
+def add_commands(sub) -> None:
+    c = sub.add_parser("calibrate", help="gradient-based calibration of contact parameters to measured AoR")
+    c.add_argument("--material", help="sawdust, tree_leaves or mixture (the default job of the preset)")
+    c.add_argument("--config", help="TOML calibration config (targets, parameters, bounds, budget)")
+    c.add_argument("--out", required=True, help="output folder; the same job in the same folder resumes")
+    c.add_argument("--full", action="store_true", help="confirm on the paper's full scene (N, geometry, 6 s)")
+    c.add_argument("--overwrite", action="store_true", help="replace a folder holding another job")
+    c.add_argument("--no-progress", action="store_true")
+    c.set_defaults(func=_calibrate)
+
+    f = sub.add_parser("fidelity", help="surrogate gradient vs finite differences of complete runs")
+    f.add_argument("--material")
+    f.add_argument("--config")
+    f.add_argument("--points", type=int, default=2, help="points of parameter space (default 2)")
+    f.add_argument("--seeds", type=int, default=3, help="fills per point (default 3)")
+    f.add_argument("--step", type=float, default=0.1, help="finite-difference step, fraction of each range")
+    f.add_argument("--seed", type=int, default=1, help="seed of the points")
+    f.add_argument("--out", help="folder for fidelity.json")
+    f.set_defaults(func=_fidelity)
+
+
+__all__ = ["add_commands"]

@@ -1,0 +1,105 @@
+"""Confirmation of calibrated candidates by complete funnel runs over fresh seeds.
+
+Contract: :func:`confirm` runs every candidate (SI parameter dicts) with
+``confirm.seeds`` fills the optimiser never saw (seeds 1000, 1001, ...) as one
+``jaxdem aor`` batch (:func:`jaxdem.funnel.experiment.run_aor`, so the folder
+holds the usual ``result.json``, heap images and trajectory, and resumes from
+its checkpoint when rerun) on the optimised scene, or on the paper's full scene
+(its particle count and geometry, 6 s) when ``full`` is set. It returns, per
+candidate, every observable's mean, std and number of seeds, the relative
+error against each target and the particle-steps spent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from jaxdem.funnel.experiment import AorConfig, run_aor
+
+CONFIRM_SEED0 = 1000
+
+
+def observables_of(member: dict) -> dict:
+    return {
+        "aor_formula_deg": member["aor_formula_deg"],
+        "aor_image_deg": member["aor_image_deg"],
+        "heap_height_mm": 1e3 * member["heap_height_m"],
+        "bulk_density_kg_m3": member["bulk_density_kg_m3"],
+        "discharge_time_s": member["discharge_time_s"] if member["discharge_time_s"] is not None else math.nan,
+        "mass_on_pad_g": 1e3 * member["mass_on_pad_kg"],
+        "fraction_left_in_funnel": member["fraction_left_in_funnel"],
+    }
+
+
+def confirm_config(problem, candidates: list, n_seeds: int) -> AorConfig:
+    """One batch: every candidate (theta rows) x ``n_seeds`` fresh fills, on the problem's (only) task."""
+    from .scene import member_values
+
+    task = problem.tasks[0]
+    members = []
+    for k, theta in enumerate(candidates):
+        params, effects = member_values(task, problem.space.names, theta)
+        for j in range(n_seeds):
+            members.append({"label": f"candidate{k}", "params": params, "effects": effects, "seed": CONFIRM_SEED0 + j})
+    return dataclasses.replace(task.aor, members=members)
+
+
+def _finished(out: Path, aor: AorConfig) -> dict | None:
+    """The result of an earlier, complete confirmation of the same batch (a resumed job), else None."""
+    path = out / "result.json"
+    if not path.exists():
+        return None
+    import json
+
+    result = json.loads(path.read_text())
+    same = result.get("config", {}).get("members") == json.loads(json.dumps(aor.members))
+    return result if result.get("complete") and same else None
+
+
+def confirm(problem, candidates: list, out: Path, *, full: bool, progress: bool = True) -> dict:
+    """Confirm candidate theta rows of a one-task problem (built for the scene to confirm on)."""
+    n = problem.confirm.seeds
+    aor = confirm_config(problem, candidates, n)
+    result = _finished(out, aor) or run_aor(aor, out, overwrite=False, progress=progress)
+    per_candidate = []
+    for k, theta in enumerate(candidates):
+        values = problem.space.as_dict(theta)
+        rows = [observables_of(m) for m in result["members"][k * n : (k + 1) * n]]
+        stats = {}
+        for name in rows[0]:
+            vals = np.array([r[name] for r in rows], float)
+            finite = vals[np.isfinite(vals)]
+            stats[name] = {
+                "mean": float(finite.mean()) if finite.size else math.nan,
+                "std": float(finite.std(ddof=1)) if finite.size > 1 else math.nan,
+                "n_seeds": int(finite.size),
+            }
+        rel = {
+            t.name: (stats[t.name]["mean"] - t.value) / t.value if t.value else math.nan
+            for t in problem.tasks[0].targets
+        }
+        within = {t.name: abs(stats[t.name]["mean"] - t.value) <= t.std for t in problem.tasks[0].targets}
+        per_candidate.append(
+            {
+                "params": values,
+                "observables": stats,
+                "rel_error": rel,
+                "within_std": within,
+                "seeds": [CONFIRM_SEED0 + j for j in range(n)],
+            }
+        )
+    n_particles = result["members"][0]["n_particles"]
+    return {
+        "scene": "full" if full else "optimised",
+        "folder": str(out),
+        "complete": result["complete"],
+        "candidates": per_candidate,
+        "particle_steps": int(result["steps"]) * n_particles * len(result["members"]),
+        "wall_time_s": result["wall_time_s"],
+        "n_full_runs": len(result["members"]),
+        "dt_s": result["dt_s"],
+    }

@@ -1,0 +1,122 @@
+"""Gradient fidelity: the windowed surrogate gradient against finite differences of complete runs.
+
+Contract: :func:`gradient_fidelity` picks ``n_points`` points of the parameter
+space (Latin hypercube, seeded) and, at each, computes for every calibrated
+parameter and every target observable
+
+* the finite-difference slope of the complete run's observable, central
+  differences ``(obs(θ + h e_p) - obs(θ - h e_p)) / 2h`` with ``h`` a fraction
+  ``step`` of the parameter's range, paired seed by seed (common random fills,
+  so fill noise cancels as far as it can) -- mean over seeds and its standard
+  error;
+* the surrogate slope of the optimiser (:mod:`calibrate.rollout`), mean over
+  the same seeds;
+
+and reports, per point and observable, whether the signs agree for every
+parameter whose finite-difference slope is significant at 2σ, and the cosine
+similarity of the two gradient vectors, each component scaled by its
+parameter's range (so that the cosine does not depend on units). The
+complete runs of one point and all its ± steps are one batch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .rollout import WindowGradient, forward, observable_sensitivities, window_starts
+from .scene import build_scene, member_theta
+
+
+def gradient_fidelity(problem, *, n_points=2, n_seeds=3, step=0.1, seed=1) -> dict:
+    """See the module docstring; ``problem`` must have one task."""
+    space = problem.space
+    task = problem.tasks[0]
+    P = space.size
+    lo, hi = space.arrays()
+    width = hi - lo
+    h = step * width
+    # keep the ± steps inside the bounds
+    points = np.clip(space.sample(n_points, seed), lo + 1.01 * h, hi - 1.01 * h)
+    seeds = tuple(range(n_seeds))
+    o = problem.optimizer
+    names = [t.name for t in task.targets]
+
+    center = build_scene(problem, task, n_points, seeds)
+    marks = window_starts(center, o.windows, o.window_steps)
+    fwd_c = forward(center, member_theta(points, n_seeds), marks)
+    window = WindowGradient(center, o.window_steps)
+    d_soft = [window(member_theta(points, n_seeds), s) for s in fwd_c.snapshots]
+    sens = observable_sensitivities(center, fwd_c, d_soft, o.window_steps)
+
+    shifted = []
+    for x in points:
+        for p in range(P):
+            for sign in (+1, -1):
+                y = x.copy()
+                y[p] += sign * h[p]
+                shifted.append(y)
+    fd_scene = build_scene(problem, task, len(shifted), seeds)
+    fwd_fd = forward(fd_scene, member_theta(np.array(shifted), n_seeds))
+    cost = fwd_c.particle_steps + len(d_soft) * window.particle_steps() + fwd_fd.particle_steps
+
+    report = []
+    for j, x in enumerate(points):
+        for name in names:
+            fd_mean, fd_se, sur = np.zeros(P), np.zeros(P), np.zeros(P)
+            for p in range(P):
+                k_plus = ((j * P + p) * 2) * n_seeds
+                k_minus = k_plus + n_seeds
+                plus = np.array([fwd_fd.observables[k_plus + s][name] for s in range(n_seeds)], float)
+                minus = np.array([fwd_fd.observables[k_minus + s][name] for s in range(n_seeds)], float)
+                slopes = (plus - minus) / (2 * h[p])
+                good = np.isfinite(slopes)
+                fd_mean[p] = slopes[good].mean() if good.any() else np.nan
+                fd_se[p] = slopes[good].std(ddof=1) / np.sqrt(good.sum()) if good.sum() > 1 else np.nan
+                sur[p] = np.mean([sens[j * n_seeds + s][name][p] for s in range(n_seeds)])
+            significant = np.abs(fd_mean) > 2 * fd_se
+            agree = np.sign(fd_mean) == np.sign(sur)
+            a, b = fd_mean * width, sur * width
+            cosine = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b))) if np.all(np.isfinite(a)) else np.nan
+            report.append(
+                {
+                    "point": space.user_dict(x),
+                    "observable": name,
+                    "parameters": list(space.names),
+                    "fd_slope": fd_mean.tolist(),
+                    "fd_stderr": fd_se.tolist(),
+                    "surrogate_slope": sur.tolist(),
+                    "significant_2sigma": significant.tolist(),
+                    "sign_agrees": agree.tolist(),
+                    "signs_ok": bool(np.all(agree[significant])),
+                    "cosine": cosine,
+                }
+            )
+    return {
+        "rows": report,
+        "step_fraction": step,
+        "n_seeds": n_seeds,
+        "seeds": list(seeds),
+        "particle_steps": int(cost),
+        "targets_met": bool(all(r["signs_ok"] and r["cosine"] >= 0.8 for r in report)),
+    }
+
+
+def format_report(result: dict) -> str:
+    lines = []
+    for r in result["rows"]:
+        lines.append(f"point {', '.join(f'{k}={v:.3g}' for k, v in r['point'].items())}   observable {r['observable']}")
+        lines.append(f"  {'parameter':<22} {'FD slope':>12} {'± SE':>10} {'surrogate':>12}  sig  sign")
+        for k, name in enumerate(r["parameters"]):
+            lines.append(
+                f"  {name:<22} {r['fd_slope'][k]:12.4g} {r['fd_stderr'][k]:10.3g} {r['surrogate_slope'][k]:12.4g}"
+                f"  {'yes' if r['significant_2sigma'][k] else ' no'}  {'ok' if r['sign_agrees'][k] else 'WRONG'}"
+            )
+        lines.append(
+            f"  cosine similarity (range-scaled) {r['cosine']:.3f}; signs of significant slopes "
+            f"{'agree' if r['signs_ok'] else 'DISAGREE'}"
+        )
+    lines.append(
+        f"targets (same sign where significant, cosine >= 0.8): {'met' if result['targets_met'] else 'NOT met'}"
+    )
+    lines.append(f"cost: {result['particle_steps']:.3g} particle-steps")
+    return "\n".join(lines)

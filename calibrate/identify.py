@@ -1,0 +1,74 @@
+"""What the measurements constrain: sensitivities, free combinations and parameter uncertainties.
+
+Contract: :func:`identifiability` takes the optimisation history, the targets
+and the calibrated point and returns
+
+* ``jacobian``: d(observable)/d(parameter) at the calibrated point, one row per
+  target. It is a local linear fit (weighted least squares, Gaussian weights of
+  width 0.25 of each parameter's range) of the measured observables of every
+  evaluated point, so it is made of complete runs, not of the surrogate; with
+  fewer points than parameters + 2 nearby it falls back to the surrogate's
+  sensitivities at the calibrated point (``jacobian_source`` says which);
+* ``fisher``: ``Jᵀ diag(1/std²) J``; ``param_std``: the Laplace approximation,
+  posterior std from ``(F + Σ0⁻¹)⁻¹`` where the prior Σ0 is the uniform
+  distribution over the bounds (std = range/√12) -- without it one AoR would
+  leave the matrix singular;
+* ``constrained``: per parameter, 1 - posterior std / prior std (0: the data
+  say nothing, 1: fully fixed by the data);
+* ``free_directions``: eigenvectors of the prior-whitened Fisher matrix whose
+  eigenvalue is below 1 (the data shrink those combinations less than the
+  bounds do), as parameter combinations, with their eigenvalues.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def local_jacobian(history: list, names: list, targets, theta0, lower, upper, width: float = 0.25):
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    X = np.array([h["theta"] for h in history], float)
+    x0 = np.asarray(theta0, float)
+    dn = (X - x0) / (hi - lo)
+    w = np.exp(-0.5 * np.sum(dn**2, axis=1) / width**2)
+    P = len(names)
+    rows, ok = [], np.count_nonzero(w > 0.05) >= P + 2
+    if ok:
+        A = np.hstack([np.ones((len(X), 1)), X - x0]) * np.sqrt(w)[:, None]
+        for t in targets:
+            y = np.array([h["observables"].get(t.name, np.nan) for h in history], float)
+            good = np.isfinite(y)
+            coef, *_ = np.linalg.lstsq(A[good], y[good] * np.sqrt(w[good]), rcond=None)
+            rows.append(coef[1:])
+        return np.array(rows), "local linear fit of complete runs"
+    best = min(history, key=lambda h: h["loss"])
+    return np.array([best["sensitivities"][t.name] for t in targets], float), "windowed surrogate at the optimum"
+
+
+def identifiability(history: list, names: list, targets, theta0, lower, upper) -> dict:
+    J, source = local_jacobian(history, names, targets, theta0, lower, upper)
+    std = np.array([t.std for t in targets], float)
+    F = J.T @ np.diag(1.0 / std**2) @ J
+    prior_std = (np.asarray(upper, float) - np.asarray(lower, float)) / np.sqrt(12.0)
+    cov = np.linalg.inv(F + np.diag(1.0 / prior_std**2))
+    post = np.sqrt(np.diag(cov))
+    whitened = F * np.outer(prior_std, prior_std)
+    evals, evecs = np.linalg.eigh(whitened)
+    free = []
+    for k in range(len(evals)):
+        if evals[k] < 1.0:
+            v = evecs[:, k] * prior_std
+            v = v / np.max(np.abs(v))
+            free.append({"eigenvalue": float(evals[k]), "combination": dict(zip(names, v.tolist(), strict=True))})
+    return {
+        "parameters": list(names),
+        "targets": [t.name for t in targets],
+        "jacobian": J.tolist(),
+        "jacobian_source": source,
+        "fisher": F.tolist(),
+        "param_std": dict(zip(names, post.tolist(), strict=True)),
+        "prior_std": dict(zip(names, prior_std.tolist(), strict=True)),
+        "constrained": dict(zip(names, (1.0 - post / prior_std).tolist(), strict=True)),
+        "correlation": (cov / np.outer(post, post)).tolist(),
+        "free_directions": free,
+    }

@@ -1,0 +1,251 @@
+"""The gradient-based calibration loop: multi-start Adam on windowed surrogate gradients, checkpointed.
+
+Contract: :func:`optimize` runs ``optimizer.iterations`` iterations. One
+iteration is one forward batch (``starts x seeds`` members, the scene's full
+duration) that gives the measured observables, hence the loss of every start
+
+    L(theta) = sum over targets ((mean over seeds of obs(theta) - target) / std)²,
+
+and the windowed forward-mode derivatives (:mod:`calibrate.rollout`) that give
+its gradient. The gradient is chained to the unconstrained ``u`` and fed to
+``optax.adam``. After every iteration the optimiser state, the history and
+the cost are written atomically to ``checkpoint.npz`` / ``history.json``, and
+the iteration is appended to ``log.h5``: killed at any point and started again
+with the same configuration, the loop resumes after the last finished
+iteration and, every run being deterministic, reaches the same result.
+
+A non-finite loss or gradient, or an iterate that runs away to a bound
+(``|u| > 12``: the sigmoid is flat there), stops the loop with the last good
+iterate kept and the reason recorded in ``stopped``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import optax
+
+from jaxdem.io.results import atomic_write, write_json
+
+from .rollout import WindowGradient, forward, observable_sensitivities, window_starts
+from .scene import build_scene, member_theta
+
+MISSING_PENALTY_Z = 10.0  # z-score charged for an observable the heap does not have (no flank to fit)
+# The measured funnel emptied (the heap was measured), so a parameter set whose funnel arches is
+# inconsistent with the data whatever its heap looks like: every loss carries the term (f / F_STD)²
+# for the mass fraction f left in the funnel at the end; its gradient (the soft funnel mass) pulls
+# cohesion and friction out of the arching region.
+FUNNEL_LEFT_STD = 0.02
+RUNAWAY_U = 12.0
+
+
+@dataclasses.dataclass
+class Evaluation:
+    iteration: int
+    start: int
+    theta: list
+    loss: float
+    observables: dict  # mean over seeds
+    observables_std: dict
+    gradient_theta: list
+    sensitivities: dict  # observable -> d(mean over seeds)/d theta [P], from the windowed surrogate
+    particle_steps: int  # cumulative cost of the job when this evaluation was finished
+
+
+def point_loss(problem, obs_mean: dict) -> float:
+    """Loss of one point from its per-task mean observables ``{key: value}`` (keys: Problem.target_keys,
+    plus ``<task>:fraction_left_in_funnel`` per task; a one-task problem has unprefixed keys)."""
+    total = 0.0
+    for key, t in problem.targets():
+        v = obs_mean.get(key, math.nan)
+        z = (v - t.value) / t.std if np.isfinite(v) else MISSING_PENALTY_Z
+        total += z * z
+    for task in problem.tasks:
+        left = obs_mean.get(_left_key(problem, task), 0.0)
+        total += (left / FUNNEL_LEFT_STD) ** 2
+    return float(total)
+
+
+def _left_key(problem, task) -> str:
+    return "fraction_left_in_funnel" if problem.single else f"{task.id}:fraction_left_in_funnel"
+
+
+def summarize(problem, per_task: list, n_points: int, n_seeds: int):
+    """Per point: mean/std over seeds of every task's observables, the loss and its gradient in theta.
+
+    ``per_task``: for each task, (observables per member, sensitivities per member or None).
+    """
+    out = []
+    P = problem.space.size
+    for p in range(n_points):
+        mean, std, d_obs = {}, {}, {}
+        for task, (observables, sensitivities) in zip(problem.tasks, per_task, strict=True):
+            rows = observables[p * n_seeds : (p + 1) * n_seeds]
+            prefix = "" if problem.single else f"{task.id}:"
+            for name in rows[0]:
+                vals = np.array([r[name] for r in rows], float)
+                finite = vals[np.isfinite(vals)]
+                mean[prefix + name] = float(finite.mean()) if finite.size else math.nan
+                std[prefix + name] = float(finite.std(ddof=1)) if finite.size > 1 else math.nan
+            if sensitivities is not None:
+                sens = sensitivities[p * n_seeds : (p + 1) * n_seeds]
+                for name in sens[0]:
+                    d_obs[prefix + name] = np.mean([s[name] for s in sens], axis=0).tolist()
+        grad = np.zeros(P)
+        if d_obs:
+            for key, t in problem.targets():
+                v = mean.get(key, math.nan)
+                if np.isfinite(v):
+                    grad += 2.0 * (v - t.value) / t.std**2 * np.asarray(d_obs[key])
+            for task in problem.tasks:
+                key = _left_key(problem, task)
+                grad += 2.0 * mean.get(key, 0.0) / FUNNEL_LEFT_STD**2 * np.asarray(d_obs[key])
+        out.append((mean, std, point_loss(problem, mean), grad, d_obs))
+    return out
+
+
+class Log:
+    """Append-only HDF5 log of every iteration (flushed after each one)."""
+
+    def __init__(self, path: Path, description: dict, names):
+        self.path, self.description, self.names = path, description, list(names)
+
+    def append(self, it: int, theta, losses, grads, obs_means, seeds_obs):
+        import h5py
+
+        with h5py.File(self.path, "a") as f:
+            if "config" not in f.attrs:
+                f.attrs["config"] = json.dumps(self.description, default=str)
+                f.attrs["parameters"] = json.dumps(self.names)
+            g = f.require_group(f"iteration_{it:04d}")
+            for name, value in (("theta", theta), ("loss", losses), ("gradient_theta", grads)):
+                if name in g:
+                    del g[name]
+                g.create_dataset(name, data=np.asarray(value, float))
+            g.attrs["observables_mean"] = json.dumps(obs_means)
+            g.attrs["observables_members"] = json.dumps(seeds_obs)
+            f.flush()
+
+
+def _save(path: Path, u, opt_state, meta: dict) -> None:
+    leaves = jax.tree_util.tree_leaves(opt_state)
+
+    def write(f):
+        np.savez(f, u=np.asarray(u), meta=json.dumps(meta), **{f"opt{k}": np.asarray(x) for k, x in enumerate(leaves)})
+
+    atomic_write(path, write, binary=True)
+
+
+def _load(path: Path, opt_state_template):
+    with np.load(path, allow_pickle=False) as d:
+        u = d["u"]
+        meta = json.loads(str(d["meta"]))
+        leaves, treedef = jax.tree_util.tree_flatten(opt_state_template)
+        new = [np.asarray(d[f"opt{k}"]).astype(np.asarray(x).dtype) for k, x in enumerate(leaves)]
+    return u, jax.tree_util.tree_unflatten(treedef, new), meta
+
+
+def optimize(problem, out: Path, description: dict, progress=None) -> dict:
+    """Run (or resume) the loop; returns the history and cost (see module docstring).
+
+    ``description``: JSON-able identity of the job (its configuration); a checkpoint written for another
+    description is ignored."""
+    o = problem.optimizer
+    space = problem.space
+    seeds = tuple(range(o.seeds))
+    scenes = [build_scene(problem, task, o.starts, seeds) for task in problem.tasks]
+    marks = [window_starts(sc, o.windows, o.window_steps) for sc in scenes]
+    windows = [WindowGradient(sc, o.window_steps) for sc in scenes]
+    opt = optax.adam(o.learning_rate)
+    u = space.to_unconstrained(space.sample(o.starts, o.seed))
+    opt_state = opt.init(u)
+    ckpt = out / "checkpoint.npz"
+    key = json.dumps(description, sort_keys=True, default=str)
+    meta = {"key": key, "iteration": 0, "history": [], "cost": _zero_cost(), "stopped": None}
+    if ckpt.exists():
+        u_saved, state_saved, meta_saved = _load(ckpt, opt_state)
+        if meta_saved.get("key") == key:
+            u, opt_state, meta = u_saved, state_saved, meta_saved
+    log = Log(out / "log.h5", description, space.names)
+    while meta["iteration"] < o.iterations and meta["stopped"] is None:
+        it = meta["iteration"]
+        t0 = time.perf_counter()
+        theta = space.to_theta(u)
+        members = member_theta(theta, len(seeds))
+        per_task, member_rows = [], {}
+        cost = meta["cost"]
+        for scene, mark, window in zip(scenes, marks, windows, strict=True):
+            sub = None if progress is None else progress.sub(it, f"{scene.task.id} forward")
+            fwd = forward(scene, members, mark, progress=sub)
+            d_soft = []
+            for k, snap in enumerate(fwd.snapshots):
+                d_soft.append(window(members, snap))
+                if progress is not None:
+                    progress.sub(it, f"{scene.task.id} gradient")((k + 1) / len(fwd.snapshots))
+            per_task.append((fwd.observables, observable_sensitivities(scene, fwd, d_soft, o.window_steps)))
+            member_rows[scene.task.id] = fwd.observables
+            cost["particle_steps"] += fwd.particle_steps + len(fwd.snapshots) * window.particle_steps()
+            cost["forward_particle_steps"] += fwd.particle_steps
+            cost["n_windows"] += len(fwd.snapshots)
+        points = summarize(problem, per_task, o.starts, len(seeds))
+        losses = [p[2] for p in points]
+        grads = np.stack([p[3] for p in points])
+        grad_u = grads * space.dtheta_du(u)
+        cost["n_gradient_evals"] += o.starts
+        cost["wall_time_s"] += time.perf_counter() - t0
+        for s in range(o.starts):
+            ev = Evaluation(
+                it,
+                s,
+                theta[s].tolist(),
+                losses[s],
+                points[s][0],
+                points[s][1],
+                grads[s].tolist(),
+                points[s][4],
+                cost["particle_steps"],
+            )
+            meta["history"].append(dataclasses.asdict(ev))
+        log.append(it, theta, losses, grads, [p[0] for p in points], member_rows)
+        meta["iteration"] = it + 1
+        if not (np.all(np.isfinite(losses)) and np.all(np.isfinite(grad_u))):
+            meta["stopped"] = f"iteration {it}: non-finite loss or gradient (losses {losses}); last good iterate kept"
+        else:
+            updates, opt_state = opt.update(grad_u, opt_state)
+            new_u = optax.apply_updates(u, updates)
+            if np.any(np.abs(new_u) > RUNAWAY_U):
+                meta["stopped"] = (
+                    f"iteration {it}: a parameter ran onto its bound (|u| > {RUNAWAY_U}); "
+                    "the data push it outside the given range -- widen the bounds or check the targets"
+                )
+            else:
+                u = np.asarray(new_u)
+        _save(ckpt, u, opt_state, meta)
+        write_json(out / "history.json", {"history": meta["history"], "cost": meta["cost"], "stopped": meta["stopped"]})
+        if progress is not None:
+            progress.iteration_done(it, min(losses), space.user_dict(theta[int(np.argmin(losses))]))
+    meta["dt_s"] = {sc.task.id: sc.sim.model.dt for sc in scenes}
+    meta["n_particles"] = {sc.task.id: sc.n_particles for sc in scenes}
+    return meta
+
+
+def _zero_cost() -> dict:
+    return {"particle_steps": 0, "forward_particle_steps": 0, "n_gradient_evals": 0, "n_windows": 0, "wall_time_s": 0.0}
+
+
+def best_points(history: list, top: int) -> list:
+    """The ``top`` lowest-loss evaluations, at most one per start (distinct candidates)."""
+    best = {}
+    for h in history:
+        if np.isfinite(h["loss"]) and (h["start"] not in best or h["loss"] < best[h["start"]]["loss"]):
+            best[h["start"]] = h
+    return sorted(best.values(), key=lambda h: h["loss"])[:top]
+
+
+__all__ = ["best_points", "optimize", "point_loss", "summarize"]

@@ -1,0 +1,111 @@
+"""A calibration problem: calibrated parameters plus one or more funnel experiments with measured targets.
+
+Contract: a :class:`Problem` is what the optimiser, the confirmation, the
+fidelity check and the diagnosis work on. Each :class:`Task` is one
+experiment: a funnel configuration (:class:`~jaxdem.funnel.experiment.AorConfig`
+template; its members are filled in per batch), its measured targets, the
+complete base parameters of a member (SI) and the fixed strengths of the
+model's effects. Calibrated names are SI parameter keys (``static_friction``)
+or effect strengths ``effects.<catalog name>`` (traced effects only: a static
+one such as ``size_spread`` changes the radii and cannot be differentiated).
+
+:func:`from_config` builds the one-experiment problem of a preset job
+(:mod:`calibrate.config`); :func:`from_study` builds one task per experiment of
+a study (:mod:`jaxdem.study`) with its measurements as targets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from jaxdem.funnel.experiment import AorConfig
+
+from .config import CalibrationConfig, ConfirmConfig, OptimizerConfig, Target
+from .space import ParameterSpace
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    id: str
+    aor: AorConfig
+    targets: tuple  # of Target; Target.name is the observable
+    base_values: dict  # SI member parameters (material + model), complete
+    base_strengths: dict = dataclasses.field(default_factory=dict)  # catalog effect -> fixed strength
+    options: dict = dataclasses.field(default_factory=dict)  # catalog effect -> other engine values
+
+    def key(self, target: Target, single: bool) -> str:
+        return target.name if single else f"{self.id}:{target.name}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    space: ParameterSpace
+    tasks: tuple
+    optimizer: OptimizerConfig
+    confirm: ConfirmConfig
+    label: str
+    material: str = ""
+
+    @property
+    def single(self) -> bool:
+        return len(self.tasks) == 1
+
+    def target_keys(self) -> list:
+        return [task.key(t, self.single) for task in self.tasks for t in task.targets]
+
+    def targets(self) -> list:
+        """(key, Target) over every task."""
+        return [(task.key(t, self.single), t) for task in self.tasks for t in task.targets]
+
+    def n_measured(self) -> int:
+        return sum(len(task.targets) for task in self.tasks)
+
+
+def from_config(config: CalibrationConfig, *, full: bool = False) -> Problem:
+    from jaxdem.materials import preset
+
+    from .scene import scene_geometry
+
+    geometry, n_particles, duration = scene_geometry(config, full)
+    mat = preset(config.material)
+    base = dict(mat.best_fit)
+    base.update({f"wall_{k}": mat.wall[k] for k in ("static_friction", "rolling_friction", "restitution")})
+    base["wall_surface_energy"] = mat.wall["surface_energy"]
+    base.update(config.fixed)
+    aor = AorConfig(
+        material=config.material,
+        members=[{}],
+        geometry=geometry,
+        n_particles=n_particles,
+        duration_s=duration,
+        settle_s=0.3 if full else config.scene.settle_s,
+        dtype="float32" if full else config.scene.dtype,
+    )
+    task = Task(config.material, aor, tuple(config.targets), base)
+    return Problem(config.space, (task,), config.optimizer, config.confirm, config.material, config.material)
+
+
+def from_study(study, model, optimizer: OptimizerConfig, confirm: ConfirmConfig, *, extra_effects=(), label=""):
+    """One task per experiment; calibrated: the model's free parameters (plus ``extra_effects``' strengths)."""
+    from jaxdem.funnel.experiment import resolve_material
+    from jaxdem.study.simulate import plan_experiment, resolve_member
+
+    free = dict(model.free_parameters())
+    for name, bounds in extra_effects:
+        model = model.with_effect(name, 0.0, tuple(bounds))
+        free[f"effects.{name}"] = tuple(bounds)
+    names = tuple(free)
+    space = ParameterSpace(names, tuple(float(b[0]) for b in free.values()), tuple(float(b[1]) for b in free.values()))
+    tasks = []
+    for experiment in study.experiments:
+        measured = study.measured(experiment.id)
+        if not measured:
+            continue
+        plan = plan_experiment(experiment, model, [{"label": "probe"}], (0,), prepare_runs=False)
+        group = plan.groups[0]
+        material = resolve_material(group.config)
+        r = resolve_member(experiment, model, {}, material)
+        strengths = {n: s for n, s in r["effects"].items() if f"effects.{n}" not in names}
+        targets = tuple(Target(m.observable, m.value, m.std) for m in measured.values())
+        tasks.append(Task(experiment.id, group.config, targets, r["base"], strengths, model.options()))
+    return Problem(space, tuple(tasks), optimizer, confirm, label or str(getattr(study, "path", "study")))

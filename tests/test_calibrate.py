@@ -1,0 +1,227 @@
+"""Calibration: configuration errors, the parameter transform, the surrogate, window derivatives and a tiny job.
+
+The end-to-end job runs a tiny funnel (60 particles, 0.25 s) so that the whole
+file stays within a few minutes on a 2-core machine; it checks the files and
+keys the command promises and that a killed job resumes to the same result,
+not that the tiny heap is a good calibration (that is the experiments' job).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calibrate.config import ConfigError, default_config, load_config
+from calibrate.space import ParameterSpace
+
+TINY = """
+material = "sawdust"
+[targets]
+aor_formula_deg = { value = 30.0, std = 2.0 }
+[parameters]
+static_friction = [0.2, 0.8]
+rolling_friction = [0.02, 0.3]
+[fixed]
+jkr_surface_energy_J_m2 = 0.0
+[scene]
+particles = 60
+outlet_diameter_mm = 30.0
+outlet_height_mm = 40.0
+pad_diameter_mm = 50.0
+duration_s = 0.25
+settle_s = 0.02
+[optimizer]
+starts = 2
+seeds = 1
+iterations = 2
+windows = 1
+window_steps = 50
+[confirm]
+top = 1
+seeds = 2
+"""
+
+
+def write(tmp_path, text, name="cal.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+# ------------------------------------------------------------------ config
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (("[optimizer]", "[optimiser]"), "unknown key"),
+        (("{ value = 30.0, std = 2.0 }", "{ value = 30.0 }"), "has no std"),
+        (("static_friction = [0.2, 0.8]", "static_friction = [0.8, 0.2]"), "inverted"),
+        (("rolling_friction = [0.02, 0.3]", "restitution = [0.1, 1.5]"), "physical range"),
+        (("aor_formula_deg =", "aor_sideways_deg ="), "unknown observable"),
+        (("top = 1", "top = 3"), "exceeds optimizer.starts"),
+        (("seeds = 2\n", "seeds = 1\n"), "no std over seeds"),
+        (("window_steps = 50", "window_steps = 0"), "must be positive"),
+        (('material = "sawdust"', 'material = "gravel"'), "not a preset"),
+        (("particles = 60", "particles = 60\nbogus = 1"), "unknown key 'bogus'"),
+    ],
+)
+def test_bad_config_is_refused_before_any_simulation(tmp_path, edit, message):
+    old, new = edit
+    assert old in TINY
+    with pytest.raises(ConfigError, match=message):
+        load_config(write(tmp_path, TINY.replace(old, new, 1)))
+
+
+def test_default_config_uses_the_papers_ranges_and_measurements():
+    cfg = default_config("tree_leaves")
+    assert cfg.space.names == ("static_friction", "rolling_friction", "surface_energy", "restitution")
+    assert cfg.space.lower[0] == 0.2 and cfg.space.upper[0] == 0.9  # Table 1, tree leaves
+    targets = {t.name: t for t in cfg.targets}
+    assert targets["aor_image_deg"].value == 41.72 and targets["aor_image_deg"].std == 1.704
+
+
+def test_transform_round_trip_and_jacobian():
+    space = ParameterSpace(("static_friction", "restitution"), (0.1, 0.05), (0.9, 0.8))
+    theta = np.array([[0.3, 0.5], [0.89, 0.06]])
+    u = space.to_unconstrained(theta)
+    np.testing.assert_allclose(space.to_theta(u), theta, rtol=1e-12)
+    # d theta / d u against central differences (tolerance: O(h²) truncation with h = 1e-5)
+    h = 1e-5
+    numeric = (space.to_theta(u + h) - space.to_theta(u - h)) / (2 * h)
+    np.testing.assert_allclose(space.dtheta_du(u), numeric, rtol=1e-8)
+    samples = space.sample(5, seed=3)
+    assert samples.shape == (5, 2) and np.all(samples > space.lower) and np.all(samples < space.upper)
+
+
+# --------------------------------------------------------------- surrogate
+def test_soft_height_and_slope_of_a_known_cone():
+    """The soft surrogates of a synthetic 35° cone: height within one particle radius of the true
+    apex height (the soft max weights the top few particles), slope angle within 3° (three soft
+    surface points, each smoothed over 1.5 radii)."""
+    import jax.numpy as jnp
+
+    from calibrate.surrogate import soft_observables
+    from jaxdem.funnel.geometry import FunnelGeometry
+    from jaxdem.funnel.measure import synthetic_cone
+
+    geometry = FunnelGeometry(pad_diameter_m=0.15)
+    pos, radii = synthetic_cone(35.0, 0.075, 0.003, seed=0)
+    mass = 1e-4 * np.ones(len(radii))
+    soft = soft_observables(
+        jnp.asarray(pos),
+        jnp.zeros_like(jnp.asarray(pos)),
+        jnp.ones(len(radii), bool),
+        jnp.asarray(radii),
+        jnp.asarray(mass),
+        geometry,
+    )
+    height, slope = float(soft[0]), float(soft[1])
+    true_height = float(np.max(pos[:, 2] + radii))
+    assert abs(height - true_height) < 0.003
+    assert abs(math.degrees(math.atan(slope)) - 35.0) < 3.0
+    assert float(soft[2]) == pytest.approx(mass.sum(), rel=0.05)  # all on the pad, well inside the rim
+
+
+def test_window_derivative_equals_finite_differences(tmp_path):
+    """Forward-mode derivative of the soft observables over a 40-step window against central
+    differences of the same deterministic window (float64, h = 1e-6 of the value): over so short
+    a window the dynamics are smooth, so they agree to 1e-4 relative (FD truncation and round-off)."""
+    from calibrate.problem import from_config
+    from calibrate.rollout import WindowGradient, forward
+    from calibrate.scene import build_scene, member_theta
+    from calibrate.surrogate import batch_soft_observables
+
+    problem = from_config(load_config(write(tmp_path, TINY)))
+    scene = build_scene(problem, problem.tasks[0], 1, [0])
+    theta = member_theta(np.array([[0.5, 0.1]]), 1)
+    dt = scene.sim.model.dt
+    fwd = forward(scene, theta, [int(0.15 / dt)])
+    window = WindowGradient(scene, 40)
+    d = window(theta, fwd.snapshots[0])[0]  # [4, P]
+    radius = scene.run.particles.radius
+    mass = scene.run.particles.mass()
+
+    def soft(th):
+        end = scene.sim.rollout(scene.params(th), fwd.snapshots[0], 40)
+        return np.asarray(batch_soft_observables(end, radius, mass, scene.run.config.geometry))[0]
+
+    for p in range(2):
+        h = 1e-6 * theta[0, p]
+        up, down = theta.copy(), theta.copy()
+        up[0, p] += h
+        down[0, p] -= h
+        numeric = (soft(up) - soft(down)) / (2 * h)
+        scale = np.abs(numeric) + 1e-3 * np.abs(numeric).max() + 1e-30
+        assert np.all(np.abs(d[:, p] - numeric) / scale < 1e-4), (p, d[:, p], numeric)
+
+
+# ------------------------------------------------------------- end to end
+def run_cli(args, **kw):
+    return subprocess.run([sys.executable, "-m", "jaxdem.cli", *args], capture_output=True, text=True, **kw)
+
+
+def test_tiny_calibration_writes_results_and_resumes_after_a_kill(tmp_path):
+    config = write(tmp_path, TINY)
+    full = tmp_path / "full"
+    r = run_cli(["calibrate", "--config", str(config), "--out", str(full), "--no-progress"])
+    assert r.returncode in (0, 1), r.stderr  # 1: ran, but the tiny heap missed its target
+    result = json.loads((full / "calibration.json").read_text())
+    for key in ("material", "params", "param_std", "targets", "confirm", "rel_error", "cost"):
+        assert key in result
+    for key in ("particle_steps", "wall_time_s", "n_full_runs", "n_gradient_evals"):
+        assert result["cost"][key] > 0
+    assert result["confirm"]["aor_formula_deg"]["n_seeds"] == 2
+    for name in ("loss.png", "parameters.png", "tradeoff.png", "log.h5", "confirm/result.json"):
+        assert (full / name).exists(), name
+    import h5py
+
+    with h5py.File(full / "log.h5") as f:
+        assert sorted(k for k in f if k.startswith("iteration_")) == ["iteration_0000", "iteration_0001"]
+
+    # kill a second job after its first iteration is checkpointed, rerun it: same result
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "jaxdem.cli",
+            "calibrate",
+            "--config",
+            str(config),
+            "--out",
+            str(killed),
+            "--no-progress",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    deadline = time.time() + 600
+    while not (killed / "history.json").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    r = run_cli(["calibrate", "--config", str(config), "--out", str(killed), "--no-progress"])
+    assert r.returncode in (0, 1), r.stderr
+    again = json.loads((killed / "calibration.json").read_text())
+    # deterministic runs: the resumed job reproduces the uninterrupted one to round-off
+    for k, v in result["params"].items():
+        assert again["params"][k] == pytest.approx(v, rel=1e-9)
+    assert again["confirm"]["aor_formula_deg"]["mean"] == pytest.approx(
+        result["confirm"]["aor_formula_deg"]["mean"], rel=1e-9
+    )
+
+
+def test_cli_refuses_a_bad_config_with_status_2(tmp_path):
+    bad = write(tmp_path, TINY.replace("{ value = 30.0, std = 2.0 }", "{ value = 30.0 }"))
+    r = run_cli(["calibrate", "--config", str(bad), "--out", str(tmp_path / "o")])
+    assert r.returncode == 2 and "has no std" in r.stderr
+    assert not (tmp_path / "o").exists()
