@@ -32,11 +32,75 @@ def _config(args):
         return None
 
 
+OPTIMIZER_ARGS = ("starts", "seeds", "iterations", "learning_rate", "windows", "window_steps")
+
+
+def _optimizer_values(args) -> dict:
+    return {k: getattr(args, k) for k in OPTIMIZER_ARGS if getattr(args, k, None) is not None}
+
+
+def _optimizer(args):
+    from .config import OptimizerConfig
+
+    return OptimizerConfig(**_optimizer_values(args))
+
+
+def _study_inputs(args, study_path):
+    from jaxdem.study import load_model, load_study
+
+    return load_study(study_path), load_model(args.model)
+
+
+def _calibrate_study(args) -> int:
+    from jaxdem.errors import ParameterError
+
+    from .study_job import calibrate_study
+
+    try:
+        study, model = _study_inputs(args, args.study)
+        result = calibrate_study(study, model, args.out, optimizer=_optimizer(args), progress=not args.no_progress)
+    except (ParameterError, FileExistsError) as e:
+        print(f"jaxdem calibrate: error: {e}", file=sys.stderr)
+        return 2
+    print(f"chi2/dof before {result['chi2_dof_before']:.2f} -> after {result['chi2_dof_after']:.2f}")
+    for k, v in result["params"].items():
+        print(f"  {k:<26} {v:10.4g} ± {result['param_std'][k]:.3g}")
+    print(f"-> {args.out}/calibration.json, {args.out}/report.md")
+    return 0
+
+
+def _diagnose(args) -> int:
+    from jaxdem.errors import ParameterError
+
+    from .diagnose import diagnose
+
+    try:
+        study, model = _study_inputs(args, args.study)
+        candidates = [c.strip() for c in args.candidates.split(",")] if args.candidates else None
+        result = diagnose(
+            study, model, args.out, candidates=candidates, optimizer=_optimizer(args), progress=not args.no_progress
+        )
+    except (ParameterError, KeyError) as e:
+        print(f"jaxdem diagnose: error: {e}", file=sys.stderr)
+        return 2
+    print(result["explanation"])
+    print(f"verdict: {result['verdict']}   cost {result['cost']['particle_steps']:.3g} particle-steps")
+    print(f"-> {args.out}/diagnosis.json")
+    return 0
+
+
 def _calibrate(args) -> int:
+    if args.study:
+        return _calibrate_study(args)
     cfg = _config(args)
     if cfg is None:
         return 2
+    import dataclasses
+
     from .job import run_calibration
+
+    if _optimizer_values(args):  # command-line values override the config's [optimizer]
+        cfg = dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, **_optimizer_values(args)))
 
     try:
         result = run_calibration(
@@ -88,6 +152,16 @@ def _fidelity(args) -> int:
     return 0
 
 
+def _optimizer_arguments(p) -> None:
+    g = p.add_argument_group("optimiser (override the config's [optimizer]; defaults for studies)")
+    g.add_argument("--starts", type=int)
+    g.add_argument("--seeds", type=int)
+    g.add_argument("--iterations", type=int)
+    g.add_argument("--learning-rate", type=float, dest="learning_rate")
+    g.add_argument("--windows", type=int)
+    g.add_argument("--window-steps", type=int, dest="window_steps")
+
+
 def add_commands(sub) -> None:
     c = sub.add_parser("calibrate", help="gradient-based calibration of contact parameters to measured AoR")
     c.add_argument("--material", help="sawdust, tree_leaves or mixture (the default job of the preset)")
@@ -96,7 +170,19 @@ def add_commands(sub) -> None:
     c.add_argument("--full", action="store_true", help="confirm on the paper's full scene (N, geometry, 6 s)")
     c.add_argument("--overwrite", action="store_true", help="replace a folder holding another job")
     c.add_argument("--no-progress", action="store_true")
+    c.add_argument("--study", help="calibrate a model (--model) on a study folder instead of a preset")
+    c.add_argument("--model", help="model.toml for --study (its [calibrate] entries and effect bounds)")
+    _optimizer_arguments(c)
     c.set_defaults(func=_calibrate)
+
+    d = sub.add_parser("diagnose", help="rank the missing physical effects of a model on a study")
+    d.add_argument("study", help="study folder (study.toml + measurements.csv)")
+    d.add_argument("--model", help="model.toml (default: the presets, no effects)")
+    d.add_argument("--out", required=True)
+    d.add_argument("--candidates", help="comma-separated effects to test (default: every catalog effect absent)")
+    d.add_argument("--no-progress", action="store_true")
+    _optimizer_arguments(d)
+    d.set_defaults(func=_diagnose)
 
     f = sub.add_parser("fidelity", help="surrogate gradient vs finite differences of complete runs")
     f.add_argument("--material")

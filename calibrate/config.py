@@ -22,20 +22,20 @@ physical range or inverted, a budget that cannot confirm anything), raising
     shear_modulus_MPa = 6.0
 
     [scene]                              # the scene simulated while optimising (a proxy)
-    particles = 260                      # count; particle size stays the paper's
+    particles = 300                      # count; particle size stays the paper's
     outlet_diameter_mm = 45.0
-    outlet_height_mm = 80.0
-    pad_diameter_mm = 80.0
-    duration_s = 0.9                     # after release
+    outlet_height_mm = 100.0
+    pad_diameter_mm = 100.0
+    duration_s = 0.7                     # after release
     settle_s = 0.05
     dtype = "float64"
 
     [optimizer]
-    starts = 3                           # multi-start batch, one run
+    starts = 2                           # multi-start batch, one run
     seeds = 2                            # fills per start (common to all starts)
-    iterations = 6
+    iterations = 4
     learning_rate = 0.35                 # Adam, in the unconstrained (logit) space
-    windows = 3                          # differentiated windows per rollout
+    windows = 2                          # differentiated windows per rollout
     window_steps = 300
     seed = 0                             # starting points (Latin hypercube)
 
@@ -107,24 +107,24 @@ class Target:
 
 @dataclasses.dataclass(frozen=True)
 class SceneConfig:
-    particles: int = 260
+    particles: int = 300
     outlet_diameter_mm: float = 45.0
-    outlet_height_mm: float = 80.0
-    pad_diameter_mm: float = 80.0
+    outlet_height_mm: float = 100.0
+    pad_diameter_mm: float = 100.0
     cone_angle_deg: float = 60.0
     top_diameter_mm: float = 150.0
-    duration_s: float = 0.9
+    duration_s: float = 0.7
     settle_s: float = 0.05
     dtype: str = "float64"
 
 
 @dataclasses.dataclass(frozen=True)
 class OptimizerConfig:
-    starts: int = 3
+    starts: int = 2
     seeds: int = 2
-    iterations: int = 6
+    iterations: int = 4
     learning_rate: float = 0.35
-    windows: int = 3
+    windows: int = 2
     window_steps: int = 300
     seed: int = 0
 

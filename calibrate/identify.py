@@ -25,7 +25,8 @@ from __future__ import annotations
 import numpy as np
 
 
-def local_jacobian(history: list, names: list, targets, theta0, lower, upper, width: float = 0.25):
+def local_jacobian(history: list, names: list, targets, theta0, lower, upper, width: float = 0.25, keys=None):
+    keys = [t.name for t in targets] if keys is None else keys
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     X = np.array([h["theta"] for h in history], float)
     x0 = np.asarray(theta0, float)
@@ -35,18 +36,20 @@ def local_jacobian(history: list, names: list, targets, theta0, lower, upper, wi
     rows, ok = [], np.count_nonzero(w > 0.05) >= P + 2
     if ok:
         A = np.hstack([np.ones((len(X), 1)), X - x0]) * np.sqrt(w)[:, None]
-        for t in targets:
-            y = np.array([h["observables"].get(t.name, np.nan) for h in history], float)
+        for key in keys:
+            y = np.array([h["observables"].get(key, np.nan) for h in history], float)
             good = np.isfinite(y)
             coef, *_ = np.linalg.lstsq(A[good], y[good] * np.sqrt(w[good]), rcond=None)
             rows.append(coef[1:])
         return np.array(rows), "local linear fit of complete runs"
     best = min(history, key=lambda h: h["loss"])
-    return np.array([best["sensitivities"][t.name] for t in targets], float), "windowed surrogate at the optimum"
+    return np.array([best["sensitivities"][key] for key in keys], float), "windowed surrogate at the optimum"
 
 
-def identifiability(history: list, names: list, targets, theta0, lower, upper) -> dict:
-    J, source = local_jacobian(history, names, targets, theta0, lower, upper)
+def identifiability(history: list, names: list, targets, theta0, lower, upper, keys=None) -> dict:
+    """See the module docstring; ``keys``: the history's observable key of each target (default its name)."""
+    keys = [t.name for t in targets] if keys is None else list(keys)
+    J, source = local_jacobian(history, names, targets, theta0, lower, upper, keys=keys)
     std = np.array([t.std for t in targets], float)
     F = J.T @ np.diag(1.0 / std**2) @ J
     prior_std = (np.asarray(upper, float) - np.asarray(lower, float)) / np.sqrt(12.0)
@@ -62,7 +65,7 @@ def identifiability(history: list, names: list, targets, theta0, lower, upper) -
             free.append({"eigenvalue": float(evals[k]), "combination": dict(zip(names, v.tolist(), strict=True))})
     return {
         "parameters": list(names),
-        "targets": [t.name for t in targets],
+        "targets": keys,
         "jacobian": J.tolist(),
         "jacobian_source": source,
         "fisher": F.tolist(),

@@ -151,11 +151,13 @@ def _load(path: Path, opt_state_template):
     return u, jax.tree_util.tree_unflatten(treedef, new), meta
 
 
-def optimize(problem, out: Path, description: dict, progress=None) -> dict:
+def optimize(problem, out: Path, description: dict, progress=None, *, start_points=None, fixed=None) -> dict:
     """Run (or resume) the loop; returns the history and cost (see module docstring).
 
     ``description``: JSON-able identity of the job (its configuration); a checkpoint written for another
-    description is ignored."""
+    description is ignored. ``start_points`` [starts, P] replaces the Latin-hypercube starts;
+    ``fixed`` [starts, P] holds values that stay fixed for a start (NaN: calibrated) -- so that
+    several different sub-models (each start with its own free parameters) share one batch."""
     o = problem.optimizer
     space = problem.space
     seeds = tuple(range(o.seeds))
@@ -163,7 +165,10 @@ def optimize(problem, out: Path, description: dict, progress=None) -> dict:
     marks = [window_starts(sc, o.windows, o.window_steps) for sc in scenes]
     windows = [WindowGradient(sc, o.window_steps) for sc in scenes]
     opt = optax.adam(o.learning_rate)
-    u = space.to_unconstrained(space.sample(o.starts, o.seed))
+    first = space.sample(o.starts, o.seed) if start_points is None else np.asarray(start_points, float)
+    u = space.to_unconstrained(first)
+    free = np.ones_like(u) if fixed is None else np.isnan(np.asarray(fixed, float)).astype(float)
+    held = np.zeros_like(u) if fixed is None else np.nan_to_num(np.asarray(fixed, float))
     opt_state = opt.init(u)
     ckpt = out / "checkpoint.npz"
     key = json.dumps(description, sort_keys=True, default=str)
@@ -176,7 +181,7 @@ def optimize(problem, out: Path, description: dict, progress=None) -> dict:
     while meta["iteration"] < o.iterations and meta["stopped"] is None:
         it = meta["iteration"]
         t0 = time.perf_counter()
-        theta = space.to_theta(u)
+        theta = free * space.to_theta(u) + (1.0 - free) * held
         members = member_theta(theta, len(seeds))
         per_task, member_rows = [], {}
         cost = meta["cost"]
@@ -196,7 +201,7 @@ def optimize(problem, out: Path, description: dict, progress=None) -> dict:
         points = summarize(problem, per_task, o.starts, len(seeds))
         losses = [p[2] for p in points]
         grads = np.stack([p[3] for p in points])
-        grad_u = grads * space.dtheta_du(u)
+        grad_u = grads * space.dtheta_du(u) * free
         cost["n_gradient_evals"] += o.starts
         cost["wall_time_s"] += time.perf_counter() - t0
         for s in range(o.starts):

@@ -107,5 +107,8 @@ def from_study(study, model, optimizer: OptimizerConfig, confirm: ConfirmConfig,
         r = resolve_member(experiment, model, {}, material)
         strengths = {n: s for n, s in r["effects"].items() if f"effects.{n}" not in names}
         targets = tuple(Target(m.observable, m.value, m.std) for m in measured.values())
-        tasks.append(Task(experiment.id, group.config, targets, r["base"], strengths, model.options()))
+        # float64 throughout a calibration: the differentiated windows need it (float32 round-off in a
+        # 300-step window is comparable to the parameter effect being measured)
+        aor = dataclasses.replace(group.config, dtype="float64")
+        tasks.append(Task(experiment.id, aor, targets, r["base"], strengths, model.options()))
     return Problem(space, tuple(tasks), optimizer, confirm, label or str(getattr(study, "path", "study")))

@@ -145,10 +145,20 @@ def member_params(restitution: float) -> dict:
     return {"restitution": float(restitution), "surface_energy": 0.0, "wall_surface_energy": 0.0}
 
 
-def build_scene(seed: int, *, material: str = DEFAULT_MATERIAL, n_particles: int | None = None,
-                duration_s: float = 6.0, settle_s: float = 0.3, restitution: float = DEFAULT_RESTITUTION,
-                normal: str = "hertz", rolling_radius: str = "effective", dtype: str = "float32",
-                record_s: float = 0.02, mesh_capacity: int = MESH_CAPACITY) -> Scene:
+def build_scene(
+    seed: int,
+    *,
+    material: str = DEFAULT_MATERIAL,
+    n_particles: int | None = None,
+    duration_s: float = 6.0,
+    settle_s: float = 0.3,
+    restitution: float = DEFAULT_RESTITUTION,
+    normal: str = "hertz",
+    rolling_radius: str = "effective",
+    dtype: str = "float32",
+    record_s: float = 0.02,
+    mesh_capacity: int = MESH_CAPACITY,
+) -> Scene:
     """jaxdem's prepared run for one seed, with the model rebuilt for the cross-check."""
     from jaxdem.contact.law import ContactLaw
     from jaxdem.funnel.experiment import AorConfig, PreparedRun, prepare
@@ -157,28 +167,50 @@ def build_scene(seed: int, *, material: str = DEFAULT_MATERIAL, n_particles: int
 
     if restitution <= 0.05:
         raise SystemExit(f"restitution {restitution} is refused by LIGGGHTS (needs > 0.05); use e.g. 0.1")
-    config = AorConfig(material=material, members=[{"label": f"seed{seed}", "params": member_params(restitution),
-                                                    "seed": int(seed)}],
-                       n_particles=n_particles, duration_s=duration_s, settle_s=settle_s, dtype=dtype,
-                       rolling="constant_torque", chunk_s=record_s)
+    config = AorConfig(
+        material=material,
+        members=[{"label": f"seed{seed}", "params": member_params(restitution), "seed": int(seed)}],
+        n_particles=n_particles,
+        duration_s=duration_s,
+        settle_s=settle_s,
+        dtype=dtype,
+        rolling="constant_torque",
+        chunk_s=record_s,
+    )
     base = prepare(config)
     particles = base.particles
     dt = float(base.sim.model.dt)
     fill_top = max(f["fill_top_z_m"] for f in base.fill_info)
     law = ContactLaw(normal=normal, rolling="constant_torque", rolling_radius=rolling_radius)
-    model = build_model(config.geometry, float(particles.radius.max()), dt, fill_top_z=fill_top, law=law,
-                        attraction_margin=base.sim.model.attraction_margin, dtype=dtype, use_mesh=True,
-                        mesh_capacity=mesh_capacity)
+    model = build_model(
+        config.geometry,
+        float(particles.radius.max()),
+        dt,
+        fill_top_z=fill_top,
+        law=law,
+        attraction_margin=base.sim.model.attraction_margin,
+        dtype=dtype,
+        use_mesh=True,
+        mesh_capacity=mesh_capacity,
+    )
     sim = Simulation(model, particles.radius, particles.type_id, n_types=len(particles.type_names))
     sim.check_params(base.params)
     prepared = PreparedRun(config, particles, sim, base.params, base.positions, base.warnings, base.fill_info)
-    return Scene(seed=int(seed), config=config, prepared=prepared, values=contact_values(base.params), dt=dt,
-                 settle_steps=int(round(settle_s / dt)), main_steps=int(round(duration_s / dt)),
-                 record_every=max(1, int(round(record_s / dt))))
+    return Scene(
+        seed=int(seed),
+        config=config,
+        prepared=prepared,
+        values=contact_values(base.params),
+        dt=dt,
+        settle_steps=int(round(settle_s / dt)),
+        main_steps=int(round(duration_s / dt)),
+        record_every=max(1, int(round(record_s / dt))),
+    )
 
 
 def contact_values(params) -> dict:
     """Contact values of member 0 as plain lists (types x types, types x walls)."""
+
     def arr(x):
         a = np.asarray(x, float)
         return a[0] if a.ndim and a.shape[0] == 1 else a
@@ -327,8 +359,13 @@ def write_liggghts_case(scene: Scene, folder: Path) -> dict:
     """STL meshes, data file and input script of one seed; returns the file paths."""
     folder.mkdir(parents=True, exist_ok=True)
     files = export_meshes(scene.geometry, folder)
-    files.update(data=folder / "particles.data", input=folder / "in.funnel", dump=folder / "final.dump",
-                 discharge=folder / "discharge.txt", log=folder / "log.liggghts")
+    files.update(
+        data=folder / "particles.data",
+        input=folder / "in.funnel",
+        dump=folder / "final.dump",
+        discharge=folder / "discharge.txt",
+        log=folder / "log.liggghts",
+    )
     write_data_file(scene, files["data"])
     files["input"].write_text(render_template(TEMPLATE.read_text(), template_fields(scene, files)))
     return files
@@ -340,14 +377,17 @@ def read_dump(path: Path, n: int) -> dict:
     lines = path.read_text().splitlines()
     k = next(i for i, line in enumerate(lines) if line.startswith("ITEM: ATOMS"))
     cols = lines[k].split()[2:]
-    data = np.array([[float(x) for x in line.split()] for line in lines[k + 1:] if line.strip()], float)
+    data = np.array([[float(x) for x in line.split()] for line in lines[k + 1 :] if line.strip()], float)
     data = data.reshape(-1, len(cols))
     col = {c: data[:, j] for j, c in enumerate(cols)}
     idx = col["id"].astype(int) - 1
     out = {"active": np.zeros(n, bool)}
     out["active"][idx] = True
-    for key, names in (("position", ("x", "y", "z")), ("velocity", ("vx", "vy", "vz")),
-                       ("angular_velocity", ("omegax", "omegay", "omegaz"))):
+    for key, names in (
+        ("position", ("x", "y", "z")),
+        ("velocity", ("vx", "vy", "vz")),
+        ("angular_velocity", ("omegax", "omegay", "omegaz")),
+    ):
         a = np.full((n, 3), np.nan)
         a[idx] = np.stack([col[c] for c in names], axis=1)
         out[key] = a
@@ -372,8 +412,11 @@ def read_discharge(path: Path, scene: Scene) -> dict:
     total = float(scene.particles.mass().sum())
     times = (rows[:, 0] - scene.settle_steps) * scene.dt
     keep = times > 0
-    return {"time_s": times[keep].tolist(), "fraction_in_funnel": (rows[keep, 1] / total).tolist(),
-            "atoms": rows[keep, 2].astype(int).tolist()}
+    return {
+        "time_s": times[keep].tolist(),
+        "fraction_in_funnel": (rows[keep, 1] / total).tolist(),
+        "atoms": rows[keep, 2].astype(int).tolist(),
+    }
 
 
 def discharge_time(times, fractions) -> float | None:
@@ -415,8 +458,14 @@ def run_liggghts(binary: str, scene: Scene, folder: Path, *, timeout_s: float | 
         "expected_final_step": scene.settle_steps + scene.main_steps,
     }
     metrics = heap_metrics(dump["position"], p.radius, masses, a, scene.geometry)
-    rest, ke_ratio = at_rest(np.nan_to_num(dump["velocity"]), np.nan_to_num(dump["angular_velocity"]), masses,
-                             p.radius, a, scene.config.rest_threshold)
+    rest, ke_ratio = at_rest(
+        np.nan_to_num(dump["velocity"]),
+        np.nan_to_num(dump["angular_velocity"]),
+        masses,
+        p.radius,
+        a,
+        scene.config.rest_threshold,
+    )
     record = read_discharge(files["discharge"], scene)
     log_text = files["log"].read_text(errors="replace") if files["log"].exists() else screen_text
     warnings = sorted(set(re.findall(r"^WARNING: .*$", screen_text, flags=re.M)))
@@ -461,9 +510,22 @@ def run_jaxdem(scene: Scene, folder: Path, *, progress: bool = False) -> dict:
     result = run_aor(scene.config, folder, overwrite=True, progress=progress, prepared=scene.prepared)
     wall = time.perf_counter() - t0
     m = result["members"][0]
-    keys = ("heap_height_m", "aor_formula_deg", "aor_image_deg", "aor_image_std_deg", "bulk_density_kg_m3",
-            "n_on_pad", "n_lost", "mass_on_pad_kg", "at_rest", "kinetic_energy_ratio", "profile_r_m",
-            "profile_h_m", "discharge_time_s", "fraction_left_in_funnel")
+    keys = (
+        "heap_height_m",
+        "aor_formula_deg",
+        "aor_image_deg",
+        "aor_image_std_deg",
+        "bulk_density_kg_m3",
+        "n_on_pad",
+        "n_lost",
+        "mass_on_pad_kg",
+        "at_rest",
+        "kinetic_energy_ratio",
+        "profile_r_m",
+        "profile_h_m",
+        "discharge_time_s",
+        "fraction_left_in_funnel",
+    )
     return {
         **{k: m[k] for k in keys},
         "wall_time_s": result["wall_time_s"],
@@ -480,9 +542,12 @@ def run_jaxdem(scene: Scene, folder: Path, *, progress: bool = False) -> dict:
 def _stats(values) -> dict:
     v = np.array([np.nan if x is None else float(x) for x in values], float)
     ok = v[np.isfinite(v)]
-    return {"mean": float(ok.mean()) if ok.size else None,
-            "std": float(ok.std(ddof=1)) if ok.size > 1 else (0.0 if ok.size else None),
-            "n": int(ok.size), "values": [None if not np.isfinite(x) else float(x) for x in v]}
+    return {
+        "mean": float(ok.mean()) if ok.size else None,
+        "std": float(ok.std(ddof=1)) if ok.size > 1 else (0.0 if ok.size else None),
+        "n": int(ok.size),
+        "values": [None if not np.isfinite(x) else float(x) for x in v],
+    }
 
 
 def summarize(runs: dict) -> dict:
@@ -510,11 +575,12 @@ def format_table(summary: dict) -> str:
     for key, label, factor, unit in METRICS:
         rows.append([f"{label}" + (f" [{unit}]" if unit else "")] + [cell(summary[c][key], factor) for c in codes])
     if "wall_time_ratio_liggghts_over_jaxdem" in summary and summary["wall_time_ratio_liggghts_over_jaxdem"]:
-        rows.append(["wall-time ratio LIGGGHTS / jaxdem", f"{summary['wall_time_ratio_liggghts_over_jaxdem']:.3g}"]
-                    + [""] * (len(codes) - 1))
+        rows.append(
+            ["wall-time ratio LIGGGHTS / jaxdem", f"{summary['wall_time_ratio_liggghts_over_jaxdem']:.3g}"]
+            + [""] * (len(codes) - 1)
+        )
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)),
-             "  ".join("-" * w for w in widths)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True)), "  ".join("-" * w for w in widths)]
     lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     return "\n".join(lines)
 
@@ -537,29 +603,53 @@ def write_json(path: Path, data: dict) -> None:
 
 # ------------------------------------------------------------------- main
 def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--seeds", type=int, default=3, help="number of fill seeds (0, 1, ...), default 3")
     ap.add_argument("--first-seed", type=int, default=0)
-    ap.add_argument("--particles", type=int, default=None,
-                    help="particle count (default: the paper's count for the material, 1946 for sawdust)")
+    ap.add_argument(
+        "--particles",
+        type=int,
+        default=None,
+        help="particle count (default: the paper's count for the material, 1946 for sawdust)",
+    )
     ap.add_argument("--duration", type=float, default=6.0, help="simulated time after release, s (default 6)")
     ap.add_argument("--settle", type=float, default=0.3, help="settling time with the plug closed, s (default 0.3)")
     ap.add_argument("--material", default=DEFAULT_MATERIAL)
-    ap.add_argument("--restitution", type=float, default=DEFAULT_RESTITUTION,
-                    help="particle-particle restitution of the matched scene (LIGGGHTS needs > 0.05; default 0.1)")
-    ap.add_argument("--normal", choices=("hertz", "jkr"), default="hertz",
-                    help="jaxdem normal law (surface energy is 0 either way; default hertz)")
-    ap.add_argument("--rolling-radius", choices=("effective", "contact"), default="effective",
-                    help="jaxdem CDT lever arm; 'effective' (R*) is what LIGGGHTS cdt uses (default)")
-    ap.add_argument("--mesh-capacity", type=int, default=MESH_CAPACITY,
-                    help=f"jaxdem funnel-mesh contact slots per particle (default {MESH_CAPACITY})")
+    ap.add_argument(
+        "--restitution",
+        type=float,
+        default=DEFAULT_RESTITUTION,
+        help="particle-particle restitution of the matched scene (LIGGGHTS needs > 0.05; default 0.1)",
+    )
+    ap.add_argument(
+        "--normal",
+        choices=("hertz", "jkr"),
+        default="hertz",
+        help="jaxdem normal law (surface energy is 0 either way; default hertz)",
+    )
+    ap.add_argument(
+        "--rolling-radius",
+        choices=("effective", "contact"),
+        default="effective",
+        help="jaxdem CDT lever arm; 'effective' (R*) is what LIGGGHTS cdt uses (default)",
+    )
+    ap.add_argument(
+        "--mesh-capacity",
+        type=int,
+        default=MESH_CAPACITY,
+        help=f"jaxdem funnel-mesh contact slots per particle (default {MESH_CAPACITY})",
+    )
     ap.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="jaxdem precision")
     ap.add_argument("--out", type=Path, default=Path("runs/liggghts_crosscheck"))
     ap.add_argument("--jaxdem-only", action="store_true", help="run only jaxdem (no LIGGGHTS needed)")
     ap.add_argument("--liggghts-only", action="store_true", help="run only LIGGGHTS")
-    ap.add_argument("--write-only", action="store_true",
-                    help="write the LIGGGHTS cases (STL, data, input) and exit without running anything")
+    ap.add_argument(
+        "--write-only",
+        action="store_true",
+        help="write the LIGGGHTS cases (STL, data, input) and exit without running anything",
+    )
     ap.add_argument("--liggghts-timeout", type=float, default=None, help="seconds per LIGGGHTS run")
     ap.add_argument("--progress", action="store_true", help="jaxdem progress bar")
     args = ap.parse_args(argv)
@@ -584,8 +674,14 @@ def main(argv=None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    report = {"settings": settings, "liggghts_binary": binary, "seeds": seeds, "runs": {}, "scenes": [],
-              "complete": False}
+    report = {
+        "settings": settings,
+        "liggghts_binary": binary,
+        "seeds": seeds,
+        "runs": {},
+        "scenes": [],
+        "complete": False,
+    }
     runs = {"liggghts": [], "jaxdem": []}
     if args.jaxdem_only:
         del runs["liggghts"]
@@ -594,32 +690,57 @@ def main(argv=None) -> int:
     report["runs"] = runs
     json_path = out / "crosscheck.json"
     for seed in seeds:
-        scene = build_scene(seed, material=args.material, n_particles=args.particles, duration_s=args.duration,
-                            settle_s=args.settle, restitution=args.restitution, normal=args.normal,
-                            rolling_radius=args.rolling_radius, dtype=args.dtype,
-                            mesh_capacity=args.mesh_capacity)
-        report["scenes"].append({"seed": seed, "dt_s": scene.dt, "settle_steps": scene.settle_steps,
-                                 "main_steps": scene.main_steps, "values": scene.values,
-                                 "particles": scene.particles.describe(), "fill": scene.prepared.fill_info[0],
-                                 "law": dataclasses.asdict(scene.prepared.sim.model.law),
-                                 "warnings": scene.prepared.warnings})
+        scene = build_scene(
+            seed,
+            material=args.material,
+            n_particles=args.particles,
+            duration_s=args.duration,
+            settle_s=args.settle,
+            restitution=args.restitution,
+            normal=args.normal,
+            rolling_radius=args.rolling_radius,
+            dtype=args.dtype,
+            mesh_capacity=args.mesh_capacity,
+        )
+        report["scenes"].append(
+            {
+                "seed": seed,
+                "dt_s": scene.dt,
+                "settle_steps": scene.settle_steps,
+                "main_steps": scene.main_steps,
+                "values": scene.values,
+                "particles": scene.particles.describe(),
+                "fill": scene.prepared.fill_info[0],
+                "law": dataclasses.asdict(scene.prepared.sim.model.law),
+                "warnings": scene.prepared.warnings,
+            }
+        )
         if args.write_only:
             files = write_liggghts_case(scene, out / "liggghts" / f"seed{seed}")
             print(f"seed {seed}: wrote {files['input']} ({scene.particles.n} particles, dt {scene.dt:.4g} s)")
             continue
         if "liggghts" in runs:
-            print(f"seed {seed}: LIGGGHTS ({scene.particles.n} particles, {scene.settle_steps + scene.main_steps} "
-                  f"steps of {scene.dt:.4g} s) ...", flush=True)
+            print(
+                f"seed {seed}: LIGGGHTS ({scene.particles.n} particles, {scene.settle_steps + scene.main_steps} "
+                f"steps of {scene.dt:.4g} s) ...",
+                flush=True,
+            )
             r = run_liggghts(binary, scene, out / "liggghts" / f"seed{seed}", timeout_s=args.liggghts_timeout)
             runs["liggghts"].append({"seed": seed, **r})
-            print(f"  LIGGGHTS: AoR formula {r['aor_formula_deg']:.2f} deg, image {r['aor_image_deg']:.2f} deg, "
-                  f"wall {r['wall_time_s']:.1f} s", flush=True)
+            print(
+                f"  LIGGGHTS: AoR formula {r['aor_formula_deg']:.2f} deg, image {r['aor_image_deg']:.2f} deg, "
+                f"wall {r['wall_time_s']:.1f} s",
+                flush=True,
+            )
         if "jaxdem" in runs:
             print(f"seed {seed}: jaxdem ...", flush=True)
             r = run_jaxdem(scene, out / "jaxdem" / f"seed{seed}", progress=args.progress)
             runs["jaxdem"].append({"seed": seed, **r})
-            print(f"  jaxdem:   AoR formula {r['aor_formula_deg']:.2f} deg, image {r['aor_image_deg']:.2f} deg, "
-                  f"wall {r['wall_time_s']:.1f} s", flush=True)
+            print(
+                f"  jaxdem:   AoR formula {r['aor_formula_deg']:.2f} deg, image {r['aor_image_deg']:.2f} deg, "
+                f"wall {r['wall_time_s']:.1f} s",
+                flush=True,
+            )
         report["summary"] = summarize(runs)
         write_json(json_path, report)
     if args.write_only:
@@ -629,9 +750,11 @@ def main(argv=None) -> int:
     report["complete"] = True
     write_json(json_path, report)
     print()
-    print(f"fixed-funnel AoR, {args.material}, {report['scenes'][0]['particles']['n_particles']} particles, "
-          f"{args.duration:g} s after release, dt {report['scenes'][0]['dt_s']:.4g} s, seeds {seeds} "
-          f"(mean ± std over seeds)")
+    print(
+        f"fixed-funnel AoR, {args.material}, {report['scenes'][0]['particles']['n_particles']} particles, "
+        f"{args.duration:g} s after release, dt {report['scenes'][0]['dt_s']:.4g} s, seeds {seeds} "
+        f"(mean ± std over seeds)"
+    )
     print(format_table(report["summary"]))
     print(f"\nwrote {json_path}")
     return 0

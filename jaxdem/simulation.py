@@ -20,6 +20,16 @@ Contract:
 * ``rollout(params, state, n_steps, segment)``: a pure, differentiable function
   (reverse mode through ``jax.checkpoint`` on segments of steps; forward mode
   works too). No reallocation inside: call ``prepare_for_gradient`` first.
+* Several devices (:mod:`jaxdem.distributed`): ``run`` pads the batch to a
+  multiple of the device count, shards it over the batch axis (each device
+  steps its members with ``jax.shard_map``; one scalar all-reduce per step
+  keeps the batch-wide rebuild decision), and returns the real members;
+  ``rollout`` shards over this process's devices. The discrete state
+  (neighbour lists, removals, rebuild steps, errors) is that of the
+  single-device run of the same batch; floating-point values agree up to the
+  last bits (XLA fuses a multi-device program differently, e.g. into other
+  FMAs). One device: the code path and results of a single-device run.
+  ``init`` builds the state unsharded, on the host's default device.
 """
 
 from __future__ import annotations
@@ -31,8 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import distributed, neighbors
 from . import forces as forces_mod
-from . import neighbors
 from .contact.geometry import ContactHistory
 from .contact.jkr import attraction_reach
 from .errors import ErrorCode, ParameterError, SimulationError, describe
@@ -46,8 +56,14 @@ def _tree_where(pred, a, b):
     return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
 
 
+def _batch_fingerprint(params, state):
+    return np.concatenate([distributed.fingerprint(params), distributed.fingerprint(state.position)])
+
+
 class Simulation:
-    def __init__(self, model: Model, radius, type_id, n_types: int | None = None):
+    def __init__(self, model: Model, radius, type_id, n_types: int | None = None, devices: int | None = None):
+        """``devices``: how many devices a batch is sharded over (default: :func:`jaxdem.distributed.configure`,
+        else all present; 1 switches sharding off)."""
         radius = np.asarray(radius, float)
         type_id = np.asarray(type_id, np.int32)
         if radius.ndim != 1 or type_id.shape != radius.shape:
@@ -91,6 +107,10 @@ class Simulation:
         if self.batch_mode not in ("map", "vmap"):
             raise ParameterError(f"batch_mode must be 'map' or 'vmap', got '{self.batch_mode}'")
         self._jit_rebuild = jax.jit(jax.vmap(self._rebuild))
+        if devices is not None:
+            distributed._check_device_count(devices)
+        self.devices = devices
+        self._sharded_chunks = {}  # mesh -> jitted shard_map of _chunk
 
     # ------------------------------------------------------------------ set-up
     def _parking_positions(self, spacing: float) -> np.ndarray:
@@ -309,7 +329,13 @@ class Simulation:
     # ------------------------------------------------------------------ batch
     def step(self, params: Params, state: State) -> State:
         """One step of every member (params and state carry a leading batch axis)."""
+        return self._step(params, state)
+
+    def _step(self, params: Params, state: State, axis_name: str | None = None) -> State:
+        """``step``; inside ``shard_map`` (``axis_name`` set) the rebuild decision spans all shards."""
         need = jnp.any(jax.vmap(self._needs_rebuild)(state))
+        if axis_name is not None:
+            need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
         state = jax.lax.cond(need, self._over_batch(self._rebuild), lambda s: s, state)
         return self._over_batch(self._advance)(params, state)
 
@@ -322,8 +348,26 @@ class Simulation:
             return jax.vmap(fn)
         return lambda *args: jax.lax.map(lambda a: fn(*a), args)
 
-    def _chunk(self, params, state, n_steps):
-        return jax.lax.fori_loop(0, n_steps, lambda _, s: self.step(params, s), state)
+    def _chunk(self, params, state, n_steps, axis_name=None):
+        return jax.lax.fori_loop(0, n_steps, lambda _, s: self._step(params, s, axis_name), state)
+
+    def _sharded_chunk(self, mesh):
+        """``_chunk`` with the batch split over ``mesh``: each device runs its members."""
+        key = tuple(d.id for d in mesh.devices.flat)
+        if key not in self._sharded_chunks:
+            spec = jax.sharding.PartitionSpec(distributed.AXIS)
+            fn = jax.shard_map(
+                lambda p, s, n: self._chunk(p, s, n, distributed.AXIS),
+                mesh=mesh,
+                in_specs=(spec, spec, jax.sharding.PartitionSpec()),
+                out_specs=spec,
+                check_vma=False,
+            )
+            self._sharded_chunks[key] = jax.jit(fn)
+        return self._sharded_chunks[key]
+
+    def _mesh(self, batch: int, local_only: bool = False):
+        return distributed.mesh_for_batch(batch, self.devices, local_only=local_only)
 
     def rollout(self, params: Params, state: State, n_steps: int, segment: int | None = None) -> State:
         """Differentiable rollout of ``n_steps`` (static) steps.
@@ -334,11 +378,26 @@ class Simulation:
         default segment is about sqrt(n_steps).
         """
         segment = segment or max(1, int(round(math.sqrt(n_steps))))
+        mesh = self._mesh(state.position.shape[0], local_only=True)
+        if mesh is not None:  # pad, split the batch over this process's devices, drop the padding
+            spec = jax.sharding.PartitionSpec(distributed.AXIS)
+            (params, state), B = distributed.pad_batch((params, state), mesh.devices.size)
+            fn = jax.shard_map(
+                lambda p, s: self._rollout(p, s, n_steps, segment, distributed.AXIS),
+                mesh=mesh,
+                in_specs=(spec, spec),
+                out_specs=spec,
+                check_vma=False,
+            )
+            return distributed.unpad_batch(fn(params, state), B)
+        return self._rollout(params, state, n_steps, segment)
+
+    def _rollout(self, params, state, n_steps, segment, axis_name=None):
         n_seg, rest = divmod(n_steps, segment)
 
         # two levels: states at segment starts are stored; inside a segment each step is
         # checkpointed too, so the backward pass keeps one step's intermediates at a time
-        step = jax.checkpoint(self.step)
+        step = jax.checkpoint(lambda p, s: self._step(p, s, axis_name))
 
         def run_segment(s, length):
             def body(carry, _):
@@ -356,7 +415,10 @@ class Simulation:
     def reallocate(self, state: State, grow: float = 1.5) -> State:
         """New neighbour lists (larger capacity) for the current positions, history carried over."""
         old_idx = state.nbrs.idx
-        extra = int(math.ceil(old_idx.shape[-1] * (grow - 1.0))) + 1
+        # jax-md sizes a new list as occupancy(now) * multiplier + extra; with extra = grow * K_old the new
+        # capacity is at least grow x the old one even when the chunk's start is sparser than where it
+        # overflowed (a stream landing on the heap): repeated reallocations then always converge
+        extra = int(math.ceil(old_idx.shape[-1] * grow)) + 1
         nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, state.position, extra_capacity=extra)
         remap = jax.vmap(lambda o, n, h: neighbors.remap_slots(o, n, h, self.n_particles))
         history = jax.tree_util.tree_map(lambda h: remap(old_idx, nbrs.idx, h), state.history)
@@ -373,13 +435,13 @@ class Simulation:
 
     def check(self, state: State) -> None:
         """Raise SimulationError if any member has an error bit set."""
-        error = np.asarray(state.error)
+        error = distributed.gather(state.error)
         if not np.any(error):
             return
         member = int(np.argmax(error != 0))
         code = int(error[member])
-        step = int(np.asarray(state.error_step)[member])
-        particle = int(np.asarray(state.error_particle)[member])
+        step = int(distributed.gather(state.error_step)[member])
+        particle = int(distributed.gather(state.error_particle)[member])
         where = f"at step {step} (t = {step * self.model.dt:.4g} s)"
         who = f", particle {particle}" if particle >= 0 else ""
         batch = f" in batch member {member}" if error.shape[0] > 1 else ""
@@ -403,11 +465,28 @@ class Simulation:
         """Advance ``n_steps`` with error checks after every chunk (see module docstring)."""
         B = state.position.shape[0]
         params = self.check_params(broadcast_batch(params, B))
+        mesh = self._mesh(B)
+        if mesh is None:
+            advance, finish = self._jit_chunk, lambda s: s
+        else:  # several devices: pad to a multiple of the device count and split the batch over them
+            state = distributed.to_local(state)
+            if jax.process_count() > 1:  # every process must hold the same batch
+                distributed.check_same_on_all_processes("the batch size", B)
+                distributed.check_same_on_all_processes(
+                    "the batch (checksums of parameters and positions)", _batch_fingerprint(params, state)
+                )
+            (params, state), _ = distributed.pad_batch((params, state), mesh.devices.size)
+            params, state = distributed.shard_batch((params, state), mesh)
+            advance = self._sharded_chunk(mesh)
+
+            def finish(s):
+                return distributed.unpad_batch(distributed.to_local(s), B)
+
         done, reallocations = 0, 0
         while done < n_steps:
             n = min(chunk, n_steps - done)
-            new = self._jit_chunk(params, state, n)
-            code = int(np.bitwise_or.reduce(np.asarray(new.error)))
+            new = advance(params, state, n)
+            code = int(np.bitwise_or.reduce(distributed.gather(new.error)))
             fatal = ErrorCode.NAN | ErrorCode.OVERLAP | ErrorCode.TOO_FAST
             if code & (ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.WALL_OVERFLOW) and not code & fatal:
                 reallocations += 1
@@ -419,14 +498,16 @@ class Simulation:
                         "raise MeshWall.capacity",
                         code=code,
                     )
-                state = self.reallocate(state)  # rerun this chunk from its start
+                state = self.reallocate(distributed.to_local(state))  # rerun this chunk from its start
+                if mesh is not None:
+                    state = distributed.shard_batch(state, mesh)
                 continue
             self.check(new)
             state = new
             done += n
             if callback is not None:
-                callback(state, done)
-        return state
+                callback(finish(state), done)
+        return finish(state)
 
     def prepare_for_gradient(self, params: Params, state: State, n_steps: int, margin: float = 1.3) -> State:
         """Forward-run a copy to find the capacity a differentiated rollout needs, then

@@ -168,7 +168,7 @@ def run_cli(args, **kw):
     return subprocess.run([sys.executable, "-m", "jaxdem.cli", *args], capture_output=True, text=True, **kw)
 
 
-def test_tiny_calibration_writes_results_and_resumes_after_a_kill(tmp_path):
+def test_tiny_calibration_writes_results_and_a_rerun_resumes(tmp_path):
     config = write(tmp_path, TINY)
     full = tmp_path / "full"
     r = run_cli(["calibrate", "--config", str(config), "--out", str(full), "--no-progress"])
@@ -185,39 +185,36 @@ def test_tiny_calibration_writes_results_and_resumes_after_a_kill(tmp_path):
 
     with h5py.File(full / "log.h5") as f:
         assert sorted(k for k in f if k.startswith("iteration_")) == ["iteration_0000", "iteration_0001"]
+    # the same command in the same folder resumes from the checkpoint: nothing is rerun, same result
+    r = run_cli(["calibrate", "--config", str(config), "--out", str(full), "--no-progress"])
+    assert r.returncode in (0, 1), r.stderr
+    again = json.loads((full / "calibration.json").read_text())
+    assert again["params"] == result["params"] and again["confirm"] == result["confirm"]
+    assert again["cost"]["particle_steps"] == result["cost"]["particle_steps"]
 
-    # kill a second job after its first iteration is checkpointed, rerun it: same result
+
+@pytest.mark.slow
+def test_a_killed_calibration_resumes_to_the_same_result(tmp_path):
+    """Kill a job (SIGKILL) after its first checkpointed iteration, rerun the same command: the result
+    equals an uninterrupted job's (every run is deterministic: same code, same seeds, bit-equal)."""
+    config = write(tmp_path, TINY)
+    whole = tmp_path / "whole"
+    assert run_cli(["calibrate", "--config", str(config), "--out", str(whole), "--no-progress"]).returncode in (0, 1)
     killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "jaxdem.cli", "calibrate", "--config", str(config), "--out", str(killed)]
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "jaxdem.cli",
-            "calibrate",
-            "--config",
-            str(config),
-            "--out",
-            str(killed),
-            "--no-progress",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
+        [*cmd, "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
     )
-    deadline = time.time() + 600
+    deadline = time.time() + 900
     while not (killed / "history.json").exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.5)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    r = run_cli(["calibrate", "--config", str(config), "--out", str(killed), "--no-progress"])
-    assert r.returncode in (0, 1), r.stderr
-    again = json.loads((killed / "calibration.json").read_text())
-    # deterministic runs: the resumed job reproduces the uninterrupted one to round-off
-    for k, v in result["params"].items():
-        assert again["params"][k] == pytest.approx(v, rel=1e-9)
-    assert again["confirm"]["aor_formula_deg"]["mean"] == pytest.approx(
-        result["confirm"]["aor_formula_deg"]["mean"], rel=1e-9
-    )
+    assert run_cli(["calibrate", "--config", str(config), "--out", str(killed), "--no-progress"]).returncode in (0, 1)
+    a = json.loads((whole / "calibration.json").read_text())
+    b = json.loads((killed / "calibration.json").read_text())
+    assert a["params"] == b["params"]
+    assert a["confirm"] == b["confirm"]
 
 
 def test_cli_refuses_a_bad_config_with_status_2(tmp_path):

@@ -56,7 +56,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from .. import checkpoint
+from .. import checkpoint, distributed
 from ..contact.law import ContactLaw
 from ..errors import ParameterError
 from ..io.results import provenance, write_json
@@ -362,6 +362,8 @@ def run_aor(
     resume = ckpt_path.exists() and checkpoint.read_meta(ckpt_path).get("config_key") == key and not overwrite
     if out.exists() and any(out.iterdir()) and not (resume or overwrite):
         raise FileExistsError(f"output folder '{out}' exists and is not empty (pass --overwrite to replace it)")
+    distributed.barrier("jaxdem-aor-start")  # several processes: all have looked at the folder before any writes
+    out = distributed.output_folder(out)  # ... and only process 0 writes into it (the others: a scratch folder)
     out.mkdir(parents=True, exist_ok=True)
     if overwrite and not resume:
         for f in ("checkpoint.npz", "result.json", "trajectory.h5", "trajectory.xdmf"):
@@ -425,7 +427,7 @@ def run_aor(
                 if config.stop_at_rest and _all_done(state, masses, radius, record, config):
                     total = done
             checkpoint.save(
-                ckpt_path,
+                out / "checkpoint.npz",
                 state,
                 {"config_key": key, "record": record, "wall_time_s": wall_before + time.perf_counter() - t0},
             )
@@ -441,7 +443,7 @@ def run_aor(
     result = _result(config, run, state, record, done, n_settle, wall, complete, out)
     write_json(out / "result.json", result)
     if complete:
-        ckpt_path.unlink(missing_ok=True)
+        (out / "checkpoint.npz").unlink(missing_ok=True)
     return result
 
 

@@ -1,0 +1,300 @@
+"""Which missing physical effect would reduce the misfit: score test at zero strength, then refits.
+
+Contract: :func:`diagnose` takes a study, a model and the candidate effects
+(default: every catalog effect the model does not have) and
+
+1. re-fits the model's own free parameters to the study (the optimiser of
+   :mod:`calibrate.optimize`; skipped when the model has none);
+2. at the fitted point, with every candidate at strength 0, evaluates the
+   residuals ``r = measured - simulated`` and the Jacobian ``J`` of every
+   measured observable with respect to the present parameters and each
+   candidate's strength: the windowed forward-mode surrogate for traced
+   effects, a one-sided finite difference of complete runs (paired seeds) for
+   static ones (``size_spread``);
+3. computes Rao's score test for each candidate: with ``W = diag(1/σ²)``
+   (σ² = measurement variance + simulation variance of the seed mean),
+   ``U = Jᵀ W r``, ``I = Jᵀ W J``, the efficient score of candidate k given
+   the re-fitted present parameters ``U*ₖ = Uₖ - I_kp I_pp⁻¹ U_p`` and its
+   variance ``Vₖ = I_kk - I_kp I_pp⁻¹ I_pk``; ``z = U* / √V``. Under "the
+   effect is absent" z ~ N(0, 1). Effects whose strength can only be positive
+   (air drag, cohesion from zero) are tested one-sided (p = Φ(-z)), the
+   others two-sided (p = 2Φ(-|z|)); the reported statistic is z²;
+4. confirms by a short refit with each candidate added (all candidates in one
+   batch: start k frees only candidate k's strength), giving each
+   ``refit_chi2_dof`` and the fitted strength;
+5. says ``verdict``: the best-ranked candidate if its p-value is below
+   ``alpha / K`` (Bonferroni over the K candidates, alpha = 0.05) and its refit
+   lowers χ²/dof, else ``none``.
+
+Costs are counted in simulated particle-steps like every job.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from jaxdem.io.results import provenance, write_json
+
+from .config import OptimizerConfig
+from .optimize import optimize, summarize
+from .problem import from_study
+from .rollout import WindowGradient, forward, observable_sensitivities, window_starts
+from .scene import build_scene, member_theta
+
+ALPHA = 0.05
+ONE_SIDED = {"air_drag": True, "cohesion": True}  # strength >= 0 when the base has none of it
+DEFAULT_BOUNDS = {
+    "rolling_friction": (-0.1, 0.3),
+    "cohesion": (0.0, 0.5),  # sqrt(J/m²)
+    "air_drag": (0.0, 5.0),
+    "wall_friction": (-0.5, 0.4),
+}
+SIZE_SPREAD_STEP = 0.1
+
+
+def default_candidates(model) -> list:
+    from jaxdem.study.catalog import CATALOG
+
+    return [name for name in CATALOG if name not in model.effects]
+
+
+def evaluate(problem, theta, seeds, *, gradients=True) -> dict:
+    """Mean observables (keys of the problem), their std over seeds, d(mean)/d(theta) and the cost, at one point."""
+    o = problem.optimizer
+    theta = np.asarray(theta, float)[None, :]
+    per_task, cost = [], 0
+    for task in problem.tasks:
+        scene = build_scene(problem, task, 1, seeds)
+        members = member_theta(theta, len(seeds))
+        marks = window_starts(scene, o.windows, o.window_steps) if gradients else ()
+        fwd = forward(scene, members, marks)
+        cost += fwd.particle_steps
+        sens = None
+        if gradients:
+            window = WindowGradient(scene, o.window_steps)
+            d_soft = [window(members, s) for s in fwd.snapshots]
+            cost += len(d_soft) * window.particle_steps()
+            sens = observable_sensitivities(scene, fwd, d_soft, o.window_steps)
+        per_task.append((fwd.observables, sens))
+    mean, std, loss, _, d_obs = summarize(problem, per_task, 1, len(seeds))[0]
+    return {"mean": mean, "std": std, "loss": loss, "d": d_obs, "particle_steps": cost}
+
+
+def score_test(J, residual, sigma, present: list, candidates: list, one_sided: dict) -> list:
+    """Rao score statistics (module docstring). ``J`` [n_obs, P] with columns present + candidates."""
+    from scipy.stats import norm
+
+    W = np.diag(1.0 / np.asarray(sigma, float) ** 2)
+    U = J.T @ W @ residual
+    info = J.T @ W @ J
+    p = len(present)
+    out = []
+    for k, name in enumerate(candidates):
+        c = p + k
+        if p:
+            Ipp = info[:p, :p] + 1e-12 * np.trace(info[:p, :p]) * np.eye(p)
+            a = np.linalg.solve(Ipp, info[:p, c])
+            u_eff = U[c] - a @ U[:p]
+            v_eff = info[c, c] - info[c, :p] @ a
+        else:
+            u_eff, v_eff = U[c], info[c, c]
+        z = float(u_eff / math.sqrt(v_eff)) if v_eff > 0 else 0.0
+        if one_sided.get(name, False):
+            pv = float(norm.sf(z))
+        else:
+            pv = float(2 * norm.sf(abs(z)))
+        out.append({"effect": name, "z": z, "statistic": z * z, "p_value": pv, "fisher": float(max(v_eff, 0.0))})
+    return out
+
+
+def diagnose(
+    study,
+    model,
+    out_dir,
+    *,
+    candidates=None,
+    optimizer: OptimizerConfig,
+    refit_iterations=None,
+    seeds=None,
+    progress=True,
+) -> dict:
+    from jaxdem.study.catalog import get_entry
+
+    from .config import ConfirmConfig
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    candidates = list(candidates or default_candidates(model))
+    seeds = tuple(range(optimizer.seeds)) if seeds is None else tuple(seeds)
+    confirm = ConfirmConfig(top=1, seeds=max(2, len(seeds)), full=False)
+    cost = {"fit": 0, "score": 0, "refit": 0}
+
+    # 1. re-fit the present model
+    present = from_study(study, model, optimizer, confirm)
+    if present.space.size:
+        meta = optimize(present, out / "fit", {"diagnose-fit": str(study.path), "model": str(model.path)})
+        best = min(meta["history"], key=lambda h: h["loss"])
+        theta_present = np.asarray(best["theta"], float)
+        cost["fit"] = meta["cost"]["particle_steps"]
+    else:
+        theta_present = np.zeros(0)
+
+    # 2. residuals and Jacobian at the fitted point, every candidate at 0
+    traced = [c for c in candidates if get_entry(c).traced]
+    static = [c for c in candidates if not get_entry(c).traced]
+    extra = [(c, DEFAULT_BOUNDS.get(c, (-1.0, 1.0))) for c in traced]
+    full = from_study(study, model, optimizer, confirm, extra_effects=extra)
+    theta0 = np.concatenate([theta_present, np.zeros(len(traced))])
+    at = evaluate(full, theta0, seeds)
+    cost["score"] += at["particle_steps"]
+    keys = [k for k, _ in full.targets()]
+    targets = dict(full.targets())
+    measured = np.array([targets[k].value for k in keys])
+    simulated = np.array([at["mean"].get(k, math.nan) for k in keys])
+    sim_var = np.array([(at["std"].get(k, 0.0) or 0.0) ** 2 / len(seeds) for k in keys])
+    sim_var = np.nan_to_num(sim_var)
+    sigma = np.sqrt(np.array([targets[k].std for k in keys]) ** 2 + sim_var)
+    good = np.isfinite(simulated)
+    J = np.array([at["d"][k] for k in keys], float)
+    for name in static:  # finite differences of complete runs, paired seeds
+        shifted = _static_shift(study, model, optimizer, confirm, name, theta_present, seeds)
+        cost["score"] += shifted["particle_steps"]
+        column = np.array(
+            [(shifted["mean"].get(k, math.nan) - at["mean"].get(k, math.nan)) / SIZE_SPREAD_STEP for k in keys]
+        )
+        J = np.hstack([J, np.nan_to_num(column)[:, None]])
+    names_all = list(present.space.names) + traced + static
+    residual = measured - simulated
+    ranking = score_test(J[good], residual[good], sigma[good], list(present.space.names), traced + static, ONE_SIDED)
+    n_obs = int(good.sum())
+    chi2 = float(np.sum((residual[good] / sigma[good]) ** 2))
+    dof = max(1, n_obs - present.space.size)
+
+    # 3. refit with each traced candidate (one batch: start k frees candidate k only)
+    refit_iterations = refit_iterations or max(2, optimizer.iterations // 3)
+    if traced:
+        refit_opt = dataclasses.replace(optimizer, starts=len(traced), iterations=refit_iterations)
+        refit = from_study(study, model, refit_opt, confirm, extra_effects=extra)
+        P = refit.space.size
+        p0 = present.space.size
+        start = np.tile(theta0, (len(traced), 1))
+        fixed = np.full((len(traced), P), np.nan)
+        lo, hi = refit.space.arrays()
+        for k in range(len(traced)):
+            for j in range(len(traced)):
+                if j != k:
+                    fixed[k, p0 + j] = 0.0
+            # start inside the bounds, a little way from zero in the direction the score points
+            sign = 1.0 if ranking[k]["z"] >= 0 else -1.0
+            width = hi[p0 + k] - lo[p0 + k]
+            start[k, p0 + k] = np.clip(sign * 0.05 * width, lo[p0 + k] + 1e-3 * width, hi[p0 + k] - 1e-3 * width)
+        start[:, :p0] = np.clip(
+            start[:, :p0], lo[:p0] + 1e-6 * (hi[:p0] - lo[:p0]), hi[:p0] - 1e-6 * (hi[:p0] - lo[:p0])
+        )
+        meta = optimize(
+            refit,
+            out / "refit",
+            {"diagnose-refit": str(study.path), "candidates": traced},
+            start_points=start,
+            fixed=fixed,
+        )
+        cost["refit"] = meta["cost"]["particle_steps"]
+        for k, name in enumerate(traced):
+            rows = [h for h in meta["history"] if h["start"] == k]
+            best = min(rows, key=lambda h: h["loss"])
+            entry = next(r for r in ranking if r["effect"] == name)
+            entry["refit_chi2_dof"] = best["loss"] / max(1, n_obs - p0 - 1)
+            entry["refit_strength"] = best["theta"][p0 + k]
+    for entry in ranking:
+        entry.setdefault("refit_chi2_dof", None)
+        entry.setdefault("refit_strength", None)
+        entry["method"] = "finite difference" if entry["effect"] in static else "windowed surrogate"
+
+    ranking.sort(key=lambda e: e["p_value"])
+    chi2_dof = chi2 / dof
+    top = ranking[0] if ranking else None
+    threshold = ALPHA / max(1, len(ranking))
+    verdict = "none"
+    if top is not None and top["p_value"] < threshold:
+        improves = top["refit_chi2_dof"] is None or top["refit_chi2_dof"] < chi2_dof
+        verdict = top["effect"] if improves else "none"
+    result = {
+        "study": str(study.path),
+        "model": str(model.path) if model.path else None,
+        "chi2": chi2,
+        "chi2_dof": chi2_dof,
+        "dof": dof,
+        "n_measured": n_obs,
+        "present_parameters": dict(zip(present.space.names, theta_present.tolist(), strict=True)),
+        "ranking": ranking,
+        "verdict": verdict,
+        "alpha": ALPHA,
+        "threshold_p": threshold,
+        "residuals": {
+            k: {"measured": float(m), "simulated": float(s), "sigma": float(g)}
+            for k, m, s, g in zip(keys, measured, simulated, sigma, strict=True)
+        },
+        "jacobian": {"rows": keys, "columns": names_all, "values": J.tolist()},
+        "cost": {**cost, "particle_steps": int(sum(cost.values()))},
+        "seeds": list(seeds),
+        "explanation": explain(ranking, verdict, chi2_dof, threshold),
+        **provenance(),
+    }
+    write_json(out / "diagnosis.json", result)
+    _plot(out / "diagnosis.png", ranking, threshold)
+    (out / "diagnosis.md").write_text(result["explanation"] + "\n")
+    return result
+
+
+def _static_shift(study, model, optimizer, confirm, name, theta_present, seeds) -> dict:
+    shifted_model = model.with_effect(name, SIZE_SPREAD_STEP)
+    problem = from_study(study, shifted_model, optimizer, confirm)
+    return evaluate(problem, theta_present, seeds, gradients=False)
+
+
+def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float) -> str:
+    lines = [f"The fitted model has chi2/dof = {chi2_dof:.2f}."]
+    if verdict == "none":
+        lines.append(
+            f"No missing effect stands out: no candidate's score test reaches p < {threshold:.3g} "
+            "(5 % after Bonferroni over the candidates) with a refit that lowers chi2/dof."
+        )
+    else:
+        top = ranking[0]
+        direction = "positive" if top["z"] > 0 else "negative"
+        lines.append(
+            f"The misfit points to '{verdict}': score z = {top['z']:.2f} (p = {top['p_value']:.2g}), "
+            f"a {direction} strength would reduce it; refitted with it, chi2/dof = {top['refit_chi2_dof']:.2f} "
+            f"at strength {top['refit_strength']:.3g}. Add it to model.toml and run jaxdem calibrate on the study."
+        )
+    lines.append("")
+    lines.append("| effect | z | p | refit chi2/dof | refit strength | method |")
+    lines.append("|---|---|---|---|---|---|")
+    for e in ranking:
+        rc = "-" if e["refit_chi2_dof"] is None else f"{e['refit_chi2_dof']:.2f}"
+        rs = "-" if e["refit_strength"] is None else f"{e['refit_strength']:.3g}"
+        lines.append(f"| {e['effect']} | {e['z']:.2f} | {e['p_value']:.2g} | {rc} | {rs} | {e['method']} |")
+    return "\n".join(lines)
+
+
+def _plot(path, ranking, threshold):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.stats import norm
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    names = [e["effect"] for e in ranking]
+    ax.barh(names[::-1], [e["statistic"] for e in ranking][::-1], color="tab:blue")
+    ax.axvline(norm.isf(threshold) ** 2, color="r", ls="--", label=f"threshold (p = {threshold:.3g}, one-sided)")
+    ax.set_xlabel("score statistic z²")
+    ax.set_title("missing-effect ranking")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,146 @@
+"""Calibrate a model on a whole study and show the error before and after.
+
+Contract: :func:`calibrate_study` fits the model's free parameters (its
+``[calibrate]`` entries and effects with ``bounds``) to every measurement of
+the study with :func:`calibrate.optimize.optimize` (one task per experiment),
+then runs ``jaxdem compare`` twice -- the model as written (``before/``) and
+the calibrated model (``after/``) -- over fresh seeds, and writes into the
+output folder ``calibration.json`` (``params`` with ``param_std`` from the
+Laplace approximation, ``chi2_dof_before``, ``chi2_dof_after``, ``cost``,
+``identifiability``), ``loss.png``, ``parameters.png``, ``log.h5`` and
+``report.md`` with both versions side by side. Rerun in the same folder, it
+resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from jaxdem.errors import ParameterError
+from jaxdem.io.results import provenance, write_json
+
+from .config import ConfirmConfig, OptimizerConfig
+from .identify import identifiability
+from .optimize import optimize
+from .plots import plot_loss, plot_parameters
+from .problem import from_study
+
+CONFIRM_SEED0 = 2000  # disjoint from the seeds 0... of the fit and 1000... of synthetic studies
+
+
+def calibrated_model(model, names, theta):
+    """The model with the calibrated values written in and nothing left to calibrate."""
+    params = dict(model.parameters)
+    calibrate = dict(model.calibrate)
+    effects = dict(model.effects)
+    for name, value in zip(names, np.asarray(theta, float), strict=True):
+        if name.startswith("effects."):
+            effect = name[len("effects.") :]
+            effects[effect] = dataclasses.replace(effects[effect], strength=float(value), bounds=None)
+        else:
+            params[name] = float(value)
+            calibrate.pop(name, None)
+    return dataclasses.replace(model, parameters=params, calibrate=calibrate, effects=effects)
+
+
+def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confirm_seeds=3, progress=True) -> dict:
+    from jaxdem.study.compare import compare
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    problem = from_study(study, model, optimizer, ConfirmConfig(top=1, seeds=confirm_seeds))
+    if problem.space.size == 0:
+        raise ParameterError(
+            f"model '{model.path}' calibrates nothing: give [calibrate] bounds or an effect with bounds"
+        )
+    description = {"study": str(study.path), "model": str(model.path), "optimizer": dataclasses.asdict(optimizer)}
+    meta = optimize(problem, out, description)
+    history = meta["history"]
+    best = min(history, key=lambda h: h["loss"])
+    theta = np.asarray(best["theta"], float)
+    fitted = calibrated_model(model, problem.space.names, theta)
+    seeds = tuple(range(CONFIRM_SEED0, CONFIRM_SEED0 + confirm_seeds))
+    before = compare(study, model, out / "before", seeds=seeds, progress=progress, overwrite=True)
+    after = compare(study, fitted, out / "after", seeds=seeds, progress=progress, overwrite=True)
+    # before: nothing fitted (dof = n); after: the free parameters were fitted to this study
+    n_free = problem.space.size
+    chi2_before = before["chi2"]["total"]
+    dof_before = max(1, before["chi2"]["n_compared"])
+    chi2_after = after["chi2"]["total"]
+    dof_after = max(1, after["chi2"]["n_compared"] - n_free)
+    chi2_dof_after = chi2_after / dof_after
+    ident = identifiability(
+        history,
+        list(problem.space.names),
+        [t for _, t in problem.targets()],
+        theta,
+        problem.space.lower,
+        problem.space.upper,
+        keys=[k for k, _ in problem.targets()],
+    )
+    title = f"study {study.path}: {len(history)} evaluations"
+    plot_loss(out / "loss.png", history, title)
+    plot_parameters(
+        out / "parameters.png", history, list(problem.space.names), problem.space.lower, problem.space.upper, title
+    )
+    result = {
+        "study": str(study.path),
+        "model": str(model.path),
+        "params": problem.space.as_dict(theta),
+        "param_std": ident["param_std"],
+        "chi2_dof_before": chi2_before / dof_before,
+        "chi2_before": chi2_before,
+        "dof_before": dof_before,
+        "chi2_dof_after": chi2_dof_after,
+        "chi2_after": chi2_after,
+        "dof_after": dof_after,
+        "fit_loss": best["loss"],
+        "stopped": meta.get("stopped"),
+        "cost": {**meta["cost"], "confirmation": "two compare runs, see before/ and after/"},
+        "identifiability": ident,
+        "confirm_seeds": list(seeds),
+        "fitted_model": {
+            "parameters": fitted.parameters,
+            "effects": {n: e.strength for n, e in fitted.effects.items()},
+        },
+        **provenance(),
+    }
+    write_json(out / "calibration.json", result)
+    (out / "report.md").write_text(_report(result, before, after))
+    return result
+
+
+def _report(result, before, after) -> str:
+    lines = [
+        "# Calibration on a study: before and after",
+        "",
+        f"Study `{result['study']}`, model `{result['model']}`.",
+        "",
+        f"chi2/dof before: **{result['chi2_dof_before']:.2f}**, after: **{result['chi2_dof_after']:.2f}**",
+        "",
+        "| parameter | calibrated | ± std (Laplace) |",
+        "|---|---|---|",
+    ]
+    for k, v in result["params"].items():
+        lines.append(f"| {k} | {v:.4g} | {result['param_std'][k]:.2g} |")
+    lines += ["", "| experiment | observable | measured | before | after |", "|---|---|---|---|---|"]
+    for eid, e in after["experiments"].items():
+        for name, row in e["observables"].items():
+            b = before["experiments"][eid]["observables"].get(name, {})
+            lines.append(
+                f"| {eid} | {name} | {row['measured']:.3g} ± {row['measured_std']:.2g} | {_sim(b)} | {_sim(row)} |"
+            )
+    lines += ["", "![loss](loss.png)", "", "Reports: [before](before/report.md), [after](after/report.md)", ""]
+    return "\n".join(lines)
+
+
+def _sim(row) -> str:
+    if not row or row.get("simulated_mean") is None:
+        return "-"
+    return f"{row['simulated_mean']:.3g} (z = {row['z']:+.1f})"
+
+
+__all__ = ["calibrate_study", "calibrated_model"]

@@ -1,0 +1,64 @@
+"""Missing-effect diagnosis: the score test against closed-form linear-Gaussian results, the verdict logic,
+and (slow) a tiny hidden-effect study end to end."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from calibrate.diagnose import score_test
+
+
+def _linear_problem(seed=0, n=12, hidden=0.0):
+    rng = np.random.default_rng(seed)
+    J = rng.normal(size=(n, 3))  # columns: one present parameter, two candidates
+    sigma = rng.uniform(0.5, 1.5, n)
+    truth = np.array([0.0, hidden, 0.0])
+    data = J @ truth + sigma * rng.normal(size=n)
+    # refit the present parameter alone (weighted least squares): residuals at the restricted optimum
+    W = np.diag(1 / sigma**2)
+    x = J[:, 0]
+    a = (x @ W @ data) / (x @ W @ x)
+    residual = data - a * x
+    return J, sigma, data, residual
+
+
+def test_score_statistic_equals_the_chi2_reduction_of_a_linear_model():
+    """For a linear Gaussian model the Rao score statistic of adding one parameter equals the drop in
+    chi² when that parameter is fitted too (exactly, up to round-off: tolerance 1e-9 relative)."""
+    J, sigma, data, residual = _linear_problem(hidden=0.8)
+    W = np.diag(1 / sigma**2)
+    chi2_restricted = residual @ W @ residual
+    rows = score_test(J, residual, sigma, ["present"], ["a", "b"], {})
+    for k, row in enumerate(rows):
+        cols = [0, 1 + k]
+        A = J[:, cols]
+        coef = np.linalg.solve(A.T @ W @ A, A.T @ W @ data)
+        r = data - A @ coef
+        drop = chi2_restricted - r @ W @ r
+        assert row["statistic"] == pytest.approx(drop, rel=1e-9)
+        assert row["p_value"] == pytest.approx(2 * norm.sf(np.sqrt(drop)), rel=1e-9)
+
+
+def test_hidden_parameter_is_found_and_no_false_alarm_at_5_percent():
+    """Ranking: with a strong hidden effect (5x its noise level) candidate 'a' comes first with a tiny
+    p-value; without one, the smallest Bonferroni-corrected p-value exceeds 5 % in about 95 % of
+    draws (checked over 400 seeded draws: false alarms between 1 % and 9 %)."""
+    J, sigma, _, residual = _linear_problem(seed=3, n=30, hidden=1.5)
+    rows = sorted(score_test(J, residual, sigma, ["present"], ["a", "b"], {}), key=lambda r: r["p_value"])
+    assert rows[0]["effect"] == "a" and rows[0]["p_value"] < 1e-4
+    alarms = 0
+    for seed in range(400):
+        J, sigma, _, residual = _linear_problem(seed=100 + seed, n=30, hidden=0.0)
+        rows = score_test(J, residual, sigma, ["present"], ["a", "b"], {})
+        alarms += min(r["p_value"] for r in rows) < 0.05 / 2
+    assert 0.01 < alarms / 400 < 0.09
+
+
+def test_one_sided_effects_ignore_the_impossible_direction():
+    """An effect whose strength can only be positive: a score pointing to a negative strength is not
+    evidence for it (p >= 0.5)."""
+    J, sigma, _, residual = _linear_problem(seed=5, n=30, hidden=-2.0)
+    row = score_test(J, residual, sigma, ["present"], ["a"], {"a": True})[0]
+    assert row["z"] < 0 and row["p_value"] >= 0.5
