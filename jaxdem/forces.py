@@ -59,8 +59,11 @@ def _interact(model, geometry, constants, history, effects):
         return pair_interaction(model.law, g, c, h, model.dt, pair_fx)
 
     force, torque, new_history, normal = jax.vmap(jax.vmap(one))(geometry, constants, history)
-    mask = geometry.in_range[..., None]
-    return jnp.where(mask, force, 0.0), jnp.where(mask, torque, 0.0), new_history, normal
+    # one reduction of the stacked [N, K, 6] array: each reduction of a per-slot
+    # output is a separate XLA CPU loop that recomputes the law's cheap parts
+    both = jnp.where(geometry.in_range[..., None], jnp.concatenate([force, torque], axis=-1), 0.0)
+    total = row_sum(both)
+    return total[:, :3], total[:, 3:], new_history, normal
 
 
 def particle_pairs(model, params, state, mass, inertia, pair_effects):
@@ -100,7 +103,7 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
     constants = _gather_constants(table, rows, state.type_id[j], params.n_types == 1)
     force, torque, history, normal_result = _interact(model, geometry, constants, state.history, pair_effects)
     ratio = jnp.where(normal_result.active, overlap / jnp.minimum(r_i, r_j), 0.0)
-    return row_sum(force), row_sum(torque), history, row_max(ratio), row_sum(normal_result.active.astype(jnp.int32))
+    return force, torque, history, row_max(ratio), row_sum(normal_result.active.astype(jnp.int32))
 
 
 def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
@@ -152,7 +155,7 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     splits = list(np.cumsum(sizes)[:-1])
     parts = [jnp.split(x, splits, axis=1) for x in h]
     histories = tuple(ContactHistory(*pieces) for pieces in zip(*parts, strict=True))
-    return row_sum(f), row_sum(t), histories, ratio
+    return f, t, histories, ratio
 
 
 def _column(interaction, material: int):

@@ -677,7 +677,7 @@ def jkr_law() -> list[dict]:
     sweep_err = float(np.max(np.abs(f_law - f_ref)))
     why_min = (
         "minimum of the law's force over a bounded scalar search (xatol 1e-12 |δ_c|); F is flat there, so the "
-        "error is the Newton solve's round-off (12 iterations + 1 differentiable step)"
+        "error is the Newton solve's round-off (4 iterations from a bracketing start + 1 differentiable step)"
     )
     rows = [
         row("jkr_pull_off", "pull_off_force_N (law, sphere pair)", -res.fun, ref["pull_off_force_N"], 1e-9, why_min),
@@ -711,10 +711,10 @@ def jkr_law() -> list[dict]:
             "force_near_separation_N (law, δ = δ_c (1 - 1e-10))",
             inside,
             float(T.jkr_force(T.jkr_contact_radius(d_near, gamma, R_star, E_star), gamma, R_star, E_star)),
-            1e-3,
+            1e-8,
             "same δ through theory's brentq inverse; within ~1e-6 |δ_c| of the branch point the two roots of "
-            "δ(a) = δ nearly coincide and the law's 12 Newton steps converge only linearly (halving the error): "
-            "2^-12 = 2.4e-4 (engine finding, physically negligible)",
+            "δ(a) = δ nearly coincide; the law's Newton solve starts from an upper bound built around the branch "
+            "point, so it converges there too (measured 6.5e-12; 1e-8 leaves room for other platforms)",
         ),
         row(
             "jkr_separation",
