@@ -67,6 +67,12 @@ def read_params_file(path) -> list[dict]:
 
 
 def _aor(args) -> int:
+    from . import distributed
+
+    try:
+        distributed.setup_from_args(args)  # first: a multi-host run must start before any JAX computation
+    except distributed.DistributedError as e:
+        raise InputError(str(e)) from None
     from .errors import ParameterError, SimulationError
     from .funnel.experiment import AorConfig, run_aor
     from .funnel.geometry import FunnelGeometry
@@ -103,12 +109,15 @@ def _aor(args) -> int:
         stl_scale=args.stl_scale,
     )
     try:
-        result = run_aor(config, args.out, overwrite=args.overwrite, progress=not args.no_progress)
+        primary = distributed.is_primary()  # several processes: process 0 reports and writes the results
+        result = run_aor(config, args.out, overwrite=args.overwrite, progress=primary and not args.no_progress)
     except (ParameterError, FileExistsError) as e:
         raise InputError(str(e)) from None
     except SimulationError as e:
         print(f"jaxdem aor: {e}", file=sys.stderr)
         return 1
+    if not primary:
+        return 0 if result["complete"] else 130
     for w in result["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     print(
@@ -175,6 +184,38 @@ def _compare(args) -> int:
     return 0
 
 
+def _synthesize(args) -> int:
+    from .errors import ParameterError, SimulationError
+    from .study import StudyError
+    from .study.synthetic import synthesize
+
+    if args.noise_seed is not None and args.noise_seed < 0:
+        raise InputError(f"--noise-seed must be >= 0, got {args.noise_seed}")
+    try:
+        result = synthesize(
+            args.design,
+            args.out,
+            runs_dir=args.runs,
+            noise_seed=args.noise_seed,
+            progress=not args.no_progress,
+            overwrite=args.overwrite,
+        )
+    except (StudyError, ParameterError, FileExistsError) as e:
+        raise InputError(str(e)) from None
+    except SimulationError as e:
+        print(f"jaxdem synthesize: {e}", file=sys.stderr)
+        return 1
+    for w in result["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    study = result["study"]
+    print(
+        f"{len(study.experiments)} experiments, {study.n_measured} measured values, "
+        f"{len(result['seeds'])} truth seeds each, noise seed {result['noise_seed']}"
+    )
+    print(f"-> {Path(args.out) / 'study.toml'}, measurements.csv (the answer key: truth.json, not for diagnosis)")
+    return 0
+
+
 def _verify(args) -> int:
     from .verify.benchmarks import run_verification
     from .verify.report import format_table, write_json
@@ -189,6 +230,8 @@ def _verify(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import distributed  # light: jax is imported with the package anyway
+
     parser = argparse.ArgumentParser(prog="jaxdem", description="Batched, differentiable DEM in JAX.")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -216,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--out", required=True, help="output folder (refused if it exists, unless --overwrite)")
     a.add_argument("--overwrite", action="store_true")
     a.add_argument("--no-progress", action="store_true")
+    distributed.add_distributed_arguments(a)
     a.set_defaults(func=_aor)
 
     c = sub.add_parser("compare", help="simulate every experiment of a study and score a model against it")
@@ -228,6 +272,21 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help="redo the runs and the comparison")
     c.add_argument("--no-progress", action="store_true")
     c.set_defaults(func=_compare)
+
+    y = sub.add_parser(
+        "synthesize", help="simulate a design with a ground-truth model and write a noisy study (a hidden effect)"
+    )
+    y.add_argument(
+        "design",
+        help="design TOML ([[experiment]] or a factorial [design], [truth] model, [noise] stds), or a shipped "
+        "design: hidden_air_drag, hidden_wall_friction, control",
+    )
+    y.add_argument("--out", required=True, help="study folder to write: study.toml, measurements.csv, truth.json")
+    y.add_argument("--runs", help="folder of the truth's runs (default OUT/truth_runs; complete runs are reused)")
+    y.add_argument("--noise-seed", type=int, help="replace the design's noise_seed (another noise realisation)")
+    y.add_argument("--overwrite", action="store_true", help="replace an existing study in OUT")
+    y.add_argument("--no-progress", action="store_true")
+    y.set_defaults(func=_synthesize)
 
     v = sub.add_parser("verify", help="closed-form verification: Hertz, Chung & Ooi, JKR, conservation, gradients")
     v.add_argument("--quick", action="store_true", help="fewer cases (about 3 minutes)")
