@@ -38,12 +38,8 @@ def scene_geometry(config: CalibrationConfig, full: bool = False) -> tuple[Funne
     if full:
         return FunnelGeometry(), None, 6.0
     s = config.scene
-    geometry = FunnelGeometry(
-        outlet_diameter_m=s.outlet_diameter_mm * 1e-3,
-        outlet_height_m=s.outlet_height_mm * 1e-3,
-        pad_diameter_m=s.pad_diameter_mm * 1e-3,
-        cone_angle_deg=s.cone_angle_deg,
-        top_diameter_m=s.top_diameter_mm * 1e-3,
+    geometry = FunnelGeometry.from_mm(
+        s.outlet_diameter_mm, s.outlet_height_mm, s.pad_diameter_mm, s.cone_angle_deg, s.top_diameter_mm
     )
     return geometry, s.particles, s.duration_s
 

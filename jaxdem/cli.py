@@ -88,12 +88,8 @@ def _aor(args) -> int:
         raise InputError(f"--params must be 'best-fit' (or use --params-file), got '{args.params}'")
     seeds = list(range(args.seeds)) if args.seeds else [args.seed]
     members = [{**s, "seed": seed} for s in sets for seed in seeds]
-    geometry = FunnelGeometry(
-        outlet_diameter_m=args.outlet_diameter_mm * 1e-3,
-        outlet_height_m=args.outlet_height_mm * 1e-3,
-        pad_diameter_m=args.pad_diameter_mm * 1e-3,
-        cone_angle_deg=args.cone_angle_deg,
-        top_diameter_m=args.top_diameter_mm * 1e-3,
+    geometry = FunnelGeometry.from_mm(
+        args.outlet_diameter_mm, args.outlet_height_mm, args.pad_diameter_mm, args.cone_angle_deg, args.top_diameter_mm
     )
     config = AorConfig(
         material=args.material,

@@ -80,6 +80,17 @@ class FunnelGeometry:
     segments: int = 48
 
     # ------------------------------------------------------------------ checks
+    @classmethod
+    def from_mm(cls, outlet_diameter_mm, outlet_height_mm, pad_diameter_mm, cone_angle_deg, top_diameter_mm):
+        """The geometry from user values in millimetres (and the cone angle in degrees)."""
+        return cls(
+            outlet_diameter_m=outlet_diameter_mm * 1e-3,
+            outlet_height_m=outlet_height_mm * 1e-3,
+            pad_diameter_m=pad_diameter_mm * 1e-3,
+            cone_angle_deg=cone_angle_deg,
+            top_diameter_m=top_diameter_mm * 1e-3,
+        )
+
     def validate(self, max_particle_radius_m: float | None = None) -> list[str]:
         """Raise :class:`ParameterError` for an impossible scene; return warnings.
 
