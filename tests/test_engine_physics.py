@@ -234,8 +234,11 @@ def test_tunnelling_step_is_an_error():
     # a sphere that moves more than half its radius in one step could pass through another body unseen:
     # the run stops and names the cause (no tolerance: the check is a threshold on |v| dt / R)
     sim = Simulation(_model(), [R, R], [0, 0])
-    st = sim.init(_params(), np.array([[-0.3 * R * 10, 0, 0], [0.3 * R * 10, 0, 0]]),
-                  velocity=np.array([[0.6 * R / _model().dt, 0, 0], [0, 0, 0]]))
+    st = sim.init(
+        _params(),
+        np.array([[-0.3 * R * 10, 0, 0], [0.3 * R * 10, 0, 0]]),
+        velocity=np.array([[0.6 * R / _model().dt, 0, 0], [0, 0, 0]]),
+    )
     with pytest.raises(SimulationError, match="moved more than"):
         sim.run(_params(), st, 5)
 

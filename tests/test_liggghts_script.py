@@ -108,8 +108,14 @@ def test_input_script_matches_jaxdem(xc, scene, case):
     # material values: types 1 (sawdust) and 2 (steel wall), from jaxdem's Params
     v = scene.values
     E = _floats(_fix(cmds, "m1")[6:])
-    np.testing.assert_allclose(E, [2 * v["shear_modulus"][0] * (1 + v["poisson"][0]),
-                                   2 * v["wall_shear_modulus"][0] * (1 + v["wall_poisson"][0])], rtol=1e-9)
+    np.testing.assert_allclose(
+        E,
+        [
+            2 * v["shear_modulus"][0] * (1 + v["poisson"][0]),
+            2 * v["wall_shear_modulus"][0] * (1 + v["wall_poisson"][0]),
+        ],
+        rtol=1e-9,
+    )
     np.testing.assert_allclose(_floats(_fix(cmds, "m2")[6:]), [v["poisson"][0], v["wall_poisson"][0]])
     for fix, key in (("m3", "restitution"), ("m4", "static_friction"), ("m5", "rolling_friction")):
         tokens = _fix(cmds, fix)
@@ -160,8 +166,9 @@ def test_stl_files_are_ascii_and_the_jaxdem_meshes(xc, scene, case):
     for name, mesh in (("funnel", g.funnel_mesh()), ("pad", g.pad_mesh()), ("plug", g.plug_mesh())):
         text = case[name].read_text()
         assert text.startswith(f"solid {name}") and text.rstrip().endswith(f"endsolid {name}")
-        verts = np.array([[float(x) for x in line.split()[1:]] for line in text.splitlines()
-                          if line.strip().startswith("vertex")]).reshape(-1, 3, 3)
+        verts = np.array(
+            [[float(x) for x in line.split()[1:]] for line in text.splitlines() if line.strip().startswith("vertex")]
+        ).reshape(-1, 3, 3)
         assert verts.shape[0] == len(mesh.faces)
         np.testing.assert_allclose(verts, mesh.vertices[mesh.faces], atol=1e-7)  # float32 STL of export_stl
 
@@ -178,8 +185,10 @@ def test_parsers(xc, scene, tmp_path):
     n = scene.particles.n
     dump = tmp_path / "final.dump"
     rows = [f"{i} 1 {scene.particles.radius[i - 1]:.12g} 1.0 0.01 0.02 {0.003 * i} 0 0 0 0 0 1" for i in (3, 1)]
-    dump.write_text("ITEM: TIMESTEP\n1234\nITEM: NUMBER OF ATOMS\n2\nITEM: BOX BOUNDS mm mm ff\n0 1\n0 1\n0 1\n"
-                    "ITEM: ATOMS id type radius mass x y z vx vy vz omegax omegay omegaz \n" + "\n".join(rows) + "\n")
+    dump.write_text(
+        "ITEM: TIMESTEP\n1234\nITEM: NUMBER OF ATOMS\n2\nITEM: BOX BOUNDS mm mm ff\n0 1\n0 1\n0 1\n"
+        "ITEM: ATOMS id type radius mass x y z vx vy vz omegax omegay omegaz \n" + "\n".join(rows) + "\n"
+    )
     d = xc.read_dump(dump, n)
     assert d["step"] == 1234 and d["active"].sum() == 2 and d["active"][0] and d["active"][2]
     assert d["position"][2, 2] == pytest.approx(0.009) and np.isnan(d["position"][1]).all()
@@ -187,8 +196,9 @@ def test_parsers(xc, scene, tmp_path):
     rec = tmp_path / "discharge.txt"
     total = scene.particles.mass().sum()
     s0 = scene.settle_steps
-    rec.write_text(f"step mass_above_outlet atoms\n{s0} {total} {n}\n{s0 + 10} {0.5 * total} {n}\n"
-                   f"{s0 + 20} {0.0} {n - 1}\n")
+    rec.write_text(
+        f"step mass_above_outlet atoms\n{s0} {total} {n}\n{s0 + 10} {0.5 * total} {n}\n{s0 + 20} {0.0} {n - 1}\n"
+    )
     r = xc.read_discharge(rec, scene)
     assert r["time_s"] == pytest.approx([10 * scene.dt, 20 * scene.dt])  # t = 0 (release) row dropped
     assert r["fraction_in_funnel"] == pytest.approx([0.5, 0.0]) and r["atoms"] == [n, n - 1]
@@ -202,10 +212,13 @@ def test_parsers(xc, scene, tmp_path):
 
 
 def test_summary_and_table(xc):
-    runs = {"liggghts": [{"heap_height_m": 0.05, "aor_formula_deg": 30.0, "wall_time_s": 10.0,
-                          "discharge_time_s": None}, {"heap_height_m": 0.06, "aor_formula_deg": 32.0,
-                                                      "wall_time_s": 12.0, "discharge_time_s": 1.0}],
-            "jaxdem": [{"heap_height_m": 0.055, "aor_formula_deg": 31.0, "wall_time_s": 5.5}]}
+    runs = {
+        "liggghts": [
+            {"heap_height_m": 0.05, "aor_formula_deg": 30.0, "wall_time_s": 10.0, "discharge_time_s": None},
+            {"heap_height_m": 0.06, "aor_formula_deg": 32.0, "wall_time_s": 12.0, "discharge_time_s": 1.0},
+        ],
+        "jaxdem": [{"heap_height_m": 0.055, "aor_formula_deg": 31.0, "wall_time_s": 5.5}],
+    }
     s = xc.summarize(runs)
     assert s["liggghts"]["aor_formula_deg"]["mean"] == pytest.approx(31.0)
     assert s["liggghts"]["aor_formula_deg"]["std"] == pytest.approx(np.sqrt(2.0))
@@ -223,12 +236,22 @@ def _env_without_liggghts(tmp_path):
 
 
 def test_exits_zero_with_message_without_liggghts(tmp_path):
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--seeds", "1", "--out", str(tmp_path / "out")],
-                          env=_env_without_liggghts(tmp_path), capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--seeds", "1", "--out", str(tmp_path / "out")],
+        env=_env_without_liggghts(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "LIGGGHTS not found" in proc.stdout and "--jaxdem-only" in proc.stdout
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--liggghts-only", "--out", str(tmp_path / "out")],
-                          env=_env_without_liggghts(tmp_path), capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--liggghts-only", "--out", str(tmp_path / "out")],
+        env=_env_without_liggghts(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0 and "LIGGGHTS not found" in proc.stdout
 
 
@@ -245,8 +268,24 @@ def test_binary_lookup(xc, monkeypatch, tmp_path):
 
 def test_write_only_cli(tmp_path):
     out = tmp_path / "w"
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--write-only", "--particles", "80", "--duration", "0.5",
-                           "--seeds", "2", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(SCRIPT),
+            "--write-only",
+            "--particles",
+            "80",
+            "--duration",
+            "0.5",
+            "--seeds",
+            "2",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     for seed in (0, 1):
         assert (out / "liggghts" / f"seed{seed}" / "in.funnel").exists()
@@ -256,12 +295,18 @@ def test_write_only_cli(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("liggghts") is None and shutil.which("lmp_auto") is None,
-                    reason="LIGGGHTS (Debian package 'liggghts') is not installed")
+@pytest.mark.skipif(
+    shutil.which("liggghts") is None and shutil.which("lmp_auto") is None,
+    reason="LIGGGHTS (Debian package 'liggghts') is not installed",
+)
 def test_short_real_comparison(tmp_path):
     out = tmp_path / "xc"
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--particles", "300", "--duration", "0.8", "--seeds", "1",
-                           "--out", str(out)], capture_output=True, text=True, timeout=3600)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--particles", "300", "--duration", "0.8", "--seeds", "1", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=3600,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     data = json.loads((out / "crosscheck.json").read_text())
     assert data["complete"]
