@@ -115,11 +115,19 @@ def load_model(path=None) -> ModelSpec:
         return ModelSpec()
     path = Path(path)
     data, lines = read_toml(path)
-    allowed = {"description", "plugins", "parameters", "calibrate", "effects", "settings"}
+    return model_from_table(data, lines, path, str(path), "unknown top-level key; allowed:")
+
+
+MODEL_KEYS = {"description", "plugins", "parameters", "calibrate", "effects", "settings"}
+
+
+def model_from_table(data: dict, lines, base_path: Path, label: str, unknown: str) -> ModelSpec:
+    """A model from a parsed table (a model file, or a design's inline [truth]); ``lines`` maps keys to
+    lines for the errors, ``base_path`` anchors plug-in paths, ``unknown`` starts the unknown-key message."""
     for key in data:
-        if key not in allowed:
-            raise lines.error((key,), key, f"unknown top-level key; allowed: {', '.join(sorted(allowed))}")
-    plugins = _plugins(data.get("plugins", []), path, lines)
+        if key not in MODEL_KEYS:
+            raise lines.error((key,), key, f"{unknown} {', '.join(sorted(MODEL_KEYS))}")
+    plugins = _plugins(data.get("plugins", []), base_path, lines)
     parameters, per_material = _parameters(data.get("parameters", {}), lines)
     calibrate = _calibrate(data.get("calibrate", {}), lines)
     effects = _effects(data.get("effects", {}), lines)
@@ -140,7 +148,7 @@ def load_model(path=None) -> ModelSpec:
         rolling=settings.get("rolling", "constant_torque"),
         dtype=settings.get("dtype", "float32"),
         plugins=plugins,
-        path=str(path),
+        path=label,
     )
 
 

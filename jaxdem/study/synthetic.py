@@ -322,34 +322,10 @@ def _truth(data: dict, lines: TomlLines, design_path: Path):
 
 
 def _inline_model(raw: dict, lines: TomlLines, design_path: Path) -> ModelSpec:
-    """``modelspec.load_model`` on the [truth] table of the design (its helpers, the design's lines)."""
+    """``modelspec.load_model`` on the [truth] table of the design (the design's lines)."""
     mapped = _Mapped(lines, lambda p: ("truth", *p), prefix="truth.")
-    allowed = {"description", "plugins", "parameters", "effects", "settings", "calibrate"}
-    for key in raw:
-        if key not in allowed:
-            raise mapped.error((key,), key, f"unknown key; the truth model takes {', '.join(sorted(allowed))}")
-    plugins = modelspec._plugins(raw.get("plugins", []), design_path, mapped)
-    parameters, per_material = modelspec._parameters(raw.get("parameters", {}), mapped)
-    calibrate = modelspec._calibrate(raw.get("calibrate", {}), mapped)
-    effects = modelspec._effects(raw.get("effects", {}), mapped)
-    settings = raw.get("settings", {})
-    if not isinstance(settings, dict):
-        raise mapped.error(("settings",), "settings", "must be a table")
-    for key, value in settings.items():
-        choices = {"rolling": modelspec.ROLLING, "dtype": modelspec.DTYPES}.get(key)
-        if choices is None:
-            raise mapped.error(("settings", key), f"settings.{key}", "unknown key; settings are rolling, dtype")
-        if value not in choices:
-            raise mapped.error(("settings", key), f"settings.{key}", f"must be one of {', '.join(choices)}")
-    return ModelSpec(
-        parameters=parameters,
-        material_parameters=per_material,
-        calibrate=calibrate,
-        effects=effects,
-        rolling=settings.get("rolling", "constant_torque"),
-        dtype=settings.get("dtype", "float32"),
-        plugins=plugins,
-        path=f"{design_path} [truth]",
+    return modelspec.model_from_table(
+        raw, mapped, design_path, f"{design_path} [truth]", "unknown key; the truth model takes"
     )
 
 
