@@ -159,3 +159,26 @@ def test_plots_are_written(cones, tmp_path):
         with open(path, "rb") as fh:
             data = fh.read()
         assert len(data) > 10_000 and data[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_plug_hanging_in_an_arched_outlet_is_not_heap():
+    """An arched funnel leaves particles hanging just below the outlet over a nearly empty pad.
+
+    Counted as heap they read as a heap of the outlet's height; only particles linked to the pad
+    by a chain of gaps below one radius are heap. Exact: the answer is a set of indices.
+    """
+    g = FunnelGeometry()
+    r = 0.003
+    z_out = g.outlet_z_m
+    heap = [[0.0, 0.0, r], [2 * r, 0.0, r], [r, 0.0, r + 2 * r * 0.866]]  # a small touching pile
+    plug = [[0.0, 0.0, z_out - r], [2 * r, 0.0, z_out - r]]  # touching each other, far from the pile
+    stray = [[0.03, 0.0, 3.5 * r]]  # airborne: its gap to the pad is 2.5 r
+    pos = np.array(heap + plug + stray)
+    rad = np.full(len(pos), r)
+    on = M.on_pad_mask(pos, rad, np.ones(len(pos), bool), g)
+    np.testing.assert_array_equal(on, [True, True, True, False, False, False])
+    met = M.heap_metrics(pos, rad, np.full(len(pos), 1e-4), np.ones(len(pos), bool), g, n_azimuths=4)
+    assert met["n_on_pad"] == 3
+    alone = M.heap_height(pos[:3], rad[:3], np.ones(3, bool))  # the pile without plug and stray
+    assert met["heap_height_m"] == pytest.approx(alone, rel=1e-12)
+    assert met["heap_height_m"] < 4 * r

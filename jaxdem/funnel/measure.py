@@ -18,7 +18,15 @@ The two angle-of-repose readings of the seed paper:
 
 A particle is *on the pad* (:func:`on_pad_mask`) if it is active, lies within
 the pad radius (r_xy <= pad radius + its radius), its centre is below the funnel
-outlet and above the pad surface minus its radius.
+outlet and above the pad surface minus its radius, **and** it belongs to the
+heap: it is linked to the pad surface through a chain of neighbours, each gap
+at most ``HEAP_LINK_GAP`` times the mean of the two radii. Why the chain: a
+funnel that arches leaves a plug of particles hanging just below the outlet;
+counted as heap, it read as a heap of the outlet's height (150 mm, 68 deg)
+over an almost empty pad. Particles still falling apart from the heap are not
+heap either. The gap is generous (one radius) because a packing of spheres of
+known angle, as :func:`synthetic_cone` builds, leaves gaps of up to about a
+radius between its surface layer and its core.
 
 :func:`synthetic_cone` builds a heap of known angle for tests and for checking a
 measurement pipeline.
@@ -50,6 +58,7 @@ __all__ = [
 ]
 
 GRAVITY_M_S2 = 9.81
+HEAP_LINK_GAP = 1.0  # largest gap between linked heap particles, in mean radii of the pair
 
 
 # --------------------------------------------------------------------- input
@@ -69,18 +78,49 @@ def _arrays(positions, radii, mask=None):
 
 
 def on_pad_mask(positions, radii, active, geometry: FunnelGeometry) -> np.ndarray:
-    """bool [N]: active particles resting on the pad (see module docstring)."""
+    """bool [N]: active particles of the heap resting on the pad (see module docstring)."""
     p, r, a = _arrays(positions, radii, active)
     with np.errstate(invalid="ignore"):
         rho = np.hypot(p[:, 0], p[:, 1])
-        on = (
+        candidate = (
             a
             & np.all(np.isfinite(p), axis=1)
             & (rho <= geometry.pad_radius_m + r)
             & (p[:, 2] < geometry.outlet_z_m)
             & (p[:, 2] > geometry.pad_z_m - r)
         )
-    return on
+    return candidate & _linked_to_pad(p, r, candidate, geometry.pad_z_m)
+
+
+def _linked_to_pad(p, r, candidate, pad_z: float) -> np.ndarray:
+    """bool [N]: candidates joined to the pad by a chain of gaps <= HEAP_LINK_GAP mean radii."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    idx = np.flatnonzero(candidate)
+    out = np.zeros(len(r), dtype=bool)
+    if idx.size == 0:
+        return out
+    q, s = p[idx], r[idx]
+    reach = (1.0 + 0.5 * HEAP_LINK_GAP) * 2.0 * float(s.max())
+    pairs = cKDTree(q).query_pairs(reach, output_type="ndarray")
+    if pairs.size:
+        i, j = pairs[:, 0], pairs[:, 1]
+        gap = np.linalg.norm(q[i] - q[j], axis=1) - s[i] - s[j]
+        keep = gap <= HEAP_LINK_GAP * 0.5 * (s[i] + s[j])
+        i, j = i[keep], j[keep]
+    else:
+        i = j = np.zeros(0, dtype=int)
+    n = len(idx)
+    # node n is the pad: linked to every candidate whose gap to the pad surface is within the tolerance
+    grounded = np.flatnonzero(q[:, 2] - s - pad_z <= HEAP_LINK_GAP * s)
+    rows = np.concatenate([i, grounded])
+    cols = np.concatenate([j, np.full(grounded.size, n)])
+    graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n + 1, n + 1))
+    _, label = connected_components(graph, directed=False)
+    out[idx] = label[:n] == label[n]
+    return out
 
 
 # ------------------------------------------------------------------- formula
