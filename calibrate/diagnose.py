@@ -37,11 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxdem.errors import ParameterError
 from jaxdem.io.results import provenance, write_json
 
 from .config import OptimizerConfig
 from .optimize import optimize, summarize
 from .problem import from_study
+from .progress import Progress
 from .rollout import WindowGradient, forward, observable_sensitivities, window_starts
 from .scene import build_scene, member_theta
 
@@ -62,12 +64,16 @@ def default_candidates(model) -> list:
     return [name for name in CATALOG if name not in model.effects]
 
 
-def evaluate(problem, theta, seeds, *, gradients=True) -> dict:
+def evaluate(problem, theta, seeds, *, gradients=True, progress=False, desc="evaluate") -> dict:
     """Mean observables (keys of the problem), their std over seeds, d(mean)/d(theta) and the cost, at one point."""
+    from tqdm import tqdm
+
     o = problem.optimizer
     theta = np.asarray(theta, float)[None, :]
     per_task, cost = [], 0
-    for task in problem.tasks:
+    bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
+    for task in bar:
+        bar.set_postfix_str(task.id)
         scene = build_scene(problem, task, 1, seeds)
         members = member_theta(theta, len(seeds))
         marks = window_starts(scene, o.windows, o.window_steps) if gradients else ()
@@ -134,22 +140,35 @@ def diagnose(
     cost = {"fit": 0, "score": 0, "refit": 0}
 
     # 1. re-fit the present model
-    present = from_study(study, model, optimizer, confirm)
-    if present.space.size:
-        meta = optimize(present, out / "fit", {"diagnose-fit": str(study.path), "model": str(model.path)})
+    # (a model with nothing free, such as the bare presets, is tested as it stands)
+    present_names = list(model.free_parameters())
+    theta_present = np.zeros(0)
+    if present_names:
+        present = from_study(study, model, optimizer, confirm)
+        present_names = list(present.space.names)
+        bar = Progress(optimizer.iterations, progress, "diagnose: refit the model")
+        try:
+            meta = optimize(
+                present, out / "fit", {"diagnose-fit": str(study.path), "model": str(model.path)}, progress=bar
+            )
+        finally:
+            bar.close()
         best = min(meta["history"], key=lambda h: h["loss"])
         theta_present = np.asarray(best["theta"], float)
         cost["fit"] = meta["cost"]["particle_steps"]
-    else:
-        theta_present = np.zeros(0)
 
     # 2. residuals and Jacobian at the fitted point, every candidate at 0
     traced = [c for c in candidates if get_entry(c).traced]
+    if not traced and not present_names:
+        raise ParameterError(
+            "nothing to test against: the model has no free parameter and every candidate "
+            f"({', '.join(candidates)}) is static; add a traced candidate (e.g. air_drag) or free a parameter"
+        )
     static = [c for c in candidates if not get_entry(c).traced]
     extra = [(c, DEFAULT_BOUNDS.get(c, (-1.0, 1.0))) for c in traced]
     full = from_study(study, model, optimizer, confirm, extra_effects=extra)
     theta0 = np.concatenate([theta_present, np.zeros(len(traced))])
-    at = evaluate(full, theta0, seeds)
+    at = evaluate(full, theta0, seeds, progress=progress, desc="diagnose: score test")
     cost["score"] += at["particle_steps"]
     keys = [k for k, _ in full.targets()]
     targets = dict(full.targets())
@@ -161,18 +180,18 @@ def diagnose(
     good = np.isfinite(simulated)
     J = np.array([at["d"][k] for k in keys], float)
     for name in static:  # finite differences of complete runs, paired seeds
-        shifted = _static_shift(study, model, optimizer, confirm, name, theta_present, seeds)
+        shifted = _static_shift(study, model, optimizer, confirm, name, extra, theta0, seeds, progress)
         cost["score"] += shifted["particle_steps"]
         column = np.array(
             [(shifted["mean"].get(k, math.nan) - at["mean"].get(k, math.nan)) / SIZE_SPREAD_STEP for k in keys]
         )
         J = np.hstack([J, np.nan_to_num(column)[:, None]])
-    names_all = list(present.space.names) + traced + static
+    names_all = present_names + traced + static
     residual = measured - simulated
-    ranking = score_test(J[good], residual[good], sigma[good], list(present.space.names), traced + static, ONE_SIDED)
+    ranking = score_test(J[good], residual[good], sigma[good], present_names, traced + static, ONE_SIDED)
     n_obs = int(good.sum())
     chi2 = float(np.sum((residual[good] / sigma[good]) ** 2))
-    dof = max(1, n_obs - present.space.size)
+    dof = max(1, n_obs - len(present_names))
 
     # 3. refit with each traced candidate (one batch: start k frees candidate k only)
     refit_iterations = refit_iterations or max(2, optimizer.iterations // 3)
@@ -180,7 +199,7 @@ def diagnose(
         refit_opt = dataclasses.replace(optimizer, starts=len(traced), iterations=refit_iterations)
         refit = from_study(study, model, refit_opt, confirm, extra_effects=extra)
         P = refit.space.size
-        p0 = present.space.size
+        p0 = len(present_names)
         start = np.tile(theta0, (len(traced), 1))
         fixed = np.full((len(traced), P), np.nan)
         lo, hi = refit.space.arrays()
@@ -195,13 +214,18 @@ def diagnose(
         start[:, :p0] = np.clip(
             start[:, :p0], lo[:p0] + 1e-6 * (hi[:p0] - lo[:p0]), hi[:p0] - 1e-6 * (hi[:p0] - lo[:p0])
         )
-        meta = optimize(
-            refit,
-            out / "refit",
-            {"diagnose-refit": str(study.path), "candidates": traced},
-            start_points=start,
-            fixed=fixed,
-        )
+        bar = Progress(refit_iterations, progress, f"diagnose: refit with each of {len(traced)} candidates")
+        try:
+            meta = optimize(
+                refit,
+                out / "refit",
+                {"diagnose-refit": str(study.path), "candidates": traced},
+                bar,
+                start_points=start,
+                fixed=fixed,
+            )
+        finally:
+            bar.close()
         cost["refit"] = meta["cost"]["particle_steps"]
         for k, name in enumerate(traced):
             rows = [h for h in meta["history"] if h["start"] == k]
@@ -229,7 +253,7 @@ def diagnose(
         "chi2_dof": chi2_dof,
         "dof": dof,
         "n_measured": n_obs,
-        "present_parameters": dict(zip(present.space.names, theta_present.tolist(), strict=True)),
+        "present_parameters": dict(zip(present_names, theta_present.tolist(), strict=True)),
         "ranking": ranking,
         "verdict": verdict,
         "alpha": ALPHA,
@@ -250,10 +274,15 @@ def diagnose(
     return result
 
 
-def _static_shift(study, model, optimizer, confirm, name, theta_present, seeds) -> dict:
+def _static_shift(study, model, optimizer, confirm, name, extra, theta0, seeds, progress=False) -> dict:
+    """Complete runs with the static effect ``name`` stepped, the traced candidates at zero as in ``theta0``.
+
+    (The traced candidates keep the problem's parameter space non-empty when the model itself has
+    nothing free; at strength zero they change nothing.)
+    """
     shifted_model = model.with_effect(name, SIZE_SPREAD_STEP)
-    problem = from_study(study, shifted_model, optimizer, confirm)
-    return evaluate(problem, theta_present, seeds, gradients=False)
+    problem = from_study(study, shifted_model, optimizer, confirm, extra_effects=extra)
+    return evaluate(problem, theta0, seeds, gradients=False, progress=progress, desc=f"diagnose: {name} step")
 
 
 def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float) -> str:

@@ -35,29 +35,8 @@ from .identify import identifiability
 from .optimize import best_points, optimize
 from .plots import plot_loss, plot_parameters, plot_tradeoff
 from .problem import from_config
+from .progress import Progress
 from .space import SI_TO_USER
-
-
-class Progress:
-    """Iteration bar (tqdm) whose description shows the phase and whose postfix shows loss and parameters."""
-
-    def __init__(self, total: int, enabled: bool, desc: str):
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=total, disable=not enabled, desc=desc, unit="it", dynamic_ncols=True)
-
-    def sub(self, it: int, phase: str):
-        def update(fraction: float):
-            self.bar.set_description(f"iteration {it} {phase} {100 * fraction:3.0f}%")
-
-        return update
-
-    def iteration_done(self, it: int, loss: float, params: dict):
-        self.bar.set_postfix({"loss": f"{loss:.3g}", **{k: f"{v:.3g}" for k, v in params.items()}})
-        self.bar.update(1)
-
-    def close(self):
-        self.bar.close()
 
 
 def _check_folder(out: Path, config: CalibrationConfig, overwrite: bool) -> None:

@@ -27,6 +27,7 @@ from .identify import identifiability
 from .optimize import optimize
 from .plots import plot_loss, plot_parameters
 from .problem import from_study
+from .progress import Progress
 
 CONFIRM_SEED0 = 2000  # disjoint from the seeds 0... of the fit and 1000... of synthetic studies
 
@@ -57,7 +58,11 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
             f"model '{model.path}' calibrates nothing: give [calibrate] bounds or an effect with bounds"
         )
     description = {"study": str(study.path), "model": str(model.path), "optimizer": dataclasses.asdict(optimizer)}
-    meta = optimize(problem, out, description)
+    bar = Progress(optimizer.iterations, progress, "calibrate on the study")
+    try:
+        meta = optimize(problem, out, description, progress=bar)
+    finally:
+        bar.close()
     history = meta["history"]
     best = min(history, key=lambda h: h["loss"])
     theta = np.asarray(best["theta"], float)

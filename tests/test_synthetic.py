@@ -282,8 +282,11 @@ def test_generated_study_loads_with_the_requested_std_and_truth(generated):
         assert set(measured) == set(NOISE)
         for name, std in NOISE.items():
             m, o = measured[name], truth["experiments"][e.id]["observables"][name]
-            assert m.std == pytest.approx(std, rel=1e-9) and m.n_replicates == 1
             values = [v for v in o["values"] if v is not None]
+            # the std written holds the noise and the spread of the truth's fill mean
+            spread = np.var(values, ddof=1) / len(values)
+            assert m.std == pytest.approx(math.sqrt(std**2 + spread), rel=1e-9) and m.n_replicates == 1
+            assert o["reported_std"] == pytest.approx(m.std, rel=1e-9)
             assert len(o["values"]) == 2 and o["n_seeds"] == len(values) == 2
             assert o["noiseless_mean"] == pytest.approx(np.mean(values), rel=1e-12)
             assert truth["noiseless_means"][e.id][name] == o["noiseless_mean"]
@@ -323,7 +326,8 @@ def test_vanishing_noise_gives_the_noiseless_mean(generated):
     study = result["study"]
     truth = json.loads((out / "truth.json").read_text())
     for m in study.measurements:
-        assert m.std == pytest.approx(1e-9)
+        o = truth["experiments"][m.experiment]["observables"][m.observable]
+        assert m.std == pytest.approx(math.sqrt(1e-18 + o["simulated_std"] ** 2 / o["n_seeds"]), rel=1e-6)
         mean = truth["noiseless_means"][m.experiment][m.observable]
         assert m.value == pytest.approx(mean, rel=1e-9, abs=1e-8)  # noise ~1e-9, written with 10 digits
         assert math.isclose(result["noiseless_means"][m.experiment][m.observable], mean, rel_tol=1e-12)

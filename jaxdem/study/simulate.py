@@ -192,24 +192,39 @@ def plan_experiment(
     return plan
 
 
-def run_plan(plan: ExperimentPlan, out_dir=None, *, progress: bool = True, overwrite: bool = False) -> list:
-    """Run every batch of a plan; one observable dict per (member, seed) (module docstring)."""
+def run_plan(
+    plan: ExperimentPlan,
+    out_dir=None,
+    *,
+    progress: bool = True,
+    overwrite: bool = False,
+    replace_stale: bool = False,
+) -> list:
+    """Run every batch of a plan; one observable dict per (member, seed) (module docstring).
+
+    ``overwrite`` reruns everything; ``replace_stale`` keeps complete runs of the same
+    configuration and resumes interrupted ones, but replaces a run folder that holds
+    another configuration (instead of refusing it).
+    """
     if out_dir is None:
         with tempfile.TemporaryDirectory(prefix="jaxdem-study-") as tmp:
-            out = _run_groups(plan, Path(tmp), progress, overwrite)
+            out = _run_groups(plan, Path(tmp), progress, overwrite, replace_stale)
         for row in out:  # the folder is gone
             row["run_dir"] = row["heap_png"] = None
         return out
-    return _run_groups(plan, Path(out_dir), progress, overwrite)
+    return _run_groups(plan, Path(out_dir), progress, overwrite, replace_stale)
 
 
-def _run_groups(plan: ExperimentPlan, root: Path, progress: bool, overwrite: bool) -> list:
+def _run_groups(plan: ExperimentPlan, root: Path, progress: bool, overwrite: bool, replace_stale: bool) -> list:
     rows = {}
     for group in plan.groups:
         folder = root / group.folder
         result = _reuse(folder, group.config) if not overwrite else None
         if result is None:
-            result = run_aor(group.config, folder, overwrite=overwrite, progress=progress, prepared=group.prepared)
+            stale = replace_stale and not _resumable(folder, group.config)
+            result = run_aor(
+                group.config, folder, overwrite=overwrite or stale, progress=progress, prepared=group.prepared
+            )
             if not result["complete"]:  # run_aor saw Ctrl-C and wrote what it had: stop the study here
                 raise KeyboardInterrupt
             (folder / RUN_KEY_FILE).write_text(
@@ -236,6 +251,17 @@ def _run_groups(plan: ExperimentPlan, root: Path, progress: bool, overwrite: boo
                 "heap_png": str(heap) if heap.exists() else None,
             }
     return [rows[(k, int(s))] for k in range(len(plan.members)) for s in plan.seeds]
+
+
+def _resumable(folder: Path, config: AorConfig) -> bool:
+    """Whether ``folder`` holds an interrupted run of exactly this configuration."""
+    from ..checkpoint import read_meta
+
+    path = folder / "checkpoint.npz"
+    try:
+        return path.exists() and read_meta(path).get("config_key") == config.key()
+    except (OSError, ValueError, KeyError):
+        return False
 
 
 def _reuse(folder: Path, config: AorConfig) -> dict | None:

@@ -14,7 +14,7 @@ writes a study folder that :func:`~jaxdem.study.format.load_study` reads:
   ``[[experiment]]``; a factorial design written out, one experiment per
   combination);
 * ``DIR/measurements.csv`` -- one row per experiment and measured observable,
-  with the noise std in the ``std`` column;
+  with ``std = sqrt(noise std² + s² / n)`` (s: spread of the n truth fills; :func:`reported_std`);
 * ``DIR/truth.json`` -- the answer key: the truth model (as written and in SI),
   its effect strengths, per experiment and observable the noiseless mean, the
   simulation std over the seeds, the per-seed values, the noise drawn, the seeds,
@@ -405,6 +405,18 @@ def _number(x: float) -> str:
     return f"{x:.10g}"
 
 
+def reported_std(noise_std: float, simulated_std: float | None, n_seeds: int) -> float:
+    """The std written into measurements.csv: the whole uncertainty of the "measured" value.
+
+    The value is the mean of ``n_seeds`` truth fills plus the noise, so it scatters about the
+    truth's expected value by ``sqrt(noise² + s² / n)`` (s: the fills' std). A laboratory's
+    std from replicates includes the fill-to-fill spread in the same way; leaving it out
+    would make a diagnosis see the truth's own fill noise as misfit (false alarms).
+    """
+    spread = (simulated_std or 0.0) ** 2 / max(1, n_seeds) if n_seeds > 1 else 0.0
+    return math.sqrt(noise_std**2 + spread)
+
+
 def add_noise(noiseless: dict, noise: dict, noise_seed: int) -> dict:
     """``{(experiment id, observable): (measured, z)}`` from ``{experiment id: {observable: mean or None}}``.
 
@@ -456,7 +468,8 @@ def synthesize(
     warnings = list(dict.fromkeys(w for p in plans for w in p.warnings))
     results = {}
     for plan in plans:
-        results[plan.experiment.id] = run_plan(plan, runs, progress=progress)
+        # --overwrite replaces truth runs of another configuration; the same one is reused or resumed
+        results[plan.experiment.id] = run_plan(plan, runs, progress=progress, replace_stale=overwrite)
 
     noiseless, experiments = {}, {}
     for plan in plans:
@@ -498,15 +511,17 @@ def synthesize(
             continue
         o["measured"], o["z"] = value
         o["noise"] = value[0] - o["noiseless_mean"]
+        o["reported_std"] = reported_std(design.noise[name], o["simulated_std"], o["n_seeds"])
         unit = OBSERVABLES[name].unit
-        rows_csv.append(f"{eid},{name},{_number(value[0])},{_number(design.noise[name])},{unit}")
+        rows_csv.append(f"{eid},{name},{_number(value[0])},{_number(o['reported_std'])},{unit}")
     if not rows_csv:
         raise StudyError(design.path, 0, "noise", "no simulated value to measure in any experiment")
 
     truth = {
         "note": (
             "The answer key of a synthetic study: a diagnosis must not read this file (nor the truth runs). "
-            "measured = noiseless_mean + noise_std * z, z ~ N(0, 1) from numpy default_rng(noise_seed)."
+            "measured = noiseless_mean + noise_std * z, z ~ N(0, 1) from numpy default_rng(noise_seed); "
+            "the std written is reported_std = sqrt(noise_std^2 + simulated_std^2 / n_seeds)."
         ),
         "design": {
             "path": str(design.path),
@@ -542,7 +557,8 @@ def synthesize(
         (out / name).unlink(missing_ok=True)
     write_json(out / TRUTH_FILE, truth)
     header = [
-        "# Simulated measurements (truth model + Gaussian noise; std = the noise std). Written by jaxdem synthesize.",
+        "# Simulated measurements (truth + Gaussian noise; std = sqrt(noise std^2 + truth fill spread^2 / fills))."
+        " Written by jaxdem synthesize.",
         "experiment,observable,value,std,unit",
     ]
     (out / "measurements.csv").write_text("\n".join(header + rows_csv) + "\n", encoding="utf-8")

@@ -1,0 +1,34 @@
+"""The progress display of optimisation jobs (calibration, diagnosis).
+
+Contract: :class:`Progress` is one tqdm bar over iterations; :meth:`Progress.sub`
+returns a callback that shows the phase of the current iteration (forward run,
+gradient windows) with its completion; :meth:`Progress.iteration_done` shows the
+best loss and parameters and advances the bar. Disabled, it prints nothing.
+"""
+
+from __future__ import annotations
+
+
+class Progress:
+    """Iteration bar (tqdm) whose description shows the phase and whose postfix shows loss and parameters."""
+
+    def __init__(self, total: int, enabled: bool, desc: str):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, disable=not enabled, desc=desc, unit="it", dynamic_ncols=True)
+
+    def sub(self, it: int, phase: str):
+        def update(fraction: float):
+            self.bar.set_description(f"iteration {it} {phase} {100 * fraction:3.0f}%")
+
+        return update
+
+    def iteration_done(self, it: int, loss: float, params: dict):
+        self.bar.set_postfix({"loss": f"{loss:.3g}", **{k: f"{v:.3g}" for k, v in params.items()}})
+        self.bar.update(1)
+
+    def close(self):
+        self.bar.close()
+
+
+__all__ = ["Progress"]
