@@ -14,8 +14,13 @@ Contract:
   choice; gradients flow through the forces, not through the list.
 * Allocation happens outside ``jit`` (:func:`allocate_batch`); overflow is a flag
   (jax-md's error code) that the driver turns into a reallocation and a rerun.
-* :func:`remap_history` carries per-slot contact history across a rebuild by
+* :func:`remap_slots` carries per-slot contact history across a rebuild by
   matching partner ids, because jax-md reorders slots on every rebuild.
+* The *half list* (:func:`pair_slots`): the flat slots ``i*K + k`` of the rows
+  that hold each pair once (partner ``idx[i, k] > i``), in row order, padded
+  with ``N*K`` to a static capacity P that is sized on the mean occupancy
+  (:func:`pair_capacity`); it is rebuilt with the list, and a count above P is
+  the same overflow flag. The pair laws run on these P pairs only.
 """
 
 from __future__ import annotations
@@ -105,6 +110,31 @@ def remap_slots(old_idx, new_idx, values, pad: int):
     """
     match = (new_idx[:, :, None] == old_idx[:, None, :]) & (new_idx[:, :, None] < pad)
     return jnp.einsum("nkl,nl...->nk...", match.astype(values.dtype), values)
+
+
+def pair_slots(idx, capacity: int):
+    """Flat slots (``i*K + k``, row-major, so i ascending) of the pairs i < j of a
+    Dense list ``idx`` [N, K]; [capacity] int32 padded with ``N*K``, and whether
+    the pairs did not fit (overflow). Jittable; ``capacity`` is static."""
+    N, K = idx.shape
+    rows = jnp.arange(N, dtype=idx.dtype)[:, None]
+    upper = ((idx < N) & (idx > rows)).reshape(-1)
+    (slots,) = jnp.nonzero(upper, size=capacity, fill_value=N * K)
+    return slots.astype(jnp.int32), jnp.sum(upper) > capacity
+
+
+def pair_capacity(idx, multiplier: float, minimum: int = 0) -> int:
+    """Static half-list capacity for Dense lists ``idx`` [B, N, K] (host side).
+
+    ``multiplier`` x the largest member's pair count, at least ``minimum`` (a
+    reallocation's growth) and N*K/4 (headroom for a packing that densifies),
+    at most N*K/2 (a symmetric Dense list cannot hold more pairs)."""
+    idx = np.asarray(idx)
+    N, K = idx.shape[-2:]
+    upper = (idx < N) & (idx > np.arange(N)[:, None])
+    count = int(upper.reshape(upper.shape[0], -1).sum(axis=1).max()) if upper.size else 0
+    want = max(int(np.ceil(multiplier * count)) + 1, minimum, (N * K) // 4)
+    return max(min(want, (N * K) // 2), count)
 
 
 def max_displacement(spec: NeighborSpec, position, nbrs, active):

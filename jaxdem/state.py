@@ -6,9 +6,14 @@ array leaf (the neighbour list's static fields -- capacity, update function --
 are shared). Shapes: N particles, K neighbour slots, S contact slots of a wall.
 
 The per-pair tangential/rolling history ``history[i, k]`` belongs to the pair
-(i, ``nbrs.idx[i, k]``): each pair is stored twice (in row i and row j, with
-opposite signs), which lets forces be summed per row without a scatter. It is
-remapped whenever the neighbour list is rebuilt, because jax-md reorders slots.
+(i, ``nbrs.idx[i, k]``) and is kept in the slot of the lower id only (i < j;
+the slot of row j holding i is zero), where the half list ``pair_slots`` points:
+each pair is evaluated once (:mod:`jaxdem.forces`). It is remapped whenever the
+neighbour list is rebuilt, because jax-md reorders slots; ``pair_slots`` is
+rebuilt with the list (after setting ``nbrs.idx`` by hand, rebuild it with
+:func:`jaxdem.neighbors.pair_slots`). The one law without a half list (EPSD
+rolling with the contact-point lever) stores each pair in both slots, with
+opposite signs of the tangential history.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ class State:
     active: jax.Array  # [N] bool; removed particles are parked and feel no force
     nbrs: object  # jax_md.partition.NeighborList, idx [N, K]
     history: ContactHistory  # [N, K, 3]
+    pair_slots: jax.Array  # [P] int32 flat slot i*K + k of each pair i < j of nbrs.idx, row-major; N*K = empty
     walls: tuple  # WallState per wall of the model, in order
     step: jax.Array  # [] int32
     error: jax.Array  # [] int32 bit mask of jaxdem.errors.ErrorCode

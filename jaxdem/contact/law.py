@@ -2,10 +2,13 @@
 
 Contract: :func:`pair_interaction` maps (geometry, constants, history, extra
 pair-effect parameters) of ONE pair to (force on i [3], torque on i [3], new
-history). The pipeline is: a normal law (Hertz or JKR) gives the normal force,
-the friction-limiting load and the contact radius; the Mindlin tangential law
-and the rolling law use them; registered pair effects
-(:mod:`jaxdem.effects`) add their own force and torque. A :class:`ContactLaw`
+history); :func:`pair_interaction_both` also returns the torque on the other
+particle j (the force on j is exactly minus the force on i), so that a
+particle pair is evaluated once for both of its particles. The pipeline is:
+a normal law (Hertz or JKR) gives the normal force, the friction-limiting load
+and the contact radius; the Mindlin tangential law and the rolling law use
+them; registered pair effects (:mod:`jaxdem.effects`) add their own force and
+torque. A :class:`ContactLaw`
 is static (a model choice); everything numeric is traced.
 """
 
@@ -55,6 +58,15 @@ def cross(a, b):
     return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
+def half_list_supported(law: ContactLaw) -> bool:
+    """Whether one evaluation per pair gives both particles' torques and one history.
+
+    Not for EPSD rolling with the contact-point lever: its spring stiffness and
+    limit use l_i for particle i and l_j for j, so the two particles carry
+    different springs (two histories per pair)."""
+    return not (law.rolling == "epsd" and law.radius_convention == "contact")
+
+
 def pair_interaction(
     law: ContactLaw,
     g: ContactGeometry,
@@ -68,18 +80,62 @@ def pair_interaction(
     ``pair_effects`` is a sequence of ``(fn, params)`` with
     ``fn(geometry, constants, normal_result, params) -> (force [3], torque [3])``.
     """
+    force, torque, _, history, normal = _interaction(law, g, None, c, history, dt, pair_effects)
+    return force, torque, history, normal
+
+
+def pair_interaction_both(
+    law: ContactLaw,
+    g: ContactGeometry,
+    lever_j,
+    c: PairConstants,
+    history: ContactHistory,
+    dt,
+    pair_effects=(),
+):
+    """Force on *i*, torques on *i* and *j*, and the new history of one particle pair.
+
+    ``g`` is written from *i* (normal from i to j, lever l_i) and ``lever_j`` is
+    l_j; the force on *j* is minus the returned force. The torques are those
+    that the same law evaluated from *j*'s side (normal -n, lever l_j, history
+    -ξ) gives, written without a second evaluation: the tangential force acts
+    at the contact point (τ_j = l_j n × F_t); constant-torque rolling is
+    limited and stopped with *j*'s own lever and tangential torque; EPSD with
+    the effective radius is a couple (τ_j = -τ_i, and the spring is odd in the
+    normal, so one history serves both). A pair effect's torque on *j* is minus
+    its torque on *i* (a couple: exact for central and couple effects), unless
+    the effect returns a third value, its torque on *j*.
+    Requires :func:`half_list_supported`.
+    """
+    return _interaction(law, g, lever_j, c, history, dt, pair_effects)
+
+
+def _interaction(law, g, lever_j, c, history, dt, pair_effects):
+    both = lever_j is not None
     normal = NORMAL_LAWS[law.normal](g, c)
     f_t, xi = mindlin_tangential(g, c, normal, history.tangential, dt)
     force = -normal.force * g.normal + f_t
-    torque = g.lever * cross(g.normal, f_t)
+    n_cross_f = cross(g.normal, f_t)
+    torque = g.lever * n_cross_f
+    torque_j = lever_j * n_cross_f if both else None
     spring = history.rolling
     if law.rolling == "constant_torque":
-        torque = torque + constant_torque(g, c, normal, dt, law.radius_convention, tangential_torque=torque)
+        t_r = constant_torque(g, c, normal, dt, law.radius_convention, tangential_torque=torque)
+        if both:
+            g_j = g._replace(lever=lever_j, rel_angular_velocity=-g.rel_angular_velocity)
+            torque_j = torque_j + constant_torque(g_j, c, normal, dt, law.radius_convention, tangential_torque=torque_j)
+        torque = torque + t_r
     elif law.rolling == "epsd":
+        if both and not half_list_supported(law):
+            raise ValueError("EPSD rolling with the contact-point lever needs one history per particle of a pair")
         t_r, spring = epsd(g, c, normal, spring, dt, law.radius_convention)
         torque = torque + t_r
+        if both:
+            torque_j = torque_j - t_r
     for fn, params in pair_effects:
-        f_e, t_e = fn(g, c, normal, params)
-        force = force + f_e
-        torque = torque + t_e
-    return force, torque, ContactHistory(xi, spring), normal
+        out = fn(g, c, normal, params)
+        force = force + out[0]
+        torque = torque + out[1]
+        if both:
+            torque_j = torque_j + (out[2] if len(out) > 2 else -out[1])
+    return force, torque, torque_j, ContactHistory(xi, spring), normal
