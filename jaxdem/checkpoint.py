@@ -81,5 +81,7 @@ def load(path, sim, template: State) -> tuple[State, dict]:
                 ),
             )
         )
-    state = template.replace(nbrs=nbrs, history=history, walls=tuple(walls), **values)
+    P = neighbors.pair_capacity(nbrs.idx, sim.spec.capacity_multiplier)
+    pair_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, P)[0])(nbrs.idx)
+    state = template.replace(nbrs=nbrs, history=history, pair_slots=pair_slots, walls=tuple(walls), **values)
     return state, meta

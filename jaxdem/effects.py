@@ -11,9 +11,13 @@ Contract: an effect is one function plus one registration::
 * ``kind="body"``: ``fn(ctx: BodyContext, params) -> (force [N,3], torque [N,3] or None)``,
   acting on each particle alone (drag, buoyancy, a field force).
 * ``kind="pair"``: ``fn(geometry, constants, normal_result, params) -> (force [3], torque [3])``
-  for ONE pair, vmapped with the built-in laws (a user's own cohesion law).
+  for ONE pair, vmapped with the built-in laws (a user's own cohesion law), with
+  the geometry written from body i; also called for particle-wall contacts.
   ``geometry.in_range`` says whether the slot holds a partner; the result is
-  masked by it.
+  masked by it. A particle pair is evaluated once (:mod:`jaxdem.forces`): the
+  force on j is minus the force on i, and the torque on j minus the torque on i
+  (right for central forces and couples); an effect whose torque is neither
+  returns a third value, the torque on j.
 
 ``params`` is the effect's entry of ``Params.effects``: a dict of traced arrays
 named by ``parameters`` (their defaults fill missing entries). The first

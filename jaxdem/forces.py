@@ -2,10 +2,34 @@
 
 Contract: :func:`compute` takes the static :class:`~jaxdem.model.Model`, the
 traced :class:`~jaxdem.params.Params` and the :class:`~jaxdem.state.State` of ONE
-member and returns a :class:`ForceResult`. Pair laws are evaluated on the
-neighbour rows [N, K] (both orders of each pair, summed per row: no scatter),
-wall laws on each wall's slots [N, S]; both through the single-pair
-:func:`~jaxdem.contact.law.pair_interaction`, vmapped here and nowhere else.
+member and returns a :class:`ForceResult`. Particle pairs are evaluated once
+each, on the half list ``state.pair_slots`` (pairs i < j of the neighbour rows,
+see :mod:`jaxdem.neighbors`), through
+:func:`~jaxdem.contact.law.pair_interaction_both`; the force goes to i and its
+negative to j, and each particle gets its own torque, by one ``segment_sum``.
+Wall laws run on each wall's slots [N, S] through
+:func:`~jaxdem.contact.law.pair_interaction`. Both are vmapped here and nowhere
+else.
+
+Why a half list with a scatter (measured on the 2-core development machine,
+float32, CPU time of the pair forces alone, 2000-sphere pile of
+``benchmarks/throughput.py`` / funnel N = 1946 after 3000 steps): the former
+evaluation on the full rows [N, K] (both orders of every pair, summed per row
+without a scatter) ran the laws on N*K = 14000 / 19460 slots for 2787 / 4039
+pairs, 1.40 / 2.02 ms. On the half list sized on the mean occupancy (P = 3500 /
+4865 slots), 0.66 / 0.87 ms. XLA CPU's scatter does not eat the gain: adding
+the results to both ends by ``segment_sum`` was faster than a second gather
+through a per-slot table (0.97 vs 1.09 ms / 0.80 vs 0.99 ms in a prototype),
+and one scatter of both ends as fast as two (one of them sorted). The list is
+built at each rebuild and stored: deriving it in every step from the rows
+(a cumulative sum and a compaction) cost 0.6 ms per step, more than it saved;
+a capacity of N*K/2 (no occupancy-based sizing) cost 25 % more. Whole step,
+alternating old and new in one process: pile 2.32 -> 0.96 ms, funnel 2.80 ->
+1.31 ms.
+
+The full-rows evaluation stays as :func:`particle_rows`: the reference that
+the tests compare the half list with, and the path of the one law that needs
+two histories per pair (EPSD with the contact-point lever).
 """
 
 from __future__ import annotations
@@ -17,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .contact.geometry import ContactGeometry, ContactHistory, PairConstants, pair_constants
-from .contact.law import cross, pair_interaction
+from .contact.law import cross, half_list_supported, pair_interaction, pair_interaction_both
 from .effects import BodyContext, get_effect
 from .safe_math import row_max, row_sum, safe_divide, safe_norm
 
@@ -67,6 +91,83 @@ def _interact(model, geometry, constants, history, effects):
 
 
 def particle_pairs(model, params, state, mass, inertia, pair_effects):
+    """Pair forces, torques, new history [N, K, 3], overlap ratio [N] and contact counts [N].
+
+    Each pair i < j of the half list ``state.pair_slots`` is evaluated once; its
+    force is added to i and subtracted from j, its two torques added to each,
+    all by one ``segment_sum``. The history lives in the slot of row i (the
+    lower id); the slots of row j holding i stay zero."""
+    if not half_list_supported(model.law):
+        return particle_rows(model, params, state, mass, inertia, pair_effects)
+    N, K = state.nbrs.idx.shape
+    slot = state.pair_slots  # [P]
+    valid = slot < N * K
+    s = jnp.minimum(slot, max(N * K - 1, 0))
+    partner = state.nbrs.idx.reshape(-1)[s]
+    valid = valid & (partner < N)
+    i, j = s // max(K, 1), jnp.minimum(partner, N - 1)
+    dx = state.position[j] - state.position[i]
+    dist = safe_norm(dx)
+    normal = safe_divide(dx, dist[..., None])
+    r_i, r_j = state.radius[i], state.radius[j]
+    overlap = r_i + r_j - dist
+    lever_i, lever_j = r_i - 0.5 * overlap, r_j - 0.5 * overlap
+    w_i, w_j = state.angular_velocity[i], state.angular_velocity[j]
+    spin = lever_i[..., None] * cross(w_i, normal) + lever_j[..., None] * cross(w_j, normal)
+    rel_velocity = (state.velocity[i] - state.velocity[j]) + spin
+    m_i, m_j = mass[i], mass[j]
+    i_i, i_j = inertia[i], inertia[j]
+    in_range = valid & state.active[i] & state.active[j] & (dist > 0)
+    geometry = ContactGeometry(
+        overlap=overlap,
+        normal=normal,
+        rel_velocity=rel_velocity,
+        rel_angular_velocity=w_i - w_j,
+        radius_eff=r_i * r_j / (r_i + r_j),
+        mass_eff=m_i * m_j / (m_i + m_j),
+        inertia_eff=i_i * i_j / (i_i + i_j),
+        rolling_inertia=1.0 / (1.0 / (i_i + m_i * lever_i**2) + 1.0 / (i_j + m_j * lever_j**2)),
+        lever=lever_i,
+        in_range=in_range,
+    )
+    constants = _gather_constants(_particle_table(params), state.type_id[i], state.type_id[j], params.n_types == 1)
+    history = jax.tree_util.tree_map(lambda h: h.reshape(N * K, 3)[s], state.history)
+    pair_fx = [(e.fn, p) for e, p in pair_effects]
+
+    def one(g, l_j, c, h):
+        return pair_interaction_both(model.law, g, l_j, c, h, model.dt, pair_fx)
+
+    force, torque_i, torque_j, new_history, normal_result = jax.vmap(one)(geometry, lever_j, constants, history)
+    active = normal_result.active
+    # both ends in one scatter of [2P, 7]: force, torque, contact count; padding goes to segment N (dropped)
+    ends = jnp.concatenate([jnp.where(valid, i, N), jnp.where(valid, j, N)])
+    count = active.astype(force.dtype)[:, None]
+    on_i = jnp.concatenate([force, torque_i, count], axis=-1)
+    on_j = jnp.concatenate([-force, torque_j, count], axis=-1)
+    both = jnp.where(in_range[:, None], jnp.stack([on_i, on_j]), 0.0).reshape(-1, 7)
+    total = jax.ops.segment_sum(both, ends, num_segments=N)
+    # the overlap ratio only feeds the explosion check: no derivative through the scatter-max
+    ratio = jax.lax.stop_gradient(jnp.where(active, overlap / jnp.minimum(r_i, r_j), 0.0))
+    ratio = jnp.zeros(N, ratio.dtype).at[ends].max(jnp.concatenate([ratio, ratio]), mode="drop")
+    back = jnp.where(valid, slot, N * K)
+    new_history = jax.tree_util.tree_map(
+        lambda h: jnp.zeros((N * K, 3), h.dtype).at[back].set(h, mode="drop").reshape(N, K, 3), new_history
+    )
+    return total[:, :3], total[:, 3:6], new_history, ratio, jnp.round(total[:, 6]).astype(jnp.int32)
+
+
+def _particle_table(params) -> PairConstants:
+    p = params.particles
+    return pair_constants(
+        p.shear_modulus[:, None], p.poisson[:, None], p.shear_modulus[None, :], p.poisson[None, :], params.pp
+    )
+
+
+def particle_rows(model, params, state, mass, inertia, pair_effects):
+    """:func:`particle_pairs` on the full rows [N, K]: both orders of each pair,
+    summed per row, the history stored in both slots with opposite signs. The
+    reference for the half list, and the path of the one law it cannot serve
+    (EPSD with the contact-point lever: two springs per pair)."""
     N = state.position.shape[0]
     idx = state.nbrs.idx
     j = jnp.minimum(idx, N - 1)
@@ -95,12 +196,8 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
         lever=lever_i,
         in_range=in_range,
     )
-    p = params.particles
-    table = pair_constants(
-        p.shear_modulus[:, None], p.poisson[:, None], p.shear_modulus[None, :], p.poisson[None, :], params.pp
-    )
     rows = jnp.broadcast_to(state.type_id[:, None], idx.shape)
-    constants = _gather_constants(table, rows, state.type_id[j], params.n_types == 1)
+    constants = _gather_constants(_particle_table(params), rows, state.type_id[j], params.n_types == 1)
     force, torque, history, normal_result = _interact(model, geometry, constants, state.history, pair_effects)
     ratio = jnp.where(normal_result.active, overlap / jnp.minimum(r_i, r_j), 0.0)
     return force, torque, history, row_max(ratio), row_sum(normal_result.active.astype(jnp.int32))

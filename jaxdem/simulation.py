@@ -157,6 +157,7 @@ class Simulation:
         self._check_initial_overlaps(position, nbrs, overlap_tolerance)
         K = nbrs.idx.shape[-1]
         N = self.n_particles
+        P = neighbors.pair_capacity(nbrs.idx, self.spec.capacity_multiplier)
         walls = []
         for wall in self.model.walls:
             S = wall.n_slots
@@ -180,6 +181,7 @@ class Simulation:
             active=jnp.ones((B, N), bool),
             nbrs=nbrs,
             history=ContactHistory.zeros((B, N, K), dt),
+            pair_slots=jnp.full((B, P), N * K, jnp.int32),  # filled by the rebuild below
             walls=tuple(walls),
             step=jnp.zeros((B,), jnp.int32),
             error=jnp.zeros((B,), jnp.int32),
@@ -251,7 +253,8 @@ class Simulation:
         N = self.n_particles
         nbrs = state.nbrs.update(neighbors.to_box(self.spec, state.position))
         history = jax.tree_util.tree_map(lambda h: neighbors.remap_slots(state.nbrs.idx, nbrs.idx, h, N), state.history)
-        error = jnp.where(neighbors.overflowed(nbrs), ErrorCode.NEIGHBOR_OVERFLOW, 0)
+        pair_slots, pairs_over = neighbors.pair_slots(nbrs.idx, state.pair_slots.shape[-1])
+        error = jnp.where(neighbors.overflowed(nbrs) | pairs_over, ErrorCode.NEIGHBOR_OVERFLOW, 0)
         walls = []
         reach = self.skin + self.model.attraction_margin
         pos = jax.lax.stop_gradient(state.position)
@@ -266,7 +269,9 @@ class Simulation:
                 ws = ws.replace(history=hist, candidates=cand)
             walls.append(ws.replace(offset_at_build=ws.offset))
         state = self._record_error(state, error.astype(jnp.int32), jnp.int32(-1))
-        return state.replace(nbrs=nbrs, history=history, walls=tuple(walls), n_rebuilds=state.n_rebuilds + 1)
+        return state.replace(
+            nbrs=nbrs, history=history, pair_slots=pair_slots, walls=tuple(walls), n_rebuilds=state.n_rebuilds + 1
+        )
 
     def _record_error(self, state, bits, particle):
         first = (state.error == 0) & (bits != 0)
@@ -422,12 +427,17 @@ class Simulation:
         nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, state.position, extra_capacity=extra)
         remap = jax.vmap(lambda o, n, h: neighbors.remap_slots(o, n, h, self.n_particles))
         history = jax.tree_util.tree_map(lambda h: remap(old_idx, nbrs.idx, h), state.history)
+        # the half list grows at least as much as the rows (either may have overflowed)
+        old_p = state.pair_slots.shape[-1]
+        P = neighbors.pair_capacity(nbrs.idx, self.spec.capacity_multiplier, minimum=int(math.ceil(old_p * grow)) + 1)
+        pair_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, P)[0])(nbrs.idx)
         # the overflow that asked for this reallocation is resolved by it
         error = state.error & ~jnp.int32(ErrorCode.NEIGHBOR_OVERFLOW)
         clean = error == 0
         return state.replace(
             nbrs=nbrs,
             history=history,
+            pair_slots=pair_slots,
             error=error,
             error_step=jnp.where(clean, -1, state.error_step),
             error_particle=jnp.where(clean, -1, state.error_particle),
@@ -513,10 +523,15 @@ class Simulation:
         """Forward-run a copy to find the capacity a differentiated rollout needs, then
         reallocate with a margin so that ``rollout`` cannot overflow (it cannot reallocate)."""
         probe = self.run(params, state, n_steps)
-        need = int(np.max(np.sum(np.asarray(probe.nbrs.idx) < self.n_particles, axis=-1)))
+        idx = np.asarray(probe.nbrs.idx)
+        need = int(np.max(np.sum(idx < self.n_particles, axis=-1)))
         have = state.nbrs.idx.shape[-1]
-        if need * margin > have:
-            state = self.reallocate(state, grow=need * margin / have)
+        upper = (idx < self.n_particles) & (idx > np.arange(self.n_particles)[:, None])
+        need_pairs = int(np.max(np.sum(upper, axis=(-2, -1))))
+        have_pairs = state.pair_slots.shape[-1]
+        grow = max(need * margin / have, need_pairs * margin / max(have_pairs, 1))
+        if grow > 1:
+            state = self.reallocate(state, grow=grow)
         return state
 
     # --------------------------------------------------------- wall controls

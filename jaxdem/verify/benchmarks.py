@@ -1043,8 +1043,8 @@ def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
     xi = float(np.abs(np.asarray(s0.history.tangential)).max())
     newton = float(np.linalg.norm(f.sum(0)) / np.linalg.norm(f, axis=1).sum())
     why_n = (
-        f"each pair is evaluated in both rows with the geometry written antisymmetrically and the history "
-        f"stored with opposite signs, so the pair forces cancel to round-off (N = {len(radii)}, "
+        f"each pair is evaluated once and its force added to one particle and subtracted from the other, "
+        f"so the pair forces cancel up to the order of the per-particle sums (N = {len(radii)}, "
         f"{n_contacts} contacts, max |ξ| = {xi:.1e} m)"
     )
     rows = [
@@ -1063,12 +1063,13 @@ def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
     all_idx = np.array([[j for j in range(N) if j != i] for i in range(N)], np.int32)
     remap = jax.jit(lambda old, new, h: neighbors.remap_slots(old, new, h, N))
     hist = ContactHistory(*(remap(s0.nbrs.idx, jnp.asarray(all_idx), h) for h in s0.history))
-    s_all = s0.replace(nbrs=s0.nbrs.set(idx=jnp.asarray(all_idx)), history=hist)
+    slots, _ = neighbors.pair_slots(jnp.asarray(all_idx), N * (N - 1) // 2)
+    s_all = s0.replace(nbrs=s0.nbrs.set(idx=jnp.asarray(all_idx)), history=hist, pair_slots=slots)
     res_all = compute(p0, s_all)
     scale_f = np.abs(f).max()
     scale_t = np.abs(np.asarray(res.torque)).max()
     why_a = (
-        "same pair law on rows with all N-1 partners: only the order of the per-row sums differs "
+        "same pair law on rows with all N-1 partners: only the order of the per-particle sums differs "
         "(padding slots add exact zeros), so round-off, relative to the largest force / torque"
     )
     rows += _same_forces_rows(

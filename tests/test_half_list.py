@@ -1,0 +1,148 @@
+"""The half list (each pair evaluated once) against the full rows (both orders of each pair).
+
+* ``forces.particle_pairs`` (half list) equals ``forces.particle_rows`` (every
+  pair in both rows, the reference) on a polydisperse two-type cluster with
+  friction, rolling, JKR and a pair effect, after warm-up steps so that the
+  tangential and rolling histories are non-zero: forces, torques, new history,
+  contact counts and overlap ratios, for every rolling law the half list serves.
+* A half list too small for the pairs sets the overflow flag at the rebuild;
+  ``run`` reallocates it and continues as if it had been large enough.
+* EPSD with the contact-point lever (two springs per pair) takes the rows path.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem import forces, neighbors
+from jaxdem.contact.geometry import ContactHistory
+from jaxdem.contact.law import ContactLaw, half_list_supported
+from jaxdem.effects import register_effect
+from jaxdem.errors import ErrorCode
+from jaxdem.model import Model
+from jaxdem.params import broadcast_batch, make_params
+from jaxdem.simulation import Simulation
+from jaxdem.verify import benchmarks as B
+
+
+@register_effect("test_pair_couple", kind="pair", parameters={"strength": 0.0}, replace=True)
+def _pair_couple(g, c, normal, p):
+    """A central pull and a couple resisting relative spin within 0.1 mm: both odd under i <-> j."""
+    near = g.in_range & (g.overlap > -1e-4)
+    pull = jnp.where(near, p["strength"] * 1e-3 * g.radius_eff, 0.0)
+    return pull * g.normal, -jnp.where(near, p["strength"] * 1e-9, 0.0) * g.rel_angular_velocity
+
+
+def _scene(law: ContactLaw, n: int = 60, effects=()):
+    radii, pos, vel, omega = B._cluster(n, seed=3)
+    type_id = np.arange(n) % 2
+    params = make_params(
+        shear_modulus=[3.8e6, 7.0e6],
+        poisson=[0.3, 0.25],
+        density=[1000.0, 1400.0],
+        restitution=[[0.5, 0.4], [0.4, 0.6]],
+        static_friction=[[0.5, 0.3], [0.3, 0.7]],
+        rolling_friction=[[0.1, 0.05], [0.05, 0.2]],
+        surface_energy=0.05 if law.normal == "jkr" else 0.0,
+        effects={name: {"strength": 1.0} for name in effects},
+    )
+    span = np.abs(pos).max() + 3 * radii.max()
+    model = Model(
+        dt=2e-7,
+        domain_lower=(-span,) * 3,
+        domain_upper=(span,) * 3,
+        law=law,
+        gravity=(0.0, 0.0, 0.0),
+        attraction_margin=2e-5,
+        dtype="float64",
+        effects=tuple(effects),
+    )
+    sim = Simulation(model, radii, type_id)
+    state = sim.init(params, pos, velocity=vel, angular_velocity=omega)
+    return sim, params, sim.run(params, state, 40)
+
+
+def _both_rows(idx, history):
+    """History of the half list (row i < j only) written also into row j with the opposite sign."""
+    idx, N = np.asarray(idx), idx.shape[0]
+    out = [np.array(h) for h in history]
+    for i, k in zip(*np.nonzero((idx > np.arange(N)[:, None]) & (idx < N)), strict=True):
+        j = idx[i, k]
+        (kj,) = np.nonzero(idx[j] == i)
+        for h in out:
+            h[j, kj[0]] = -h[i, k]
+    return ContactHistory(*(jnp.asarray(h) for h in out))
+
+
+LAWS = [
+    ContactLaw(normal="jkr", rolling="constant_torque"),
+    ContactLaw(normal="jkr", rolling="constant_torque", rolling_radius="effective"),
+    ContactLaw(normal="hertz", rolling="epsd"),
+    ContactLaw(normal="hertz", rolling="none"),
+]
+
+
+@pytest.mark.parametrize("law", LAWS, ids=lambda law: f"{law.normal}-{law.rolling}-{law.radius_convention}")
+def test_half_list_equals_rows(law):
+    sim, params, state = _scene(law, effects=("test_pair_couple",))
+    p = B._member(sim.check_params(broadcast_batch(params, 1)))
+    s = B._member(state)
+    assert float(jnp.abs(s.history.tangential).max()) > 0  # the comparison includes the history
+    mass, inertia = forces.masses(p, s)
+    effects = forces._pair_effects(sim.model, p, "pair")
+    assert effects  # the pair effect takes part
+    half = jax.jit(lambda p, s: forces.particle_pairs(sim.model, p, s, mass, inertia, effects))(p, s)
+    s_rows = s.replace(history=_both_rows(s.nbrs.idx, s.history))
+    rows = jax.jit(lambda p, s: forces.particle_rows(sim.model, p, s, mass, inertia, effects))(p, s_rows)
+    f, t, h, ratio, n_contacts = half
+    assert int(n_contacts.sum()) > 0
+    # round-off: the same law in another summation order / orientation (float64)
+    np.testing.assert_allclose(f, rows[0], rtol=0, atol=1e-12 * float(jnp.abs(rows[0]).max()))
+    np.testing.assert_allclose(t, rows[1], rtol=0, atol=1e-12 * float(jnp.abs(rows[1]).max()))
+    # overlap / radius: round-off of R_i + R_j - |x_j - x_i| (XLA may contract it into other FMAs), ~1e-16
+    np.testing.assert_allclose(ratio, rows[3], rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(n_contacts, rows[4])  # exact: counts
+    upper = (s.nbrs.idx > jnp.arange(s.nbrs.idx.shape[0])[:, None])[..., None]
+    for new, ref in zip(h, rows[2], strict=True):
+        scale = float(jnp.abs(ref).max()) or 1.0
+        np.testing.assert_allclose(new, jnp.where(upper, ref, 0.0), rtol=0, atol=1e-12 * scale)
+    # Newton's third law of the pair forces: a sum of exact negatives, round-off only
+    assert float(jnp.linalg.norm(f.sum(0))) <= 1e-13 * float(jnp.linalg.norm(f, axis=1).sum())
+
+
+def test_half_list_overflow_is_reallocated():
+    law = ContactLaw(normal="jkr", rolling="constant_torque")
+    sim, params, state = _scene(law)
+    N, K = state.nbrs.idx.shape[-2:]
+    pairs = int(jnp.sum((state.nbrs.idx < N) & (state.nbrs.idx > jnp.arange(N)[:, None])))
+    small = state.replace(pair_slots=jnp.full((1, pairs // 2), N * K, jnp.int32))
+    flagged = sim._jit_rebuild(small)
+    assert int(flagged.error[0]) & ErrorCode.NEIGHBOR_OVERFLOW  # exact: a flag
+    ref = sim.run(params, sim._jit_rebuild(state), 30, chunk=30)
+    out = sim.run(params, flagged, 30, chunk=30)  # sees the flag, reallocates, reruns the chunk
+    assert out.pair_slots.shape[-1] >= pairs
+    assert int(out.error[0]) == 0
+    # the same trajectory (round-off: sums in another order after the reallocation)
+    np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
+
+
+def test_pair_capacity_bounds():
+    idx = np.array([[[1, 2, 3], [0, 3, 3], [0, 3, 3]]])  # N = 3 (pad 3): pairs (0,1), (0,2)
+    assert neighbors.pair_capacity(idx, 1.25) == 4  # ceil(1.25 * 2) + 1 = 4 = N*K/2
+    slots, over = neighbors.pair_slots(jnp.asarray(idx[0]), 2)
+    assert slots.tolist() == [0, 1] and not bool(over)
+    assert bool(neighbors.pair_slots(jnp.asarray(idx[0]), 1)[1])
+
+
+def test_epsd_contact_lever_uses_rows():
+    law = ContactLaw(normal="hertz", rolling="epsd", rolling_radius="contact")
+    assert not half_list_supported(law)
+    sim, params, state = _scene(law, n=30)
+    p = B._member(sim.check_params(broadcast_batch(params, 1)))
+    res = forces.compute(sim.model, p, B._member(state), sim.wall_aux)
+    f = np.asarray(res.force)
+    assert np.all(np.isfinite(f)) and int(res.n_contacts.sum()) > 0
+    assert np.linalg.norm(f.sum(0)) <= 1e-12 * np.linalg.norm(f, axis=1).sum()
