@@ -23,9 +23,11 @@ through a per-slot table (0.97 vs 1.09 ms / 0.80 vs 0.99 ms in a prototype),
 and one scatter of both ends as fast as two (one of them sorted). The list is
 built at each rebuild and stored: deriving it in every step from the rows
 (a cumulative sum and a compaction) cost 0.6 ms per step, more than it saved;
-a capacity of N*K/2 (no occupancy-based sizing) cost 25 % more. Whole step,
-alternating old and new in one process: pile 2.32 -> 0.96 ms, funnel 2.80 ->
-1.31 ms.
+a capacity of N*K/2 (no occupancy-based sizing) cost 25 % more; building the
+list costs 0.27 ms per rebuild (of 7.2 ms). Whole step, alternating old and new
+in one process, two sessions: pile 1.77 / 2.32 -> 0.78 / 0.96 ms, funnel
+2.73 / 2.80 -> 1.23 / 1.31 ms (2.2-2.4x); float64 positions of a 300-particle
+funnel after 2000 steps agree to 3e-17 m.
 
 The full-rows evaluation stays as :func:`particle_rows`: the reference that
 the tests compare the half list with, and the path of the one law that needs
