@@ -14,6 +14,7 @@ import importlib
 import importlib.util
 import sys
 import types
+import warnings
 
 
 class _LazyPackage(types.ModuleType):
@@ -35,4 +36,7 @@ def partition_and_space():
         sys.modules["jax_md"] = package
     partition = importlib.import_module("jax_md.partition")
     space = importlib.import_module("jax_md.space")
+    # jax-md 0.2.29's all-pairs (no cell list) update scatters int64 ids into an int32 array; JAX warns
+    # about the cast on every trace. The ids are < N, so the cast is exact: silence exactly that warning.
+    warnings.filterwarnings("ignore", message="scatter inputs have incompatible types", category=FutureWarning)
     return partition, space

@@ -33,7 +33,8 @@ class Model:
     remove_below_z: float | None = None
     max_overlap_fraction: float = 0.5  # of the smaller radius; beyond it the run has exploded
     dtype: str = "float32"
-    cell_list: bool = True
+    # None: chosen per scene (Simulation: all pairs when N² <= 2 x the cell count, else a cell list)
+    cell_list: bool | None = None
     capacity_multiplier: float = 1.25
     batch_mode: str | None = None  # "map" (members in turn; CPU default) or "vmap" (GPU default)
 

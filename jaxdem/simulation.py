@@ -34,6 +34,7 @@ Contract:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -92,9 +93,13 @@ class Simulation:
             skin=self.skin,
             box_lower=tuple(lower.tolist()),
             box_size=tuple((upper - lower).tolist()),
-            cell_list=model.cell_list,
+            cell_list=True if model.cell_list is None else model.cell_list,
             capacity_multiplier=model.capacity_multiplier,
         )
+        if model.cell_list is None:
+            self.spec = dataclasses.replace(
+                self.spec, cell_list=not neighbors.all_pairs_is_cheaper(self.spec, self.n_particles)
+            )
         try:
             neighbors.check_cell_count(self.spec)
         except ValueError as e:
@@ -153,7 +158,8 @@ class Simulation:
             zeros if angular_velocity is None else np.broadcast_to(np.asarray(angular_velocity, float), position.shape)
         )
         dt = self.dtype
-        nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, jnp.asarray(position, dt))
+        min_k = neighbors.dense_packing_capacity(self.spec, float(self.radius.min()), self.n_particles)
+        nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, jnp.asarray(position, dt), min_capacity=min_k)
         self._check_initial_overlaps(position, nbrs, overlap_tolerance)
         K = nbrs.idx.shape[-1]
         N = self.n_particles

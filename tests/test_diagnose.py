@@ -1,5 +1,5 @@
 """Missing-effect diagnosis: the score test against closed-form linear-Gaussian results, the verdict logic,
-and (slow) a tiny hidden-effect study end to end."""
+and the one-sided test; the engine end to end is tests/test_hidden_effect.py (slow)."""
 
 from __future__ import annotations
 

@@ -246,6 +246,8 @@ def test_tunnelling_step_is_an_error():
 def test_huge_domain_is_refused_with_the_reason():
     import jaxdem.model as m
 
-    model = m.Model(dt=_model().dt, domain_lower=(-1.0, -1.0, -2.0), domain_upper=(1.0, 1.0, 2.0))
+    model = m.Model(dt=_model().dt, domain_lower=(-1.0, -1.0, -2.0), domain_upper=(1.0, 1.0, 2.0), cell_list=True)
     with pytest.raises(ParameterError, match="too many to allocate"):
         Simulation(model, [R], [0])
+    # left to choose (cell_list=None), one particle in that box takes the all-pairs list: nothing to refuse
+    assert not Simulation(model.replace(cell_list=None), [R], [0]).spec.cell_list

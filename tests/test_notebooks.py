@@ -55,3 +55,25 @@ def test_gradient_exploration_runs(kernel, tmp_path):
     assert "members in one batch" in text
     images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
     assert len(images) == 2  # the sensitivity bars and the slices
+
+
+@pytest.mark.slow
+def test_missing_effect_walkthrough_runs(kernel, tmp_path):
+    """The whole workflow on the small hidden-air-drag study (slow: about 25 min on two cores).
+
+    Checks that every step ran and printed its result; whether the diagnosis is right is checked
+    by tests/test_hidden_effect.py on the same design.
+    """
+    import nbformat
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(NOTEBOOKS / "missing_effect_walkthrough.ipynb", as_version=4)
+    NotebookClient(nb, timeout=3600, kernel_name=kernel, resources={"metadata": {"path": str(tmp_path)}}).execute()
+    text = "\n".join(
+        out.get("text", "") for cell in nb.cells if cell.cell_type == "code" for out in cell.get("outputs", [])
+    )
+    assert "design small_air_drag (small scene)" in text
+    assert "measured values" in text and "where the model fails:" in text
+    assert "verdict:" in text and "answer key: hidden effects ['air_drag']" in text
+    images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
+    assert len(images) >= 2  # parity plot and diagnosis ranking at least

@@ -1,0 +1,105 @@
+"""The hidden-effect proof: synthesize a study, compare, diagnose, add the verdict, calibrate, score.
+
+Contract: :func:`prove_design` runs the whole missing-effect workflow on one
+synthetic design, the way a user would on a real study, and only at the end
+opens the answer key (``truth.json``) to score it:
+
+1. ``synthesize`` the design into ``out/study`` (truth runs reused when complete);
+2. ``compare`` the starting model (the study's materials, no effects) -- does it
+   flag the misfit?
+3. ``diagnose`` it over the candidate effects -- which one does it recommend?
+4. if it recommends one, add that effect with bounds to the model and
+   ``calibrate`` it on the study: chi²/dof before and after, the recovered
+   strength and its Laplace std.
+
+It returns one JSON-serialisable row; :func:`score_row` states the targets of
+the proof (hidden effect ranked first, chi²/dof from above 5 to below 1.5,
+strength within 2 sigma, no verdict on a control) and which of them hold.
+Used by ``experiments/hidden_effect_proof.py``, the slow test
+``tests/test_hidden_effect.py`` and the missing-effect notebook.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+# bounds of each effect's strength when the verdict adds it to the model (catalog units)
+BOUNDS = {"air_drag": (0.0, 20.0), "wall_friction": (-0.5, 0.4), "rolling_friction": (-0.1, 0.3), "cohesion": (0, 0.5)}
+CANDIDATES = ("air_drag", "wall_friction", "rolling_friction", "cohesion")
+# the targets of the proof (issue: "from above 5 to below 1.5", "within 2 sigma")
+FLAG_CHI2_DOF = 5.0
+FITTED_CHI2_DOF = 1.5
+RECOVERY_SIGMAS = 2.0
+
+
+def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=True) -> dict:
+    """Run the workflow of the module docstring on ``design`` (a shipped name or a design file)."""
+    from jaxdem.study import load_model, load_study
+    from jaxdem.study.compare import compare
+    from jaxdem.study.synthetic import synthesize
+
+    from .diagnose import diagnose
+    from .study_job import calibrate_study
+
+    out = Path(out_dir)
+    study_dir = out / "study"
+    if not (study_dir / "measurements.csv").exists():
+        synthesize(design, study_dir, progress=progress, overwrite=True)
+    study = load_study(study_dir)
+    model = load_model(None)
+    cmp = compare(study, model, out / "compare", progress=progress, overwrite=True)
+    diag = diagnose(study, model, out / "diagnose", candidates=list(candidates), optimizer=optimizer, progress=progress)
+    row = {
+        "design": str(design),
+        "compare_chi2_dof": cmp["chi2"]["chi2_per_dof"],
+        "compare_failures": cmp["failures"],
+        "diagnose_chi2_dof": diag["chi2_dof"],
+        "verdict": diag["verdict"],
+        "ranking": [
+            {k: r[k] for k in ("effect", "z", "statistic", "p_value", "refit_chi2_dof", "refit_strength")}
+            for r in diag["ranking"]
+        ],
+        "diagnose_particle_steps": diag["cost"]["particle_steps"],
+    }
+    if diag["verdict"] != "none":
+        name = diag["verdict"]
+        with_effect = model.with_effect(name, 0.0, BOUNDS.get(name, (-1.0, 1.0)))
+        cal = calibrate_study(study, with_effect, out / "calibrate", optimizer=optimizer, progress=progress)
+        row.update(
+            chi2_dof_before=cal["chi2_dof_before"],
+            chi2_dof_after=cal["chi2_dof_after"],
+            recovered=cal["params"][f"effects.{name}"],
+            recovered_std=cal["param_std"][f"effects.{name}"],
+            calibrate_particle_steps=cal["cost"]["particle_steps"],
+        )
+    # the answer key, read only now, to score what the workflow found
+    truth = json.loads((study_dir / "truth.json").read_text())
+    row["hidden"] = {n: truth["truth"]["strengths"][n] for n in truth["truth"]["hidden_effects"]}
+    return score_row(row)
+
+
+def score_row(row: dict) -> dict:
+    """Add ``checks`` (target name -> bool) to a row of :func:`prove_design`."""
+    hidden = row["hidden"]
+    checks = {}
+    if not hidden:  # a control: no false alarm
+        checks["no_false_alarm"] = row["verdict"] == "none"
+    else:
+        first = row["ranking"][0]["effect"] if row["ranking"] else None
+        checks["flagged_by_compare"] = row["compare_chi2_dof"] is not None and row["compare_chi2_dof"] > FLAG_CHI2_DOF
+        checks["ranked_first"] = first in hidden
+        checks["verdict_is_hidden"] = row["verdict"] in hidden
+        if "chi2_dof_after" in row:
+            checks["chi2_dof_falls_below_1.5"] = row["chi2_dof_after"] < FITTED_CHI2_DOF
+            truth = hidden.get(row["verdict"])
+            std = row["recovered_std"]
+            sigmas = (row["recovered"] - truth) / std if truth is not None and std and std > 0 else None
+            row["recovered_sigmas"] = sigmas
+            row["truth"] = truth
+            checks["strength_within_2_sigma"] = sigmas is not None and abs(sigmas) <= RECOVERY_SIGMAS
+    row["checks"] = checks
+    return row
+
+
+__all__ = ["BOUNDS", "CANDIDATES", "prove_design", "score_row"]
