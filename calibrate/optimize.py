@@ -158,6 +158,8 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
     description is ignored. ``start_points`` [starts, P] replaces the Latin-hypercube starts;
     ``fixed`` [starts, P] holds values that stay fixed for a start (NaN: calibrated) -- so that
     several different sub-models (each start with its own free parameters) share one batch."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)  # a diagnosis' fit/ and refit/ are sub-folders made here
     o = problem.optimizer
     space = problem.space
     seeds = tuple(range(o.seeds))

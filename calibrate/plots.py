@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .space import SI_TO_USER  # noqa: E402
+from .space import user_name  # noqa: E402
 
 
 def _by_start(history):
@@ -39,7 +39,7 @@ def plot_parameters(path, history, names, lower, upper, title=""):
     fig, axes = plt.subplots(1, P, figsize=(3.2 * P, 3.2), squeeze=False)
     for k, name in enumerate(names):
         ax = axes[0, k]
-        user, factor = SI_TO_USER[name]
+        user, factor = user_name(name)
         for s, rows in _by_start(history).items():
             ax.plot([r["iteration"] for r in rows], [r["theta"][k] / factor for r in rows], "o-", label=f"start {s}")
         ax.set_ylim(lower[k] / factor, upper[k] / factor)
@@ -61,7 +61,7 @@ def plot_tradeoff(path, history, names, target, jacobian_row, theta0, lower, upp
     if len(pair) < 2:
         return False
     i, j = names.index(pair[0]), names.index(pair[1])
-    (ui, fi), (uj, fj) = SI_TO_USER[pair[0]], SI_TO_USER[pair[1]]
+    (ui, fi), (uj, fj) = user_name(pair[0]), user_name(pair[1])
     X = np.array([h["theta"] for h in history], float)
     y = np.array([h["observables"].get(target.name, np.nan) for h in history], float)
     fig, ax = plt.subplots(figsize=(5.5, 4.5))

@@ -50,6 +50,11 @@ DEFAULT_CALIBRATED = ("static_friction", "rolling_friction", "surface_energy", "
 _EDGE = 1e-6
 
 
+def user_name(name: str) -> tuple[str, float]:
+    """(user key, SI value per user unit) of a calibrated name; effect strengths keep their name."""
+    return SI_TO_USER.get(name, (name, 1.0))
+
+
 @dataclasses.dataclass(frozen=True)
 class ParameterSpace:
     names: tuple  # SI keys, in optimiser order
@@ -103,7 +108,7 @@ class ParameterSpace:
         return (hi - lo) * s * (1.0 - s)
 
     def user_name(self, name: str) -> tuple[str, float]:
-        return SI_TO_USER.get(name, (name, 1.0))
+        return user_name(name)
 
     def as_dict(self, theta) -> dict:
         return {n: float(v) for n, v in zip(self.names, np.asarray(theta, float), strict=True)}

@@ -1,4 +1,4 @@
-"""The hidden-effect proof at small scale, end to end with the engine (slow: run with ``-m slow``).
+"""The hidden-effect proof at small scale, end to end with the engine (the proof itself is slow: ``-m slow``).
 
 Two shipped designs of four experiments of 100-180 particles and 0.6 s
 (``small_air_drag``: tree-leaf fragments with air drag C_d = 8 hidden;
@@ -20,9 +20,71 @@ not flakiness: the seeds never change between runs.
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
-pytestmark = pytest.mark.slow
+# A design small enough for the default suite: it checks that every step of the workflow runs and
+# writes what it promises (not whether the verdict is right: that needs the slow tests below).
+PIPELINE = """\
+title = "pipeline check"
+seeds = 1
+noise_seed = 5
+[truth.effects.air_drag]
+strength = 3.0
+[noise]
+aor_formula_deg = 0.9
+mass_on_pad_g = 0.05
+[defaults]
+material = { base = "sawdust", jkr_surface_energy_J_m2 = 0.0, shear_modulus_MPa = 0.1 }
+funnel_outlet_diameter_mm = 24.0
+funnel_outlet_height_mm = 40.0
+pad_diameter_mm = 72.0
+funnel_top_diameter_mm = 60.0
+sample_mass_g = 0.4
+particle_radius_mm = 2.0
+particle_radius_spread = 0.1
+duration_s = 0.2
+settle_s = 0.03
+seeds = 1
+[[experiment]]
+id = "h40"
+[[experiment]]
+id = "h60"
+funnel_outlet_height_mm = 60.0
+"""
+
+
+def test_the_whole_workflow_runs_on_a_tiny_design(tmp_path):
+    """synthesize -> compare -> diagnose (score test, size_spread step, batched refits) -> calibrate,
+    through calibrate.proof on two 20-particle experiments; then the files and keys each step promises."""
+    from calibrate.config import OptimizerConfig
+    from calibrate.proof import prove_design
+    from calibrate.study_job import calibrate_study
+    from jaxdem.study import load_model, load_study
+
+    design = tmp_path / "design.toml"
+    design.write_text(PIPELINE)
+    optimizer = OptimizerConfig(starts=1, seeds=1, iterations=2, windows=1, window_steps=30)
+    row = prove_design(
+        design, tmp_path / "proof", optimizer=optimizer, candidates=("air_drag", "wall_friction"), progress=False
+    )
+    assert row["hidden"] == {"air_drag": 3.0} and set(row["checks"]) >= {"ranked_first", "flagged_by_compare"}
+    diagnosis = json.loads((tmp_path / "proof" / "diagnose" / "diagnosis.json").read_text())
+    assert {"chi2_dof", "ranking", "verdict", "cost"} <= set(diagnosis)
+    assert [r["effect"] for r in diagnosis["ranking"]] and all(
+        {"effect", "statistic", "p_value", "refit_chi2_dof"} <= set(r) for r in diagnosis["ranking"]
+    )
+    assert all(r["refit_chi2_dof"] is not None for r in diagnosis["ranking"])  # both traced: both refitted
+    assert (tmp_path / "proof" / "diagnose" / "diagnosis.png").exists()
+    # the calibration step, whatever the verdict was
+    study = load_study(tmp_path / "proof" / "study")
+    model = load_model(None).with_effect("air_drag", 0.0, (0.0, 10.0))
+    cal = calibrate_study(study, model, tmp_path / "calibrate", optimizer=optimizer, confirm_seeds=1, progress=False)
+    assert {"chi2_dof_before", "chi2_dof_after", "params", "param_std"} <= set(cal)
+    assert 0.0 <= cal["params"]["effects.air_drag"] <= 10.0
+    for name in ("calibration.json", "report.md", "loss.png", "before/compare.json", "after/compare.json"):
+        assert (tmp_path / "calibrate" / name).exists(), name
 
 
 @pytest.fixture(scope="module")
@@ -38,24 +100,28 @@ def proofs(tmp_path_factory):
     }
 
 
+@pytest.mark.slow
 def test_compare_flags_the_hidden_effect(proofs):
     row = proofs["small_air_drag"]
     assert row["compare_chi2_dof"] > 5.0, row["compare_chi2_dof"]
     assert row["compare_failures"], "no failure listed in words"
 
 
+@pytest.mark.slow
 def test_diagnose_ranks_the_hidden_effect_first(proofs):
     row = proofs["small_air_drag"]
     assert row["ranking"][0]["effect"] == "air_drag", row["ranking"]
     assert row["verdict"] == "air_drag"
 
 
+@pytest.mark.slow
 def test_adding_it_brings_chi2_near_one_and_recovers_the_strength(proofs):
     row = proofs["small_air_drag"]
     assert row["chi2_dof_after"] < 1.5, row
     assert row["checks"]["strength_within_2_sigma"], (row["recovered"], row["recovered_std"], row["truth"])
 
 
+@pytest.mark.slow
 def test_no_false_alarm_on_the_control(proofs):
     row = proofs["small_control"]
     assert row["hidden"] == {}
