@@ -92,6 +92,37 @@ def _interact(model, geometry, constants, history, effects):
     return total[:, :3], total[:, 3:], new_history, normal
 
 
+def _pair_geometry(state, mass, inertia, a, b, valid):
+    """Contact geometry of the pairs (a, b) (index arrays of any one shape), seen from a.
+
+    The relative velocity's spin part is written symmetrically (each particle's own lever), so
+    that the pair seen from b is the exact negative. Returns (geometry, overlap, r_a, r_b)."""
+    dx = state.position[b] - state.position[a]
+    dist = safe_norm(dx)
+    normal = safe_divide(dx, dist[..., None])
+    r_i, r_j = state.radius[a], state.radius[b]
+    overlap = r_i + r_j - dist
+    lever_i, lever_j = r_i - 0.5 * overlap, r_j - 0.5 * overlap
+    w_i, w_j = state.angular_velocity[a], state.angular_velocity[b]
+    spin = lever_i[..., None] * cross(w_i, normal) + lever_j[..., None] * cross(w_j, normal)
+    rel_velocity = (state.velocity[a] - state.velocity[b]) + spin
+    m_i, m_j = mass[a], mass[b]
+    i_i, i_j = inertia[a], inertia[b]
+    geometry = ContactGeometry(
+        overlap=overlap,
+        normal=normal,
+        rel_velocity=rel_velocity,
+        rel_angular_velocity=w_i - w_j,
+        radius_eff=r_i * r_j / (r_i + r_j),
+        mass_eff=m_i * m_j / (m_i + m_j),
+        inertia_eff=i_i * i_j / (i_i + i_j),
+        rolling_inertia=1.0 / (1.0 / (i_i + m_i * lever_i**2) + 1.0 / (i_j + m_j * lever_j**2)),
+        lever=lever_i,
+        in_range=valid & state.active[a] & state.active[b] & (dist > 0),
+    )
+    return geometry, overlap, r_i, r_j
+
+
 def particle_pairs(model, params, state, mass, inertia, pair_effects):
     """Pair forces, torques, new history [N, K, 3], overlap ratio [N] and contact counts [N].
 
@@ -108,30 +139,7 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
     partner = state.nbrs.idx.reshape(-1)[s]
     valid = valid & (partner < N)
     i, j = s // max(K, 1), jnp.minimum(partner, N - 1)
-    dx = state.position[j] - state.position[i]
-    dist = safe_norm(dx)
-    normal = safe_divide(dx, dist[..., None])
-    r_i, r_j = state.radius[i], state.radius[j]
-    overlap = r_i + r_j - dist
-    lever_i, lever_j = r_i - 0.5 * overlap, r_j - 0.5 * overlap
-    w_i, w_j = state.angular_velocity[i], state.angular_velocity[j]
-    spin = lever_i[..., None] * cross(w_i, normal) + lever_j[..., None] * cross(w_j, normal)
-    rel_velocity = (state.velocity[i] - state.velocity[j]) + spin
-    m_i, m_j = mass[i], mass[j]
-    i_i, i_j = inertia[i], inertia[j]
-    in_range = valid & state.active[i] & state.active[j] & (dist > 0)
-    geometry = ContactGeometry(
-        overlap=overlap,
-        normal=normal,
-        rel_velocity=rel_velocity,
-        rel_angular_velocity=w_i - w_j,
-        radius_eff=r_i * r_j / (r_i + r_j),
-        mass_eff=m_i * m_j / (m_i + m_j),
-        inertia_eff=i_i * i_j / (i_i + i_j),
-        rolling_inertia=1.0 / (1.0 / (i_i + m_i * lever_i**2) + 1.0 / (i_j + m_j * lever_j**2)),
-        lever=lever_i,
-        in_range=in_range,
-    )
+    geometry, overlap, r_i, r_j = _pair_geometry(state, mass, inertia, i, j, valid)
     constants = _gather_constants(_particle_table(params), state.type_id[i], state.type_id[j], params.n_types == 1)
     history = jax.tree_util.tree_map(lambda h: h.reshape(N * K, 3)[s], state.history)
     pair_fx = [(e.fn, p) for e, p in pair_effects]
@@ -139,6 +147,7 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
     def one(g, l_j, c, h):
         return pair_interaction_both(model.law, g, l_j, c, h, model.dt, pair_fx)
 
+    lever_j = r_j - 0.5 * overlap
     force, torque_i, torque_j, new_history, normal_result = jax.vmap(one)(geometry, lever_j, constants, history)
     active = normal_result.active
     # both ends in one scatter of [2P, 7]: force, torque, contact count; padding goes to segment N (dropped)
@@ -146,7 +155,7 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
     count = active.astype(force.dtype)[:, None]
     on_i = jnp.concatenate([force, torque_i, count], axis=-1)
     on_j = jnp.concatenate([-force, torque_j, count], axis=-1)
-    both = jnp.where(in_range[:, None], jnp.stack([on_i, on_j]), 0.0).reshape(-1, 7)
+    both = jnp.where(geometry.in_range[:, None], jnp.stack([on_i, on_j]), 0.0).reshape(-1, 7)
     total = jax.ops.segment_sum(both, ends, num_segments=N)
     # the overlap ratio only feeds the explosion check: no derivative through the scatter-max
     ratio = jax.lax.stop_gradient(jnp.where(active, overlap / jnp.minimum(r_i, r_j), 0.0))
@@ -173,33 +182,9 @@ def particle_rows(model, params, state, mass, inertia, pair_effects):
     N = state.position.shape[0]
     idx = state.nbrs.idx
     j = jnp.minimum(idx, N - 1)
-    dx = state.position[j] - state.position[:, None, :]
-    dist = safe_norm(dx)
-    normal = safe_divide(dx, dist[..., None])
-    r_i, r_j = state.radius[:, None], state.radius[j]
-    overlap = r_i + r_j - dist
-    lever_i, lever_j = r_i - 0.5 * overlap, r_j - 0.5 * overlap
-    w_i, w_j = state.angular_velocity[:, None, :], state.angular_velocity[j]
-    # self + other written symmetrically so that the (j, i) row is the exact negative
-    spin = lever_i[..., None] * cross(w_i, normal) + lever_j[..., None] * cross(w_j, normal)
-    rel_velocity = (state.velocity[:, None, :] - state.velocity[j]) + spin
-    m_i, m_j = mass[:, None], mass[j]
-    i_i, i_j = inertia[:, None], inertia[j]
-    in_range = (idx < N) & state.active[:, None] & state.active[j] & (dist > 0)
-    geometry = ContactGeometry(
-        overlap=overlap,
-        normal=normal,
-        rel_velocity=rel_velocity,
-        rel_angular_velocity=w_i - w_j,
-        radius_eff=r_i * r_j / (r_i + r_j),
-        mass_eff=m_i * m_j / (m_i + m_j),
-        inertia_eff=i_i * i_j / (i_i + i_j),
-        rolling_inertia=1.0 / (1.0 / (i_i + m_i * lever_i**2) + 1.0 / (i_j + m_j * lever_j**2)),
-        lever=lever_i,
-        in_range=in_range,
-    )
-    rows = jnp.broadcast_to(state.type_id[:, None], idx.shape)
-    constants = _gather_constants(_particle_table(params), rows, state.type_id[j], params.n_types == 1)
+    rows = jnp.broadcast_to(jnp.arange(N)[:, None], idx.shape)
+    geometry, overlap, r_i, r_j = _pair_geometry(state, mass, inertia, rows, j, idx < N)
+    constants = _gather_constants(_particle_table(params), state.type_id[rows], state.type_id[j], params.n_types == 1)
     force, torque, history, normal_result = _interact(model, geometry, constants, state.history, pair_effects)
     ratio = jnp.where(normal_result.active, overlap / jnp.minimum(r_i, r_j), 0.0)
     return force, torque, history, row_max(ratio), row_sum(normal_result.active.astype(jnp.int32))
