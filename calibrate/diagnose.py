@@ -49,10 +49,11 @@ from .scene import build_scene, member_theta
 
 ALPHA = 0.05
 ONE_SIDED = {"air_drag": True, "cohesion": True}  # strength >= 0 when the base has none of it
+# strength bounds of each candidate in the refits (catalog units); also what calibrate.proof adds
 DEFAULT_BOUNDS = {
     "rolling_friction": (-0.1, 0.3),
     "cohesion": (0.0, 0.5),  # sqrt(J/m²)
-    "air_drag": (0.0, 5.0),
+    "air_drag": (0.0, 20.0),  # drag coefficient on the sphere's cross-section (flakes: up to ~10)
     "wall_friction": (-0.5, 0.4),
 }
 SIZE_SPREAD_STEP = 0.1
@@ -229,10 +230,14 @@ def diagnose(
         cost["refit"] = meta["cost"]["particle_steps"]
         for k, name in enumerate(traced):
             rows = [h for h in meta["history"] if h["start"] == k]
-            best = min(rows, key=lambda h: h["loss"])
+            # chi² of each refit iterate with the same sigma as the statistic above (measurement and
+            # simulation variance), so that "the refit lowers chi²/dof" compares like with like; the
+            # optimiser's own loss has the measurement std only and a funnel penalty
+            chi2s = [_chi2(h["observables"], keys, measured, sigma, good) for h in rows]
+            best = int(np.argmin(chi2s))
             entry = next(r for r in ranking if r["effect"] == name)
-            entry["refit_chi2_dof"] = best["loss"] / max(1, n_obs - p0 - 1)
-            entry["refit_strength"] = best["theta"][p0 + k]
+            entry["refit_chi2_dof"] = chi2s[best] / max(1, n_obs - p0 - 1)
+            entry["refit_strength"] = rows[best]["theta"][p0 + k]
     for entry in ranking:
         entry.setdefault("refit_chi2_dof", None)
         entry.setdefault("refit_strength", None)
@@ -272,6 +277,13 @@ def diagnose(
     _plot(out / "diagnosis.png", ranking, threshold)
     (out / "diagnosis.md").write_text(result["explanation"] + "\n")
     return result
+
+
+def _chi2(observables: dict, keys, measured, sigma, good) -> float:
+    simulated = np.array([observables.get(k, math.nan) for k in keys], float)
+    r = (measured - simulated) / sigma
+    use = good & np.isfinite(r)
+    return float(np.sum(r[use] ** 2)) if use.any() else math.inf
 
 
 def _static_shift(study, model, optimizer, confirm, name, extra, theta0, seeds, progress=False) -> dict:

@@ -24,8 +24,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-# bounds of each effect's strength when the verdict adds it to the model (catalog units)
-BOUNDS = {"air_drag": (0.0, 20.0), "wall_friction": (-0.5, 0.4), "rolling_friction": (-0.1, 0.3), "cohesion": (0, 0.5)}
+from .diagnose import DEFAULT_BOUNDS as BOUNDS  # the bounds the verdict's effect is calibrated within
+
 CANDIDATES = ("air_drag", "wall_friction", "rolling_friction", "cohesion")
 # the targets of the proof (issue: "from above 5 to below 1.5", "within 2 sigma")
 FLAG_CHI2_DOF = 5.0
