@@ -78,7 +78,13 @@ def _diagnose(args) -> int:
         study, model = _study_inputs(args, args.study)
         candidates = [c.strip() for c in args.candidates.split(",")] if args.candidates else None
         result = diagnose(
-            study, model, args.out, candidates=candidates, optimizer=_optimizer(args), progress=not args.no_progress
+            study,
+            model,
+            args.out,
+            candidates=candidates,
+            optimizer=_optimizer(args),
+            progress=not args.no_progress,
+            jacobian=args.jacobian,
         )
     except (ParameterError, KeyError) as e:
         print(f"jaxdem diagnose: error: {e}", file=sys.stderr)
@@ -181,6 +187,13 @@ def add_commands(sub) -> None:
     d.add_argument("--out", required=True)
     d.add_argument("--candidates", help="comma-separated effects to test (default: every catalog effect absent)")
     d.add_argument("--no-progress", action="store_true")
+    d.add_argument(
+        "--jacobian",
+        choices=("complete-runs", "surrogate"),
+        default="complete-runs",
+        help="sensitivities of the score test: finite differences of complete runs over paired fills (default) "
+        "or the calibration's windowed autodiff surrogate (cheaper; under-reads effects acting along the fall)",
+    )
     _optimizer_arguments(d)
     d.set_defaults(func=_diagnose)
 

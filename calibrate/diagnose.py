@@ -8,9 +8,14 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
 2. at the fitted point, with every candidate at strength 0, evaluates the
    residuals ``r = measured - simulated`` and the Jacobian ``J`` of every
    measured observable with respect to the present parameters and each
-   candidate's strength: the windowed forward-mode surrogate for traced
-   effects, a one-sided finite difference of complete runs (paired seeds) for
-   static ones (``size_spread``);
+   candidate's strength. Default (``jacobian="complete-runs"``): forward
+   differences of complete runs, all shifted points and the base point over
+   the same fill seeds in one batch per experiment (:func:`fd_evaluate`);
+   ``jacobian="surrogate"``: the windowed forward-mode surrogate of the
+   calibration, which is cheaper but sees only its short windows and
+   under-reads effects that act along the whole fall by 20-50x (measured on
+   ``small_air_drag``, see :func:`fd_evaluate`). Static effects
+   (``size_spread``) always by a finite difference of complete runs;
 3. computes Rao's score test for each candidate: with ``W = diag(1/σ²)``
    (σ² = measurement variance + simulation variance of the seed mean),
    ``U = Jᵀ W r``, ``I = Jᵀ W J``, the efficient score of candidate k given
@@ -91,6 +96,46 @@ def evaluate(problem, theta, seeds, *, gradients=True, progress=False, desc="eva
     return {"mean": mean, "std": std, "loss": loss, "d": d_obs, "particle_steps": cost}
 
 
+FD_STEP = 0.1  # forward-difference step, fraction of each parameter's bounds
+
+
+def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> dict:
+    """Like :func:`evaluate`, but d(mean)/d(theta) by forward differences of complete runs.
+
+    One batch per experiment holds the point and the P shifted points (step ``FD_STEP`` of each
+    parameter's range, towards the inside), every one over the same fill seeds: the paired fills
+    cancel most of the fill-to-fill scatter. Why not the windowed autodiff surrogate: an effect that
+    acts along the whole fall (air drag) changes the observables over the whole run, and the
+    surrogate's few short windows see a small part of it: on the small air-drag study the surrogate
+    gave d(mass on pad)/d(C_d) = 0.0011-0.0023 g where the truth runs show about 0.03-0.07 g.
+    """
+    from tqdm import tqdm
+
+    theta = np.asarray(theta, float)
+    lo, hi = (np.asarray(x, float) for x in problem.space.arrays())
+    P = theta.size
+    steps = FD_STEP * (hi - lo)
+    steps = np.where(theta + steps <= hi, steps, -steps)  # stay inside the bounds
+    points = np.tile(theta, (P + 1, 1))
+    points[1:] += np.diag(steps)
+    per_task, cost = [], 0
+    bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
+    for task in bar:
+        bar.set_postfix_str(task.id)
+        scene = build_scene(problem, task, P + 1, seeds)
+        fwd = forward(scene, member_theta(points, len(seeds)), ())
+        cost += fwd.particle_steps
+        per_task.append((fwd.observables, None))
+    rows = summarize(problem, per_task, P + 1, len(seeds))
+    mean, std = rows[0][0], rows[0][1]
+    d = {}
+    for key in mean:
+        base = mean[key]
+        d[key] = [(rows[k + 1][0].get(key, math.nan) - base) / steps[k] if np.isfinite(base) else 0.0 for k in range(P)]
+        d[key] = [0.0 if not np.isfinite(v) else v for v in d[key]]
+    return {"mean": mean, "std": std, "loss": rows[0][2], "d": d, "particle_steps": cost}
+
+
 def score_test(J, residual, sigma, present: list, candidates: list, one_sided: dict) -> list:
     """Rao score statistics (module docstring). ``J`` [n_obs, P] with columns present + candidates."""
     from scipy.stats import norm
@@ -128,6 +173,7 @@ def diagnose(
     refit_iterations=None,
     seeds=None,
     progress=True,
+    jacobian="complete-runs",
 ) -> dict:
     from jaxdem.study.catalog import get_entry
 
@@ -169,7 +215,12 @@ def diagnose(
     extra = [(c, DEFAULT_BOUNDS.get(c, (-1.0, 1.0))) for c in traced]
     full = from_study(study, model, optimizer, confirm, extra_effects=extra)
     theta0 = np.concatenate([theta_present, np.zeros(len(traced))])
-    at = evaluate(full, theta0, seeds, progress=progress, desc="diagnose: score test")
+    if jacobian == "surrogate":
+        at = evaluate(full, theta0, seeds, progress=progress, desc="diagnose: score test")
+    elif jacobian == "complete-runs":
+        at = fd_evaluate(full, theta0, seeds, progress=progress, desc="diagnose: score test (complete runs)")
+    else:
+        raise ParameterError(f"jacobian must be 'complete-runs' or 'surrogate', got {jacobian!r}")
     cost["score"] += at["particle_steps"]
     keys = [k for k, _ in full.targets()]
     targets = dict(full.targets())
@@ -241,7 +292,9 @@ def diagnose(
     for entry in ranking:
         entry.setdefault("refit_chi2_dof", None)
         entry.setdefault("refit_strength", None)
-        entry["method"] = "finite difference" if entry["effect"] in static else "windowed surrogate"
+        entry["method"] = (
+            "finite difference" if entry["effect"] in static or jacobian == "complete-runs" else "windowed surrogate"
+        )
 
     ranking.sort(key=lambda e: e["p_value"])
     chi2_dof = chi2 / dof
@@ -268,6 +321,7 @@ def diagnose(
             for k, m, s, g in zip(keys, measured, simulated, sigma, strict=True)
         },
         "jacobian": {"rows": keys, "columns": names_all, "values": J.tolist()},
+        "jacobian_method": jacobian,
         "cost": {**cost, "particle_steps": int(sum(cost.values()))},
         "seeds": list(seeds),
         "explanation": explain(ranking, verdict, chi2_dof, threshold),
