@@ -128,11 +128,11 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
         per_task.append((fwd.observables, None))
     rows = summarize(problem, per_task, P + 1, len(seeds))
     mean, std = rows[0][0], rows[0][1]
+    # a value missing at the base or a shifted point gives a zero slope (the observable is left out)
     d = {}
     for key in mean:
-        base = mean[key]
-        d[key] = [(rows[k + 1][0].get(key, math.nan) - base) / steps[k] if np.isfinite(base) else 0.0 for k in range(P)]
-        d[key] = [0.0 if not np.isfinite(v) else v for v in d[key]]
+        slopes = [(rows[k + 1][0].get(key, math.nan) - mean[key]) / steps[k] for k in range(P)]
+        d[key] = np.nan_to_num(slopes, nan=0.0, posinf=0.0, neginf=0.0).tolist()
     return {"mean": mean, "std": std, "loss": rows[0][2], "d": d, "particle_steps": cost}
 
 
