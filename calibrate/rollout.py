@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.errors import ErrorCode
+from jaxdem.errors import LIST_OVERFLOW, ErrorCode
 from jaxdem.funnel.experiment import _discharge_time, _fraction_in_funnel
 from jaxdem.funnel.measure import heap_metrics
 
@@ -171,9 +171,9 @@ class WindowGradient:
         for _ in range(4):
             d_soft, err = self._fn(theta, state)
             code = int(np.bitwise_or.reduce(np.asarray(err)))
-            if not code & (ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.WALL_OVERFLOW):
+            if not code & (LIST_OVERFLOW | ErrorCode.WALL_OVERFLOW):
                 break
-            state = self.scene.sim.reallocate(state)
+            state = self.scene.sim.reallocate(state, overflow=code & LIST_OVERFLOW or LIST_OVERFLOW)
         self.scene.sim.check(state.replace(error=err))
         d = np.asarray(d_soft, float)
         if not np.all(np.isfinite(d)):

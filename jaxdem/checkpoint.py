@@ -35,12 +35,13 @@ _STATE_FIELDS = (
     "error_particle",
     "n_rebuilds",
 )
-_WALL_FIELDS = ("enabled", "offset", "velocity", "offset_at_build", "candidates")
+_WALL_FIELDS = ("enabled", "offset", "velocity", "offset_at_build", "candidates", "rows")
 
 
 def save(path, state: State, meta: dict | None = None) -> None:
     arrays = {f: np.asarray(getattr(state, f)) for f in _STATE_FIELDS}
     arrays["nbr_idx"] = np.asarray(state.nbrs.idx)
+    arrays["pair_slots"] = np.asarray(state.pair_slots)
     arrays["history_tangential"] = np.asarray(state.history.tangential)
     arrays["history_rolling"] = np.asarray(state.history.rolling)
     for k, ws in enumerate(state.walls):
@@ -65,14 +66,25 @@ def load(path, sim, template: State) -> tuple[State, dict]:
     dt = template.position.dtype
     values = {f: jnp.asarray(d[f], getattr(template, f).dtype) for f in _STATE_FIELDS}
     nbrs = neighbors.allocate_batch(sim._nbr_fns, sim.spec, values["position"])
-    remap = jax.vmap(lambda o, n, h: neighbors.remap_slots(o, n, h, sim.n_particles))
     old_idx = jnp.asarray(d["nbr_idx"])
-    history = ContactHistory(
-        remap(old_idx, nbrs.idx, jnp.asarray(d["history_tangential"], dt)),
-        remap(old_idx, nbrs.idx, jnp.asarray(d["history_rolling"], dt)),
-    )
+    B, N, K = old_idx.shape
+    old_history = ContactHistory(jnp.asarray(d["history_tangential"], dt), jnp.asarray(d["history_rolling"], dt))
+    if "pair_slots" in d:
+        old_slots = jnp.asarray(d["pair_slots"])
+    else:  # a checkpoint of an older version: every pair i < j of its rows
+        old_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, max(1, N * K // 2))[0])(old_idx)
+    if sim.pair_history and old_history.tangential.ndim == 4:  # saved on the rows: pick the slots of the pairs
+        old_history = jax.tree_util.tree_map(
+            lambda h: jax.vmap(lambda hb, sb: hb.reshape(N * K, 3)[jnp.minimum(sb, N * K - 1)])(h, old_slots),
+            old_history,
+        )
+    P = neighbors.pair_capacity(nbrs.idx, sim.spec.capacity_multiplier)
+    pair_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, P)[0])(nbrs.idx)
+    history = jax.vmap(sim._carry_history)(old_idx, old_slots, nbrs.idx, pair_slots, old_history)
     walls = []
     for k, ws in enumerate(template.walls):
+        if f"wall{k}_rows" not in d:  # a checkpoint of an older version: every particle in the list
+            d[f"wall{k}_rows"] = np.broadcast_to(np.arange(N, dtype=np.int32), (B, N))
         walls.append(
             WallState(
                 **{f: jnp.asarray(d[f"wall{k}_{f}"], getattr(ws, f).dtype) for f in _WALL_FIELDS},
@@ -81,7 +93,5 @@ def load(path, sim, template: State) -> tuple[State, dict]:
                 ),
             )
         )
-    P = neighbors.pair_capacity(nbrs.idx, sim.spec.capacity_multiplier)
-    pair_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, P)[0])(nbrs.idx)
     state = template.replace(nbrs=nbrs, history=history, pair_slots=pair_slots, walls=tuple(walls), **values)
     return state, meta

@@ -37,6 +37,12 @@ class ErrorCode(enum.IntFlag):
     WALL_OVERFLOW = 8  # a particle had more candidate mesh triangles than slots
     COHESION_RANGE = 16  # the JKR attraction range exceeds the neighbour cutoff margin
     TOO_FAST = 32  # a particle moved more than the allowed fraction of its radius in one step
+    PAIR_OVERFLOW = 64  # the half list (pairs i < j) had more pairs than its capacity
+    WALL_LIST_OVERFLOW = 128  # more particles near a wall than its list holds
+
+
+# overflows that ``Simulation.run`` resolves by reallocating and rerunning the chunk
+LIST_OVERFLOW = ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.PAIR_OVERFLOW | ErrorCode.WALL_LIST_OVERFLOW
 
 
 _CAUSES = {
@@ -45,6 +51,10 @@ _CAUSES = {
     "time step too large, stiffness too low for the load, or particles created overlapping)",
     ErrorCode.NEIGHBOR_OVERFLOW: "the neighbour list overflowed (handled by reallocating; seen here only if "
     "reallocation failed)",
+    ErrorCode.PAIR_OVERFLOW: "the half list of pairs overflowed (handled by reallocating; seen here only if "
+    "reallocation failed)",
+    ErrorCode.WALL_LIST_OVERFLOW: "a wall's list of nearby particles overflowed (handled by reallocating; seen "
+    "here only if reallocation failed)",
     ErrorCode.WALL_OVERFLOW: "a particle touched more mesh triangles than its wall-contact slots",
     ErrorCode.COHESION_RANGE: "the JKR attraction range exceeds the neighbour cutoff margin chosen at set-up",
     ErrorCode.TOO_FAST: "a particle moved more than the allowed fraction of its radius in one step (it could pass "

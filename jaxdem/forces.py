@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import neighbors
 from .contact.geometry import ContactGeometry, ContactHistory, PairConstants, pair_constants
 from .contact.law import cross, half_list_supported, pair_interaction, pair_interaction_both
 from .effects import BodyContext, get_effect
@@ -51,7 +52,7 @@ from .safe_math import row_max, row_sum, safe_divide, safe_norm
 class ForceResult(NamedTuple):
     force: jax.Array  # [N, 3] including gravity
     torque: jax.Array  # [N, 3]
-    history: ContactHistory  # [N, K, 3]
+    history: ContactHistory  # [P, 3] on the half list, [N, K, 3] on the full rows
     wall_histories: tuple  # ContactHistory [N, S, 3] per wall
     overlap_ratio: jax.Array  # [N] largest overlap / smaller radius over the particle's contacts
     n_contacts: jax.Array  # [N] active pair contacts (for coordination numbers)
@@ -124,31 +125,26 @@ def _pair_geometry(state, mass, inertia, a, b, valid):
 
 
 def particle_pairs(model, params, state, mass, inertia, pair_effects):
-    """Pair forces, torques, new history [N, K, 3], overlap ratio [N] and contact counts [N].
+    """Pair forces, torques, new history [P, 3], overlap ratio [N] and contact counts [N].
 
     Each pair i < j of the half list ``state.pair_slots`` is evaluated once; its
     force is added to i and subtracted from j, its two torques added to each,
-    all by one ``segment_sum``. The history lives in the slot of row i (the
-    lower id); the slots of row j holding i stay zero."""
+    all by one ``segment_sum``. The history is aligned with the half list (entry
+    p belongs to the pair of slot ``pair_slots[p]``, seen from i), so a step
+    reads and writes it without a gather or scatter."""
     if not half_list_supported(model.law):
         return particle_rows(model, params, state, mass, inertia, pair_effects)
-    N, K = state.nbrs.idx.shape
-    slot = state.pair_slots  # [P]
-    valid = slot < N * K
-    s = jnp.minimum(slot, max(N * K - 1, 0))
-    partner = state.nbrs.idx.reshape(-1)[s]
-    valid = valid & (partner < N)
-    i, j = s // max(K, 1), jnp.minimum(partner, N - 1)
+    N = state.position.shape[0]
+    i, j, valid = neighbors.pair_ids(state.nbrs.idx, state.pair_slots)
     geometry, overlap, r_i, r_j = _pair_geometry(state, mass, inertia, i, j, valid)
     constants = _gather_constants(_particle_table(params), state.type_id[i], state.type_id[j], params.n_types == 1)
-    history = jax.tree_util.tree_map(lambda h: h.reshape(N * K, 3)[s], state.history)
     pair_fx = [(e.fn, p) for e, p in pair_effects]
 
     def one(g, l_j, c, h):
         return pair_interaction_both(model.law, g, l_j, c, h, model.dt, pair_fx)
 
     lever_j = r_j - 0.5 * overlap
-    force, torque_i, torque_j, new_history, normal_result = jax.vmap(one)(geometry, lever_j, constants, history)
+    force, torque_i, torque_j, new_history, normal_result = jax.vmap(one)(geometry, lever_j, constants, state.history)
     active = normal_result.active
     # both ends in one scatter of [2P, 7]: force, torque, contact count; padding goes to segment N (dropped)
     ends = jnp.concatenate([jnp.where(valid, i, N), jnp.where(valid, j, N)])
@@ -160,10 +156,7 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
     # the overlap ratio only feeds the explosion check: no derivative through the scatter-max
     ratio = jax.lax.stop_gradient(jnp.where(active, overlap / jnp.minimum(r_i, r_j), 0.0))
     ratio = jnp.zeros(N, ratio.dtype).at[ends].max(jnp.concatenate([ratio, ratio]), mode="drop")
-    back = jnp.where(valid, slot, N * K)
-    new_history = jax.tree_util.tree_map(
-        lambda h: jnp.zeros((N * K, 3), h.dtype).at[back].set(h, mode="drop").reshape(N, K, 3), new_history
-    )
+    new_history = jax.tree_util.tree_map(lambda h: jnp.where(valid[:, None], h, 0.0), new_history)
     return total[:, :3], total[:, 3:6], new_history, ratio, jnp.round(total[:, 6]).astype(jnp.int32)
 
 
@@ -191,55 +184,73 @@ def particle_rows(model, params, state, mass, inertia, pair_effects):
 
 
 def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
-    """All walls at once: their slots are concatenated into one [N, S] set so that
-    the laws run as one fused computation instead of one per wall."""
+    """All walls at once, on their lists of nearby particles (:mod:`jaxdem.wall_lists`).
+
+    Each wall contributes the S slots of each particle of its list ``rows`` [W];
+    the entries of all walls are concatenated so that the laws run as one fused
+    computation over sum(W*S) entries, and their forces and torques reach the
+    particles by one ``segment_sum``. Returns (force [N, 3], torque [N, 3], the
+    new history [W, S, 3] of each wall, overlap ratio [N])."""
+    N = state.position.shape[0]
     if not model.walls:
         zero = jnp.zeros_like(state.position)
         return zero, zero, (), jnp.zeros_like(state.radius)
-    distance, normal, valid, velocity, material, sizes = [], [], [], [], [], []
+    pid, distance, normal, valid, velocity, material, shapes = [], [], [], [], [], [], []
     for wall, ws, aux in zip(model.walls, state.walls, wall_aux, strict=True):
-        c = wall.contacts(state.position, state.radius, ws.offset, model.attraction_margin, aux, ws.candidates)
-        S = c.distance.shape[1]
-        distance.append(c.distance)
-        normal.append(-c.normal)  # from the particle towards the wall
-        valid.append(c.valid & (ws.enabled > 0.5))
-        velocity.append(jnp.broadcast_to(ws.velocity, (S, 3)))
-        material += [wall.material] * S
-        sizes.append(S)
-    distance, normal, valid = (jnp.concatenate(x, axis=1) for x in (distance, normal, valid))
-    velocity = jnp.concatenate(velocity, axis=0)  # [S, 3]
-    history = jax.tree_util.tree_map(lambda *h: jnp.concatenate(h, axis=1), *[ws.history for ws in state.walls])
-    radius = state.radius[:, None]
+        p = jnp.minimum(ws.rows, N - 1)
+        c = wall.contacts(state.position[p], state.radius[p], ws.offset, model.attraction_margin, aux, ws.candidates[p])
+        W, S = c.distance.shape
+        pid.append(jnp.broadcast_to(p[:, None], (W, S)).reshape(-1))
+        distance.append(c.distance.reshape(-1))
+        normal.append(-c.normal.reshape(-1, 3))  # from the particle towards the wall
+        valid.append((c.valid & (ws.rows < N)[:, None] & (ws.enabled > 0.5)).reshape(-1))
+        velocity.append(jnp.broadcast_to(ws.velocity, (W * S, 3)))
+        material += [wall.material] * (W * S)
+        shapes.append((W, S))
+    pid, distance, normal, valid, velocity = (jnp.concatenate(x) for x in (pid, distance, normal, valid, velocity))
+    history = jax.tree_util.tree_map(
+        lambda *h: jnp.concatenate([x.reshape(-1, 3) for x in h]), *[ws.history for ws in state.walls]
+    )
+    radius, m, inert = state.radius[pid], mass[pid], inertia[pid]
+    w = state.angular_velocity[pid]
     overlap = radius - distance
     lever = radius - overlap
-    spin = lever[..., None] * cross(state.angular_velocity[:, None, :], normal)
-    shape = overlap.shape
     geometry = ContactGeometry(
         overlap=overlap,
         normal=normal,
-        rel_velocity=state.velocity[:, None, :] + spin - velocity,
-        rel_angular_velocity=jnp.broadcast_to(state.angular_velocity[:, None, :], normal.shape),
-        radius_eff=jnp.broadcast_to(radius, shape),
-        mass_eff=jnp.broadcast_to(mass[:, None], shape),
-        inertia_eff=jnp.broadcast_to(inertia[:, None], shape),
-        rolling_inertia=inertia[:, None] + mass[:, None] * lever**2,
+        rel_velocity=state.velocity[pid] + lever[:, None] * cross(w, normal) - velocity,
+        rel_angular_velocity=w,
+        radius_eff=radius,
+        mass_eff=m,
+        inertia_eff=inert,
+        rolling_inertia=inert + m * lever**2,
         lever=lever,
-        in_range=valid & state.active[:, None],
+        in_range=valid & state.active[pid],
     )
-    p, w = params.particles, params.walls
+    p, wp = params.particles, params.walls
     table = pair_constants(
-        p.shear_modulus[:, None], p.poisson[:, None], w.shear_modulus[None, :], w.poisson[None, :], params.pw
+        p.shear_modulus[:, None], p.poisson[:, None], wp.shear_modulus[None, :], wp.poisson[None, :], params.pw
     )
-    rows = jnp.broadcast_to(state.type_id[:, None], shape)
-    cols = jnp.broadcast_to(jnp.asarray(material, jnp.int32)[None, :], shape)
     single = params.n_types == 1 and params.n_wall_materials == 1
-    constants = _gather_constants(table, rows, cols, single)
-    f, t, h, normal_result = _interact(model, geometry, constants, history, pair_effects)
-    ratio = row_max(jnp.where(normal_result.active, overlap / radius, 0.0))
-    splits = list(np.cumsum(sizes)[:-1])
-    parts = [jnp.split(x, splits, axis=1) for x in h]
-    histories = tuple(ContactHistory(*pieces) for pieces in zip(*parts, strict=True))
-    return f, t, histories, ratio
+    constants = _gather_constants(table, state.type_id[pid], jnp.asarray(material, jnp.int32), single)
+    pair_fx = [(e.fn, q) for e, q in pair_effects]
+
+    def one(g, c, h):
+        return pair_interaction(model.law, g, c, h, model.dt, pair_fx)
+
+    f, t, h, normal_result = jax.vmap(one)(geometry, constants, history)
+    both = jnp.where(geometry.in_range[:, None], jnp.concatenate([f, t], axis=-1), 0.0)
+    total = jax.ops.segment_sum(both, pid, num_segments=N)
+    # the overlap ratio only feeds the explosion check: no derivative through the scatter-max
+    ratio = jax.lax.stop_gradient(jnp.where(normal_result.active & geometry.in_range, overlap / radius, 0.0))
+    ratio = jnp.zeros(N, ratio.dtype).at[pid].max(ratio)
+    sizes = [W * S for W, S in shapes]
+    parts = [jnp.split(x, list(np.cumsum(sizes)[:-1])) for x in h]
+    histories = tuple(
+        ContactHistory(*(piece.reshape(W, S, 3) for piece in pieces))
+        for pieces, (W, S) in zip(zip(*parts, strict=True), shapes, strict=True)
+    )
+    return total[:, :3], total[:, 3:], histories, ratio
 
 
 def _column(interaction, material: int):

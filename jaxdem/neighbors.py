@@ -14,8 +14,9 @@ Contract:
   choice; gradients flow through the forces, not through the list.
 * Allocation happens outside ``jit`` (:func:`allocate_batch`); overflow is a flag
   (jax-md's error code) that the driver turns into a reallocation and a rerun.
-* :func:`remap_slots` carries per-slot contact history across a rebuild by
-  matching partner ids, because jax-md reorders slots on every rebuild.
+* :func:`remap_pairs` carries per-pair contact history across a rebuild by
+  matching particle ids, because jax-md reorders slots on every rebuild
+  (:func:`remap_slots` does the same for per-slot values of the full rows).
 * The *half list* (:func:`pair_slots`): the flat slots ``i*K + k`` of the rows
   that hold each pair once (partner ``idx[i, k] > i``), in row order, padded
   with ``N*K`` to a static capacity P that is sized on the mean occupancy
@@ -142,6 +143,37 @@ def remap_slots(old_idx, new_idx, values, pad: int):
     return jnp.einsum("nkl,nl...->nk...", match.astype(values.dtype), values)
 
 
+def pair_ids(idx, slots):
+    """Particle ids (i, j) of the half-list ``slots`` [P] of Dense rows ``idx`` [N, K], and
+    whether each slot holds a pair (padding slots: ``N*K``, ids clipped into range)."""
+    N, K = idx.shape
+    s = jnp.minimum(slots, max(N * K - 1, 0))
+    partner = idx.reshape(-1)[s]
+    valid = (slots < N * K) & (partner < N)
+    return s // max(K, 1), jnp.minimum(partner, N - 1), valid
+
+
+def remap_pairs(old_idx, old_slots, new_idx, new_slots, values):
+    """Carry per-pair values [P_old, ...] (aligned with ``old_slots``) to ``new_slots`` [P_new].
+
+    Pairs are matched by their particle ids (key ``i*N + j``, i < j): a sort of the
+    old keys and a binary search, O(P log P), where matching partner ids within
+    rows (:func:`remap_slots`) costs O(N K^2). A new pair gets zero."""
+    N = old_idx.shape[0]
+    i0, j0, v0 = pair_ids(old_idx, old_slots)
+    i1, j1, v1 = pair_ids(new_idx, new_slots)
+    n = jnp.int64(N)
+    none = n * n  # larger than every real key
+    old_key = jnp.where(v0, i0.astype(jnp.int64) * n + j0, none)
+    new_key = jnp.where(v1, i1.astype(jnp.int64) * n + j1, none)
+    order = jnp.argsort(old_key)
+    sorted_key = old_key[order]
+    at = jnp.minimum(jnp.searchsorted(sorted_key, new_key), sorted_key.shape[0] - 1)
+    found = v1 & (sorted_key[at] == new_key)
+    picked = values[order[at]]
+    return jnp.where(found.reshape(found.shape + (1,) * (picked.ndim - 1)), picked, 0)
+
+
 def pair_slots(idx, capacity: int):
     """Flat slots (``i*K + k``, row-major, so i ascending) of the pairs i < j of a
     Dense list ``idx`` [N, K]; [capacity] int32 padded with ``N*K``, and whether
@@ -163,7 +195,7 @@ def pair_capacity(idx, multiplier: float, minimum: int = 0) -> int:
     N, K = idx.shape[-2:]
     upper = (idx < N) & (idx > np.arange(N)[:, None])
     count = int(upper.reshape(upper.shape[0], -1).sum(axis=1).max()) if upper.size else 0
-    want = max(int(np.ceil(multiplier * count)) + 1, minimum, (N * K) // 4)
+    want = max(int(np.ceil(multiplier * count)) + 1, minimum, 2 * N)
     return max(min(want, (N * K) // 2), count)
 
 

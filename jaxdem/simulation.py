@@ -42,11 +42,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import distributed, neighbors
+from . import distributed, neighbors, wall_lists
 from . import forces as forces_mod
 from .contact.geometry import ContactHistory
 from .contact.jkr import attraction_reach
-from .errors import ErrorCode, ParameterError, SimulationError, describe
+from .contact.law import half_list_supported
+from .errors import LIST_OVERFLOW, ErrorCode, ParameterError, SimulationError, describe
 from .model import Model
 from .params import Params, batch_size, broadcast_batch, validate
 from .state import State, WallState  # noqa: F401  (WallState: built in init)
@@ -82,6 +83,8 @@ class Simulation:
         self.radius = radius
         self.type_id = type_id
         self.dtype = jnp.dtype(model.dtype)
+        # where the pair history lives: [P] aligned with the half list, or [N, K] on the full rows
+        self.pair_history = half_list_supported(model.law)
         self.max_radius = float(radius.max())
         self.skin = float(model.skin if model.skin is not None else 0.3 * self.max_radius)
         cutoff = 2.0 * self.max_radius + model.attraction_margin
@@ -167,15 +170,17 @@ class Simulation:
         walls = []
         for wall in self.model.walls:
             S = wall.n_slots
-            M = S if hasattr(wall, "candidates") else 0
+            M = S if wall_lists.is_mesh(wall) else 0
+            rows, wall_history = wall_lists.empty(B, wall_lists.floor_capacity(N), N, S, dt)
             walls.append(
                 WallState(
                     enabled=jnp.ones((B,), dt),
                     offset=jnp.zeros((B, 3), dt),
                     velocity=jnp.zeros((B, 3), dt),
                     offset_at_build=jnp.zeros((B, 3), dt),
-                    history=ContactHistory.zeros((B, N, S), dt),
-                    candidates=jnp.zeros((B, N, M), jnp.int32),
+                    history=wall_history,
+                    candidates=jnp.full((B, N, M), getattr(wall, "n_faces", 0), jnp.int32),
+                    rows=rows,
                 )
             )
         state = State(
@@ -186,7 +191,7 @@ class Simulation:
             type_id=jnp.broadcast_to(jnp.asarray(self.type_id), (B, N)),
             active=jnp.ones((B, N), bool),
             nbrs=nbrs,
-            history=ContactHistory.zeros((B, N, K), dt),
+            history=ContactHistory.zeros((B, P) if self.pair_history else (B, N, K), dt),
             pair_slots=jnp.full((B, P), N * K, jnp.int32),  # filled by the rebuild below
             walls=tuple(walls),
             step=jnp.zeros((B,), jnp.int32),
@@ -197,9 +202,10 @@ class Simulation:
         )
         state = self._jit_rebuild(state)  # chooses mesh candidates, keeps the fresh list
         for _ in range(8):  # a member with more crowded cells than the sampled ones: grow the list
-            if not np.any(np.asarray(state.error) & ErrorCode.NEIGHBOR_OVERFLOW):
+            overflow = int(np.bitwise_or.reduce(np.asarray(state.error))) & LIST_OVERFLOW
+            if not overflow:
                 break
-            state = self._jit_rebuild(self.reallocate(state))
+            state = self._jit_rebuild(self.reallocate(state, overflow=overflow))
         self.check(state)
         return state
 
@@ -255,25 +261,33 @@ class Simulation:
             disp = disp + jnp.sqrt(jnp.sum((ws.offset - ws.offset_at_build) ** 2))
         return disp > 0.5 * self.skin
 
-    def _rebuild(self, state: State) -> State:
+    def _carry_history(self, old_idx, old_slots, new_idx, new_slots, history):
+        """The pair history of one member moved from the old lists to the new ones (by particle ids)."""
+        if self.pair_history:
+            return jax.tree_util.tree_map(
+                lambda h: neighbors.remap_pairs(old_idx, old_slots, new_idx, new_slots, h), history
+            )
         N = self.n_particles
+        return jax.tree_util.tree_map(lambda h: neighbors.remap_slots(old_idx, new_idx, h, N), history)
+
+    def _rebuild(self, state: State) -> State:
         nbrs = state.nbrs.update(neighbors.to_box(self.spec, state.position))
-        history = jax.tree_util.tree_map(lambda h: neighbors.remap_slots(state.nbrs.idx, nbrs.idx, h, N), state.history)
         pair_slots, pairs_over = neighbors.pair_slots(nbrs.idx, state.pair_slots.shape[-1])
-        error = jnp.where(neighbors.overflowed(nbrs) | pairs_over, ErrorCode.NEIGHBOR_OVERFLOW, 0)
+        history = self._carry_history(state.nbrs.idx, state.pair_slots, nbrs.idx, pair_slots, state.history)
+        error = jnp.where(neighbors.overflowed(nbrs), ErrorCode.NEIGHBOR_OVERFLOW, 0) | jnp.where(
+            pairs_over, ErrorCode.PAIR_OVERFLOW, 0
+        )
         walls = []
         reach = self.skin + self.model.attraction_margin
         pos = jax.lax.stop_gradient(state.position)
         for wall, ws, aux in zip(self.model.walls, state.walls, self.wall_aux, strict=True):
-            if hasattr(wall, "candidates"):
+            cand = ws.candidates
+            if wall_lists.is_mesh(wall):
                 cand, over = wall.candidates(pos, state.radius, ws.offset, reach, aux)
-                old, n_faces = ws.candidates, wall.n_faces
-                hist = jax.tree_util.tree_map(
-                    lambda h, o=old, c=cand, f=n_faces: neighbors.remap_slots(o, c, h, f), ws.history
-                )
                 error = error | jnp.where(over, ErrorCode.WALL_OVERFLOW, 0)
-                ws = ws.replace(history=hist, candidates=cand)
-            walls.append(ws.replace(offset_at_build=ws.offset))
+            rows, hist, over = wall_lists.rebuild(wall, ws, aux, pos, state.radius, reach, cand, ws.rows.shape[0])
+            error = error | jnp.where(over, ErrorCode.WALL_LIST_OVERFLOW, 0)
+            walls.append(ws.replace(rows=rows, history=hist, candidates=cand, offset_at_build=ws.offset))
         state = self._record_error(state, error.astype(jnp.int32), jnp.int32(-1))
         return state.replace(
             nbrs=nbrs, history=history, pair_slots=pair_slots, walls=tuple(walls), n_rebuilds=state.n_rebuilds + 1
@@ -423,31 +437,72 @@ class Simulation:
         return state
 
     # --------------------------------------------------------------- host side
-    def reallocate(self, state: State, grow: float = 1.5) -> State:
-        """New neighbour lists (larger capacity) for the current positions, history carried over."""
-        old_idx = state.nbrs.idx
-        # jax-md sizes a new list as occupancy(now) * multiplier + extra; with extra = grow * K_old the new
-        # capacity is at least grow x the old one even when the chunk's start is sparser than where it
-        # overflowed (a stream landing on the heap): repeated reallocations then always converge
-        extra = int(math.ceil(old_idx.shape[-1] * grow)) + 1
-        nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, state.position, extra_capacity=extra)
-        remap = jax.vmap(lambda o, n, h: neighbors.remap_slots(o, n, h, self.n_particles))
-        history = jax.tree_util.tree_map(lambda h: remap(old_idx, nbrs.idx, h), state.history)
-        # the half list grows at least as much as the rows (either may have overflowed)
-        old_p = state.pair_slots.shape[-1]
-        P = neighbors.pair_capacity(nbrs.idx, self.spec.capacity_multiplier, minimum=int(math.ceil(old_p * grow)) + 1)
+    def reallocate(
+        self, state: State, grow: float = 1.5, overflow: int = LIST_OVERFLOW, seen: State | None = None
+    ) -> State:
+        """Larger lists for the current positions, history carried over.
+
+        ``overflow``: the :data:`~jaxdem.errors.LIST_OVERFLOW` bits that asked for it; only
+        the list that overflowed grows (rows: ``NEIGHBOR_OVERFLOW``, half list:
+        ``PAIR_OVERFLOW``, wall lists: ``WALL_LIST_OVERFLOW``): growing the rows for a
+        half-list overflow made K grow 1.5x per overflow, and the per-rebuild cost with it.
+        ``seen``: the state in which the overflow was seen (the end of the failed chunk);
+        the half list and the wall lists are then sized on its counts (x the capacity
+        multiplier) rather than grown by ``grow``, which over-allocated by up to 50 %."""
+        old_idx, old_slots = state.nbrs.idx, state.pair_slots
+        nbrs = state.nbrs
+        if overflow & ErrorCode.NEIGHBOR_OVERFLOW:
+            # jax-md sizes a new list as occupancy(now) * multiplier + extra; with extra = grow * K_old the new
+            # capacity is at least grow x the old one even when the chunk's start is sparser than where it
+            # overflowed (a stream landing on the heap): repeated reallocations then always converge
+            extra = int(math.ceil(old_idx.shape[-1] * grow)) + 1
+            nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, state.position, extra_capacity=extra)
+        old_p = old_slots.shape[-1]
+        minimum = old_p
+        if overflow & ErrorCode.PAIR_OVERFLOW:
+            minimum = int(math.ceil(old_p * grow)) + 1
+            if seen is not None and not overflow & ErrorCode.NEIGHBOR_OVERFLOW:  # its rows hold every pair
+                need = neighbors.pair_capacity(seen.nbrs.idx, self.spec.capacity_multiplier)
+                minimum = max(int(math.ceil(1.1 * old_p)) + 1, need)  # grows even if the count fell again
+        P = neighbors.pair_capacity(nbrs.idx, self.spec.capacity_multiplier, minimum=minimum)
         pair_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, P)[0])(nbrs.idx)
+        history = jax.vmap(self._carry_history)(old_idx, old_slots, nbrs.idx, pair_slots, state.history)
+        walls = state.walls
+        if overflow & ErrorCode.WALL_LIST_OVERFLOW:  # which wall overflowed is not recorded: all lists grow
+            walls = tuple(self._grow_wall_list(k, state, grow, seen) for k in range(len(walls)))
         # the overflow that asked for this reallocation is resolved by it
-        error = state.error & ~jnp.int32(ErrorCode.NEIGHBOR_OVERFLOW)
+        error = state.error & ~jnp.int32(overflow)
         clean = error == 0
         return state.replace(
             nbrs=nbrs,
             history=history,
             pair_slots=pair_slots,
+            walls=walls,
             error=error,
             error_step=jnp.where(clean, -1, state.error_step),
             error_particle=jnp.where(clean, -1, state.error_particle),
         )
+
+    def _grow_wall_list(self, k: int, state: State, grow: float, seen: State | None) -> WallState:
+        wall, ws, aux = self.model.walls[k], state.walls[k], self.wall_aux[k]
+        reach = self.skin + self.model.attraction_margin
+        pos = jax.lax.stop_gradient(state.position)
+
+        def counts(s):
+            return jax.vmap(lambda w, x, r: wall_lists.count(wall, w, aux, x, r, reach))(
+                s.walls[k], jax.lax.stop_gradient(s.position), s.radius
+            )
+
+        W_old = ws.rows.shape[-1]
+        if seen is None:
+            W = wall_lists.grown_capacity(W_old, counts(state), grow, self.spec.capacity_multiplier)
+        else:  # sized on the particles near the wall where the overflow was seen
+            now = max(int(np.max(np.asarray(counts(state)))), int(np.max(np.asarray(counts(seen)))))
+            W = max(int(math.ceil(1.1 * W_old)) + 1, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
+        rows, hist, _ = jax.vmap(lambda w, x, r: wall_lists.rebuild(wall, w, aux, x, r, reach, w.candidates, W))(
+            ws, pos, state.radius
+        )
+        return ws.replace(rows=rows, history=hist)
 
     def check(self, state: State) -> None:
         """Raise SimulationError if any member has an error bit set."""
@@ -504,7 +559,7 @@ class Simulation:
             new = advance(params, state, n)
             code = int(np.bitwise_or.reduce(distributed.gather(new.error)))
             fatal = ErrorCode.NAN | ErrorCode.OVERLAP | ErrorCode.TOO_FAST
-            if code & (ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.WALL_OVERFLOW) and not code & fatal:
+            if code & (LIST_OVERFLOW | ErrorCode.WALL_OVERFLOW) and not code & fatal:
                 reallocations += 1
                 if reallocations > max_reallocations:
                     self.check(new)
@@ -514,7 +569,10 @@ class Simulation:
                         "raise MeshWall.capacity",
                         code=code,
                     )
-                state = self.reallocate(distributed.to_local(state))  # rerun this chunk from its start
+                # rerun this chunk from its start with the overflowed list(s) grown
+                state = self.reallocate(
+                    distributed.to_local(state), overflow=code & LIST_OVERFLOW, seen=distributed.to_local(new)
+                )
                 if mesh is not None:
                     state = distributed.shard_batch(state, mesh)
                 continue
@@ -535,9 +593,12 @@ class Simulation:
         upper = (idx < self.n_particles) & (idx > np.arange(self.n_particles)[:, None])
         need_pairs = int(np.max(np.sum(upper, axis=(-2, -1))))
         have_pairs = state.pair_slots.shape[-1]
-        grow = max(need * margin / have, need_pairs * margin / max(have_pairs, 1))
-        if grow > 1:
-            state = self.reallocate(state, grow=grow)
+        grow_rows, grow_pairs = need * margin / have, need_pairs * margin / max(have_pairs, 1)
+        overflow = (ErrorCode.NEIGHBOR_OVERFLOW if grow_rows > 1 else 0) | (
+            ErrorCode.PAIR_OVERFLOW if grow_pairs > 1 else 0
+        )
+        if overflow:
+            state = self.reallocate(state, grow=max(grow_rows, grow_pairs), overflow=overflow)
         return state
 
     # --------------------------------------------------------- wall controls

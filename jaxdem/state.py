@@ -5,15 +5,16 @@ arrays, for ONE member; a batch of B members has a leading axis B on every
 array leaf (the neighbour list's static fields -- capacity, update function --
 are shared). Shapes: N particles, K neighbour slots, S contact slots of a wall.
 
-The per-pair tangential/rolling history ``history[i, k]`` belongs to the pair
-(i, ``nbrs.idx[i, k]``) and is kept in the slot of the lower id only (i < j;
-the slot of row j holding i is zero), where the half list ``pair_slots`` points:
-each pair is evaluated once (:mod:`jaxdem.forces`). It is remapped whenever the
-neighbour list is rebuilt, because jax-md reorders slots; ``pair_slots`` is
-rebuilt with the list (after setting ``nbrs.idx`` by hand, rebuild it with
-:func:`jaxdem.neighbors.pair_slots`). The one law without a half list (EPSD
-rolling with the contact-point lever) stores each pair in both slots, with
-opposite signs of the tangential history.
+The per-pair tangential/rolling history ``history[p]`` [P, 3] belongs to the
+pair of the half-list slot ``pair_slots[p]`` (i < j, seen from i): each pair is
+evaluated once and the step reads and writes its history in place
+(:mod:`jaxdem.forces`). At every rebuild the history is moved to the new
+half list by matching particle ids (:func:`jaxdem.neighbors.remap_pairs`),
+because jax-md reorders slots; after setting ``nbrs.idx`` or ``pair_slots`` by
+hand, carry it with ``Simulation._carry_history``. The one law without a half
+list (EPSD rolling with the contact-point lever) keeps ``history[i, k]``
+[N, K, 3] on the full rows, each pair in both slots with opposite signs of the
+tangential history.
 """
 
 from __future__ import annotations
@@ -37,8 +38,9 @@ class WallState:
     offset: jax.Array  # [3] translation from the wall's defined position [m]
     velocity: jax.Array  # [3] translational velocity [m/s] (moves the offset)
     offset_at_build: jax.Array  # [3] offset when the candidates were chosen
-    history: ContactHistory  # [N, S, 3]
+    history: ContactHistory  # [W, S, 3] slot history of the particles of ``rows``
     candidates: jax.Array  # [N, M] int32 mesh triangle per slot (M = 0 for analytic walls)
+    rows: jax.Array  # [W] int32 particles near the wall, ascending, padded with N (jaxdem.wall_lists)
 
     def replace(self, **changes) -> WallState:
         return dataclasses.replace(self, **changes)
@@ -53,7 +55,7 @@ class State:
     type_id: jax.Array  # [N] int32
     active: jax.Array  # [N] bool; removed particles are parked and feel no force
     nbrs: object  # jax_md.partition.NeighborList, idx [N, K]
-    history: ContactHistory  # [N, K, 3]
+    history: ContactHistory  # [P, 3] (half list) or [N, K, 3] (full rows): see above
     pair_slots: jax.Array  # [P] int32 flat slot i*K + k of each pair i < j of nbrs.idx, row-major; N*K = empty
     walls: tuple  # WallState per wall of the model, in order
     step: jax.Array  # [] int32

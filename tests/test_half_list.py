@@ -65,15 +65,21 @@ def _scene(law: ContactLaw, n: int = 60, effects=()):
     return sim, params, sim.run(params, state, 40)
 
 
-def _both_rows(idx, history):
-    """History of the half list (row i < j only) written also into row j with the opposite sign."""
-    idx, N = np.asarray(idx), idx.shape[0]
-    out = [np.array(h) for h in history]
-    for i, k in zip(*np.nonzero((idx > np.arange(N)[:, None]) & (idx < N)), strict=True):
+def _both_rows(idx, slots, history):
+    """History of the half list ([P], pair i < j seen from i) on the full rows [N, K]: in
+    row i's slot as it is, in row j's slot with the opposite sign."""
+    idx, slots, N = np.asarray(idx), np.asarray(slots), idx.shape[0]
+    K = idx.shape[1]
+    out = [np.zeros(idx.shape + (3,)) for _ in history]
+    for p, slot in enumerate(slots):
+        if slot >= N * K or idx.reshape(-1)[slot] >= N:
+            continue
+        i, k = divmod(int(slot), K)
         j = idx[i, k]
         (kj,) = np.nonzero(idx[j] == i)
-        for h in out:
-            h[j, kj[0]] = -h[i, k]
+        for h, src in zip(out, history, strict=True):
+            h[i, k] = np.asarray(src)[p]
+            h[j, kj[0]] = -np.asarray(src)[p]
     return ContactHistory(*(jnp.asarray(h) for h in out))
 
 
@@ -95,7 +101,7 @@ def test_half_list_equals_rows(law):
     effects = forces._pair_effects(sim.model, p, "pair")
     assert effects  # the pair effect takes part
     half = jax.jit(lambda p, s: forces.particle_pairs(sim.model, p, s, mass, inertia, effects))(p, s)
-    s_rows = s.replace(history=_both_rows(s.nbrs.idx, s.history))
+    s_rows = s.replace(history=_both_rows(s.nbrs.idx, s.pair_slots, s.history))
     rows = jax.jit(lambda p, s: forces.particle_rows(sim.model, p, s, mass, inertia, effects))(p, s_rows)
     f, t, h, ratio, n_contacts = half
     assert int(n_contacts.sum()) > 0
@@ -105,10 +111,9 @@ def test_half_list_equals_rows(law):
     # overlap / radius: round-off of R_i + R_j - |x_j - x_i| (XLA may contract it into other FMAs), ~1e-16
     np.testing.assert_allclose(ratio, rows[3], rtol=0, atol=1e-13)
     np.testing.assert_array_equal(n_contacts, rows[4])  # exact: counts
-    upper = (s.nbrs.idx > jnp.arange(s.nbrs.idx.shape[0])[:, None])[..., None]
-    for new, ref in zip(h, rows[2], strict=True):
+    for new, ref in zip(_both_rows(s.nbrs.idx, s.pair_slots, h), rows[2], strict=True):
         scale = float(jnp.abs(ref).max()) or 1.0
-        np.testing.assert_allclose(new, jnp.where(upper, ref, 0.0), rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(new, ref, rtol=0, atol=1e-12 * scale)
     # Newton's third law of the pair forces: a sum of exact negatives, round-off only
     assert float(jnp.linalg.norm(f.sum(0))) <= 1e-13 * float(jnp.linalg.norm(f, axis=1).sum())
 
@@ -118,12 +123,21 @@ def test_half_list_overflow_is_reallocated():
     sim, params, state = _scene(law)
     N, K = state.nbrs.idx.shape[-2:]
     pairs = int(jnp.sum((state.nbrs.idx < N) & (state.nbrs.idx > jnp.arange(N)[:, None])))
-    small = state.replace(pair_slots=jnp.full((1, pairs // 2), N * K, jnp.int32))
+    small_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, pairs // 2)[0])(state.nbrs.idx)
+    history = jax.vmap(sim._carry_history)(state.nbrs.idx, state.pair_slots, state.nbrs.idx, small_slots, state.history)
+    small = state.replace(pair_slots=small_slots, history=history)
     flagged = sim._jit_rebuild(small)
-    assert int(flagged.error[0]) & ErrorCode.NEIGHBOR_OVERFLOW  # exact: a flag
-    ref = sim.run(params, sim._jit_rebuild(state), 30, chunk=30)
+    assert int(flagged.error[0]) == ErrorCode.PAIR_OVERFLOW  # exact: a flag; the rows did not overflow
+    K_before = flagged.nbrs.idx.shape[-1]
+    # the reference starts from the same history: the pairs that did not fit into the small list lost theirs
+    # (the rebuild reorders the rows, so which pairs those are is read from the flagged state)
+    same = jax.vmap(sim._carry_history)(
+        flagged.nbrs.idx, flagged.pair_slots, state.nbrs.idx, state.pair_slots, flagged.history
+    )
+    ref = sim.run(params, sim._jit_rebuild(state.replace(history=same)), 30, chunk=30)
     out = sim.run(params, flagged, 30, chunk=30)  # sees the flag, reallocates, reruns the chunk
     assert out.pair_slots.shape[-1] >= pairs
+    assert out.nbrs.idx.shape[-1] == K_before  # only the list that overflowed grew
     assert int(out.error[0]) == 0
     # the same trajectory (round-off: sums in another order after the reallocation)
     np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))

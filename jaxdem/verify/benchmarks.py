@@ -1061,9 +1061,8 @@ def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
     # all pairs: every row lists all other particles
     N = len(radii)
     all_idx = np.array([[j for j in range(N) if j != i] for i in range(N)], np.int32)
-    remap = jax.jit(lambda old, new, h: neighbors.remap_slots(old, new, h, N))
-    hist = ContactHistory(*(remap(s0.nbrs.idx, jnp.asarray(all_idx), h) for h in s0.history))
     slots, _ = neighbors.pair_slots(jnp.asarray(all_idx), N * (N - 1) // 2)
+    hist = jax.jit(sim._carry_history)(s0.nbrs.idx, s0.pair_slots, jnp.asarray(all_idx), slots, s0.history)
     s_all = s0.replace(nbrs=s0.nbrs.set(idx=jnp.asarray(all_idx)), history=hist, pair_slots=slots)
     res_all = compute(p0, s_all)
     scale_f = np.abs(f).max()
@@ -1087,10 +1086,17 @@ def invariances(n: int = 100, warm_steps: int = 50) -> list[dict]:
     rng = np.random.default_rng(7)
     perm = np.argsort(rng.random(np.asarray(st.nbrs.idx).shape), axis=-1)
     shuffled_idx = jnp.asarray(np.take_along_axis(np.asarray(st.nbrs.idx), perm, -1))
-    shuffled_hist = ContactHistory(
-        *(jnp.asarray(np.take_along_axis(np.asarray(h), perm[..., None], -2)) for h in st.history)
-    )
-    st_s = st.replace(nbrs=st.nbrs.set(idx=shuffled_idx), history=shuffled_hist)
+    P = st.pair_slots.shape[-1]
+    shuffled_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, P)[0])(shuffled_idx)
+    if sim.pair_history:  # the half list follows the shuffled rows: its pairs come in another order
+        shuffled_hist = jax.vmap(sim._carry_history)(
+            st.nbrs.idx, st.pair_slots, shuffled_idx, shuffled_slots, st.history
+        )
+    else:
+        shuffled_hist = ContactHistory(
+            *(jnp.asarray(np.take_along_axis(np.asarray(h), perm[..., None], -2)) for h in st.history)
+        )
+    st_s = st.replace(nbrs=st.nbrs.set(idx=shuffled_idx), history=shuffled_hist, pair_slots=shuffled_slots)
     st_r = sim._jit_rebuild(st_s)
     s_r = _member(st_r)
     moved = int(np.sum(np.asarray(st_r.nbrs.idx) != shuffled_idx))

@@ -1,0 +1,86 @@
+"""Compact lists of the particles near each wall, rebuilt with the neighbour list.
+
+Contract: a wall's contacts are evaluated only for the particles of its list
+``WallState.rows`` [W] (particle ids in ascending order, padded with N), each
+with the wall's S slots (one for a plane, disc or cone; the candidate triangles
+of a mesh), so the wall laws run on W*S entries instead of N*S. The list holds
+every particle within ``radius + reach`` of the wall (mesh: every particle with
+a candidate triangle) at the rebuild; ``reach = skin + attraction margin``
+covers what a particle and the wall can move before the next rebuild (the
+rebuild criterion counts both, see ``Simulation._needs_rebuild``). The per-slot
+history [W, S, 3] follows its particle (and, for a mesh, its triangle id) from
+list to list. More particles near a wall than W is the overflow flag
+``WALL_LIST_OVERFLOW``: ``Simulation.run`` grows the lists and reruns the chunk.
+
+Why (funnel, N = 1946, CPU): the funnel cone, plug and pad evaluated on all
+N x 3 slots took 0.4 ms of a 1.3 ms step, though a few hundred particles touch
+a wall; a mesh funnel with 16 candidate slots per particle made it N x 16.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .contact.geometry import ContactHistory
+from .neighbors import remap_slots
+
+
+def is_mesh(wall) -> bool:
+    return hasattr(wall, "candidates")
+
+
+def floor_capacity(n_particles: int) -> int:
+    """Smallest list: a quarter of the particles (a heap's bottom layer on a pad of
+    the funnel scene is about that), so that a growing heap reallocates rarely."""
+    return max(1, int(math.ceil(n_particles / 4)))
+
+
+def near(wall, ws, aux, position, radius, reach, candidates):
+    """[N] bool: the particles that belong to the wall's list at a rebuild."""
+    if is_mesh(wall):
+        return jnp.any(candidates < wall.n_faces, axis=-1)
+    c = wall.contacts(jax.lax.stop_gradient(position), radius, ws.offset, reach, aux, candidates)
+    return jnp.any(c.valid, axis=-1)
+
+
+def carry(wall, ws, rows, candidates):
+    """History of ``ws`` moved to the list ``rows`` (with the new ``candidates`` [N, M] of a mesh)."""
+    N = candidates.shape[0]
+    at = jnp.clip(jnp.searchsorted(ws.rows, rows), 0, ws.rows.shape[0] - 1)
+    found = (rows < N) & (ws.rows[at] == rows)
+    hist = jax.tree_util.tree_map(lambda h: jnp.where(found[:, None, None], h[at], 0.0), ws.history)
+    if is_mesh(wall):  # within a row, match the slots by triangle id (candidates are reordered per rebuild)
+        p = jnp.minimum(rows, N - 1)
+        old, new = ws.candidates[p], candidates[p]
+        hist = jax.tree_util.tree_map(lambda h: remap_slots(old, new, h, wall.n_faces), hist)
+    return hist
+
+
+def rebuild(wall, ws, aux, position, radius, reach, candidates, capacity: int):
+    """(rows [capacity], history [capacity, S, 3], overflow) for the current positions."""
+    N = position.shape[0]
+    mask = near(wall, ws, aux, position, radius, reach, candidates)
+    (rows,) = jnp.nonzero(mask, size=capacity, fill_value=N)
+    rows = rows.astype(jnp.int32)
+    return rows, carry(wall, ws, rows, candidates), jnp.sum(mask) > capacity
+
+
+def count(wall, ws, aux, position, radius, reach) -> jax.Array:
+    """Particles near the wall now (for sizing a list on the host)."""
+    return jnp.sum(near(wall, ws, aux, position, radius, reach, ws.candidates))
+
+
+def empty(batch: int, capacity: int, n_particles: int, n_slots: int, dtype):
+    """An empty list and its zero history (filled by the first rebuild)."""
+    rows = jnp.full((batch, capacity), n_particles, jnp.int32)
+    return rows, ContactHistory.zeros((batch, capacity, n_slots), dtype)
+
+
+def grown_capacity(old: int, counts, grow: float, multiplier: float) -> int:
+    """New capacity after an overflow: ``grow`` x the old one, at least ``multiplier`` x the count now."""
+    now = int(np.max(np.asarray(counts))) if np.size(counts) else 0
+    return max(int(math.ceil(old * grow)) + 1, int(math.ceil(multiplier * now)) + 1)
