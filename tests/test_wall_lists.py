@@ -1,0 +1,143 @@
+"""Wall contacts on compact lists of nearby particles (``jaxdem.wall_lists``).
+
+* The wall forces, torques and new histories on the lists equal those on a list
+  that holds every particle (what the engine did before the lists), after
+  warm-up steps with sliding wall contacts, for a plane, a cone and a mesh.
+* A wall list too small for the particles near the wall sets
+  ``WALL_LIST_OVERFLOW`` at the rebuild; ``run`` grows it and continues as if
+  it had been large enough (same trajectory to round-off).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from jaxdem import forces, wall_lists
+from jaxdem.contact.law import ContactLaw
+from jaxdem.errors import ErrorCode
+from jaxdem.model import Model
+from jaxdem.params import broadcast_batch, make_params
+from jaxdem.simulation import Simulation
+from jaxdem.verify import benchmarks as B
+from jaxdem.walls import ConeWall, PlaneWall
+from jaxdem.walls.mesh import TriangleMesh
+from jaxdem.walls.mesh_wall import MeshWall
+
+
+def _scene(kind: str, n: int = 60):
+    """A cohesive cluster dropped into a cylinder on a floor (or onto a mesh box's bottom), spinning."""
+    radii, pos, vel, omega = B._cluster(n, seed=5)
+    if kind == "layer":  # two square layers of spheres, the lower one just above the floor
+        rng = np.random.default_rng(2)
+        side = int(np.ceil(np.sqrt(n / 2)))
+        g = np.stack(np.meshgrid(np.arange(side), np.arange(side), np.arange(2), indexing="ij"), -1).reshape(-1, 3)[:n]
+        radii = np.full(n, 1e-3)
+        pos = (g - [(side - 1) / 2, (side - 1) / 2, 0]) * 2.05e-3 + [0.0, 0.0, 1.005e-3]
+        vel, omega = rng.normal(scale=0.05, size=(n, 3)), rng.normal(scale=50.0, size=(n, 3))
+    R = float(np.max(np.hypot(pos[:, 0], pos[:, 1]) + radii)) + 5e-6  # tube just wider than the cluster
+    pos[:, 2] += 5e-6 - (pos[:, 2] - radii).min()  # lowest sphere just above the floor
+    if kind == "mesh":
+        box = trimesh.creation.box(extents=(2 * R + 2e-3, 2 * R + 2e-3, 0.02))
+        box.apply_translation((0.0, 0.0, 0.01 - 1e-4))
+        walls = (MeshWall("box", TriangleMesh.from_trimesh(box), capacity=6),)
+    else:
+        walls = (PlaneWall("floor", (0, 0, 0), (0, 0, 1)), ConeWall("tube", -1e-3, R, 0.02, R))
+    params = make_params(
+        shear_modulus=[3.8e6],
+        poisson=[0.3],
+        density=[1000.0],
+        restitution=0.5,
+        static_friction=0.5,
+        rolling_friction=0.1,
+        surface_energy=0.05,
+        wall_static_friction=0.4,
+        wall_shear_modulus=(7e10,),
+        wall_poisson=(0.3,),
+    )
+    model = Model(
+        dt=2e-7,
+        domain_lower=(-R - 2e-3, -R - 2e-3, -0.002),
+        domain_upper=(R + 2e-3, R + 2e-3, 0.022),
+        law=ContactLaw(normal="jkr", rolling="constant_torque"),
+        walls=walls,
+        gravity=(0.0, 0.0, -9.81 * 2000),  # strong gravity: wall contacts within a few hundred steps
+        attraction_margin=2e-5,
+        dtype="float64",
+    )
+    sim = Simulation(model, radii, np.zeros(n, np.int32))
+    vel[:, 2] -= 0.3
+    state = sim.init(params, pos, velocity=vel, angular_velocity=omega)
+    return sim, params, state
+
+
+def _everyone(sim, state):
+    """The same state with every particle in every wall list (history carried)."""
+    N = sim.n_particles
+    walls = []
+    for wall, ws in zip(sim.model.walls, state.walls, strict=True):
+        rows = jnp.broadcast_to(jnp.arange(N, dtype=jnp.int32), (ws.rows.shape[0], N))
+        hist = jax.vmap(lambda w, r, wall=wall: wall_lists.carry(wall, w, r, w.candidates))(ws, rows)
+        walls.append(ws.replace(rows=rows, history=hist))
+    return state.replace(walls=tuple(walls))
+
+
+@pytest.mark.parametrize("kind", ["analytic", "mesh"])
+def test_wall_lists_equal_all_particles(kind):
+    sim, params, state = _scene(kind)
+    state = sim.run(params, state, 600)
+    W = [ws.rows.shape[-1] for ws in state.walls]
+    near = [int(jnp.sum(ws.rows < sim.n_particles)) for ws in state.walls]
+    assert all(0 < k < sim.n_particles for k in near), near  # the lists are proper subsets
+    assert all(k <= w for k, w in zip(near, W, strict=True))
+    assert float(jnp.abs(state.walls[0].history.tangential).max()) > 0  # sliding contacts with history
+    p = B._member(sim.check_params(broadcast_batch(params, 1)))
+    full = _everyone(sim, state)
+    s, s_full = B._member(state), B._member(full)
+    mass, inertia = forces.masses(p, s)
+
+    def walls(s):
+        return forces.wall_contacts(sim.model, p, s, mass, inertia, sim.wall_aux, [])
+
+    f, t, h, ratio = jax.jit(walls)(s)
+    f_all, t_all, h_all, ratio_all = jax.jit(walls)(s_full)
+    assert float(jnp.abs(f).max()) > 0
+    # the same law on the same contacts, summed in another order: float64 round-off
+    np.testing.assert_allclose(f, f_all, rtol=0, atol=1e-12 * float(jnp.abs(f_all).max()))
+    np.testing.assert_allclose(t, t_all, rtol=0, atol=1e-12 * float(jnp.abs(t_all).max()) + 1e-30)
+    np.testing.assert_array_equal(ratio, ratio_all)  # exact: the same max of the same numbers
+    for k, (wall, ws) in enumerate(zip(sim.model.walls, s.walls, strict=True)):
+        # the list's history, written back onto all particles, is the all-particles history
+        back = wall_lists.carry(wall, ws.replace(history=h[k]), s_full.walls[k].rows, ws.candidates)
+        for a, b in zip(back, h_all[k], strict=True):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * (float(jnp.abs(b).max()) or 1.0))
+
+
+def test_wall_list_overflow_is_reallocated():
+    sim, params, state = _scene("layer")
+    state = sim.run(params, state, 400)
+    N = sim.n_particles
+    near = [int(jnp.sum(ws.rows < N)) for ws in state.walls]
+    k = int(np.argmax(near))  # the wall with the most particles near it (the tube)
+    wall, ws = sim.model.walls[k], state.walls[k]
+    assert near[k] >= 4
+
+    def with_list(s, ws_k):
+        return s.replace(walls=s.walls[:k] + (ws_k,) + s.walls[k + 1 :])
+
+    # a list with room for half of the particles near the wall
+    small_rows = ws.rows[:, : near[k] // 2]
+    hist = jax.vmap(lambda w, r: wall_lists.carry(wall, w, r, w.candidates))(ws, small_rows)
+    flagged = sim._jit_rebuild(with_list(state, ws.replace(rows=small_rows, history=hist)))
+    assert int(flagged.error[0]) == ErrorCode.WALL_LIST_OVERFLOW  # exact: a flag, nothing else overflowed
+    # the reference starts from the same contact history (the particles left out of the small list lost theirs)
+    kept = jax.vmap(lambda w, r: wall_lists.carry(wall, w, r, w.candidates))(flagged.walls[k], ws.rows)
+    ref = sim.run(params, sim._jit_rebuild(with_list(state, ws.replace(history=kept))), 200, chunk=200)
+    out = sim.run(params, flagged, 200, chunk=200)  # sees the flag, grows the list, reruns the chunk
+    assert out.walls[k].rows.shape[-1] >= near[k]
+    assert int(out.error[0]) == 0
+    # round-off: the wall sums in another order after the reallocation (float64)
+    np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
