@@ -4,7 +4,12 @@ The same scene runs in both codes, for several fill seeds:
 
 * the same STL meshes (funnel, plug, pad: ``FunnelGeometry.export_stl``, written
   as ASCII STL, which LIGGGHTS needs) -- jaxdem uses the funnel *mesh* too
-  (``build_model(..., use_mesh=True)``), not its analytic cone;
+  (``build_model(..., use_mesh=True)``), not its analytic cone, unless
+  ``--jaxdem-funnel analytic`` is given: the exact cone instead of the 48-gon
+  (0.2 % narrower across its flats, 0.05 mm at the outlet), 3x faster in
+  jaxdem because its mesh contacts need 16 slots per particle at the outlet
+  ring (measured at 1946 particles: 2.7 ms of a 3.5 ms step on the mesh, the
+  whole analytic step about 1.3 ms);
 * the same particles: radii and densities from ``jaxdem.materials.particle_set``
   (as ``jaxdem.funnel.experiment.prepare`` makes them), the positions of
   jaxdem's seeded random fill, written to a LIGGGHTS ``read_data`` file;
@@ -158,6 +163,7 @@ def build_scene(
     dtype: str = "float32",
     record_s: float = 0.02,
     mesh_capacity: int = MESH_CAPACITY,
+    jaxdem_funnel: str = "mesh",
 ) -> Scene:
     """jaxdem's prepared run for one seed, with the model rebuilt for the cross-check."""
     from jaxdem.contact.law import ContactLaw
@@ -190,7 +196,7 @@ def build_scene(
         law=law,
         attraction_margin=base.sim.model.attraction_margin,
         dtype=dtype,
-        use_mesh=True,
+        use_mesh=jaxdem_funnel == "mesh",
         mesh_capacity=mesh_capacity,
     )
     sim = Simulation(model, particles.radius, particles.type_id, n_types=len(particles.type_names))
@@ -641,6 +647,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=MESH_CAPACITY,
         help=f"jaxdem funnel-mesh contact slots per particle (default {MESH_CAPACITY})",
     )
+    ap.add_argument(
+        "--jaxdem-funnel",
+        choices=("mesh", "analytic"),
+        default="mesh",
+        help="jaxdem's funnel: the same STL mesh as LIGGGHTS (default) or the exact cone (3x faster)",
+    )
     ap.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="jaxdem precision")
     ap.add_argument("--out", type=Path, default=Path("runs/liggghts_crosscheck"))
     ap.add_argument("--jaxdem-only", action="store_true", help="run only jaxdem (no LIGGGHTS needed)")
@@ -701,6 +713,7 @@ def main(argv=None) -> int:
             rolling_radius=args.rolling_radius,
             dtype=args.dtype,
             mesh_capacity=args.mesh_capacity,
+            jaxdem_funnel=args.jaxdem_funnel,
         )
         report["scenes"].append(
             {

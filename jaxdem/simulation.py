@@ -558,8 +558,10 @@ class Simulation:
             n = min(chunk, n_steps - done)
             new = advance(params, state, n)
             code = int(np.bitwise_or.reduce(distributed.gather(new.error)))
-            fatal = ErrorCode.NAN | ErrorCode.OVERLAP | ErrorCode.TOO_FAST
-            if code & (LIST_OVERFLOW | ErrorCode.WALL_OVERFLOW) and not code & fatal:
+            # an overflow comes first even with a fatal bit: a contact the full list would have held was missed
+            # (a particle left out of a wall's list falls through the wall and overlaps what lies beyond);
+            # the rerun with larger lists shows whether the fatal error is real
+            if code & (LIST_OVERFLOW | ErrorCode.WALL_OVERFLOW):
                 reallocations += 1
                 if reallocations > max_reallocations:
                     self.check(new)

@@ -33,10 +33,15 @@ def is_mesh(wall) -> bool:
     return hasattr(wall, "candidates")
 
 
+SMALL_SCENE = 256  # up to this many particles a list holds every particle: no reallocation, no recompile
+
+
 def floor_capacity(n_particles: int) -> int:
     """Smallest list: a quarter of the particles (a heap's bottom layer on a pad of
-    the funnel scene is about that), so that a growing heap reallocates rarely."""
-    return max(1, int(math.ceil(n_particles / 4)))
+    the funnel scene is about that), so that a growing heap reallocates rarely; all
+    particles in small scenes, where a reallocation's recompile (seconds) costs more
+    than the lists save."""
+    return max(1, min(n_particles, max(int(math.ceil(n_particles / 4)), SMALL_SCENE)))
 
 
 def near(wall, ws, aux, position, radius, reach, candidates):

@@ -28,6 +28,12 @@ from jaxdem.walls.mesh import TriangleMesh
 from jaxdem.walls.mesh_wall import MeshWall
 
 
+@pytest.fixture(autouse=True)
+def _quarter_lists(monkeypatch):
+    """Lists sized as in a large scene (a quarter of the particles), not every particle."""
+    monkeypatch.setattr(wall_lists, "SMALL_SCENE", 1)
+
+
 def _scene(kind: str, n: int = 60):
     """A cohesive cluster dropped into a cylinder on a floor (or onto a mesh box's bottom), spinning."""
     radii, pos, vel, omega = B._cluster(n, seed=5)
