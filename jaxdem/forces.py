@@ -7,9 +7,9 @@ each, on the half list ``state.pair_slots`` (pairs i < j of the neighbour rows,
 see :mod:`jaxdem.neighbors`), through
 :func:`~jaxdem.contact.law.pair_interaction_both`; the force goes to i and its
 negative to j, and each particle gets its own torque, by one ``segment_sum``.
-Wall laws run on each wall's slots [N, S] through
-:func:`~jaxdem.contact.law.pair_interaction`. Both are vmapped here and nowhere
-else.
+Wall laws run on the slots [W, S] of each wall's list of nearby particles
+(:mod:`jaxdem.wall_lists`) through :func:`~jaxdem.contact.law.pair_interaction`,
+all walls in one evaluation. Both are vmapped here and nowhere else.
 
 Why a half list with a scatter (measured on the 2-core development machine,
 float32, CPU time of the pair forces alone, 2000-sphere pile of

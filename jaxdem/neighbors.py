@@ -189,8 +189,12 @@ def pair_capacity(idx, multiplier: float, minimum: int = 0) -> int:
     """Static half-list capacity for Dense lists ``idx`` [B, N, K] (host side).
 
     ``multiplier`` x the largest member's pair count, at least ``minimum`` (a
-    reallocation's growth) and N*K/4 (headroom for a packing that densifies),
-    at most N*K/2 (a symmetric Dense list cannot hold more pairs)."""
+    reallocation's size) and 2N (four neighbours per particle: headroom for a
+    loose start that packs), at most N*K/2 (a symmetric Dense list cannot hold
+    more pairs). The floor used to be N*K/4; with K sized for a dense packing
+    up front (:func:`dense_packing_capacity`, K = 17 for the funnel) that made
+    P twice the pairs present, and the step cost follows P: pile of 2000 at
+    3200 pairs, 1.6 ms -> 0.71 ms per step with the history on the half list."""
     idx = np.asarray(idx)
     N, K = idx.shape[-2:]
     upper = (idx < N) & (idx > np.arange(N)[:, None])
