@@ -20,7 +20,7 @@ from jaxdem import forces, wall_lists
 from jaxdem.contact.law import ContactLaw
 from jaxdem.errors import ErrorCode
 from jaxdem.model import Model
-from jaxdem.params import broadcast_batch, make_params
+from jaxdem.params import broadcast_batch
 from jaxdem.simulation import Simulation
 from jaxdem.verify import benchmarks as B
 from jaxdem.walls import ConeWall, PlaneWall
@@ -52,18 +52,7 @@ def _scene(kind: str, n: int = 60):
         walls = (MeshWall("box", TriangleMesh.from_trimesh(box), capacity=6),)
     else:
         walls = (PlaneWall("floor", (0, 0, 0), (0, 0, 1)), ConeWall("tube", -1e-3, R, 0.02, R))
-    params = make_params(
-        shear_modulus=[3.8e6],
-        poisson=[0.3],
-        density=[1000.0],
-        restitution=0.5,
-        static_friction=0.5,
-        rolling_friction=0.1,
-        surface_energy=0.05,
-        wall_static_friction=0.4,
-        wall_shear_modulus=(7e10,),
-        wall_poisson=(0.3,),
-    )
+    params = B._cluster_params()  # cohesive, frictional; wall values default to the particles' (steel moduli)
     model = Model(
         dt=2e-7,
         domain_lower=(-R - 2e-3, -R - 2e-3, -0.002),
