@@ -53,7 +53,7 @@ class ForceResult(NamedTuple):
     force: jax.Array  # [N, 3] including gravity
     torque: jax.Array  # [N, 3]
     history: ContactHistory  # [P, 3] on the half list, [N, K, 3] on the full rows
-    wall_histories: tuple  # ContactHistory [N, S, 3] per wall
+    wall_histories: tuple  # ContactHistory [W, S, 3] per wall (its list of nearby particles)
     overlap_ratio: jax.Array  # [N] largest overlap / smaller radius over the particle's contacts
     n_contacts: jax.Array  # [N] active pair contacts (for coordination numbers)
 

@@ -3,7 +3,8 @@
 Contract: :class:`State` holds everything that changes during a run, as JAX
 arrays, for ONE member; a batch of B members has a leading axis B on every
 array leaf (the neighbour list's static fields -- capacity, update function --
-are shared). Shapes: N particles, K neighbour slots, S contact slots of a wall.
+are shared). Shapes: N particles, K neighbour slots, P half-list pairs, S contact
+slots of a wall, W particles in a wall's list (:mod:`jaxdem.wall_lists`).
 
 The per-pair tangential/rolling history ``history[p]`` [P, 3] belongs to the
 pair of the half-list slot ``pair_slots[p]`` (i < j, seen from i): each pair is
