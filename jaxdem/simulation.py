@@ -493,12 +493,10 @@ class Simulation:
                 s.walls[k], jax.lax.stop_gradient(s.position), s.radius
             )
 
-        W_old = ws.rows.shape[-1]
-        if seen is None:
-            W = wall_lists.grown_capacity(W_old, counts(state), grow, self.spec.capacity_multiplier)
-        else:  # sized on the particles near the wall where the overflow was seen
-            now = max(int(np.max(np.asarray(counts(state)))), int(np.max(np.asarray(counts(seen)))))
-            W = max(int(math.ceil(1.1 * W_old)) + 1, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
+        now = np.asarray(counts(state))
+        if seen is not None:  # sized on the particles near the wall where the overflow was seen; grows >= 1.1x
+            now, grow = np.maximum(now, np.asarray(counts(seen))), 1.1
+        W = wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier)
         rows, hist, _ = jax.vmap(lambda w, x, r: wall_lists.rebuild(wall, w, aux, x, r, reach, w.candidates, W))(
             ws, pos, state.radius
         )
