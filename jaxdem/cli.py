@@ -121,7 +121,10 @@ def _aor(args) -> int:
         f"{'discharge':>9} {'lost':>5} rest"
     )
     for m in result["members"]:
-        dis = f"{m['discharge_time_s']:.2f} s" if m["discharge_time_s"] is not None else "not empty"
+        if m["discharge_time_s"] is not None:
+            dis = f"{m['discharge_time_s']:.2f} s"
+        else:
+            dis = f"arch {100 * m['fraction_left_in_funnel']:.0f}%" if m.get("arched") else "not empty"
         print(
             f"{m['label']:>10} {m['seed']:>4} {m['aor_formula_deg']:11.2f}° {m['aor_image_deg']:7.2f} ± "
             f"{m['aor_image_std_deg']:4.2f}° {1e3 * m['heap_height_m']:7.1f} {dis:>9} {m['n_lost']:>5} "
@@ -251,7 +254,11 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--top-diameter-mm", type=float, default=150.0)
     a.add_argument("--funnel-stl", help="use this STL/OBJ mesh as the funnel wall (give matching --outlet/--top sizes)")
     a.add_argument("--stl-scale", type=float, default=1.0, help="multiply STL coordinates (1e-3 for mm files)")
-    a.add_argument("--stop-at-rest", action="store_true", help="stop once every funnel is empty and heap at rest")
+    a.add_argument(
+        "--stop-at-rest",
+        action="store_true",
+        help="stop once every member is at rest with its funnel empty or arched (nothing out for 0.5 s)",
+    )
     a.add_argument("--out", required=True, help="output folder (refused if it exists, unless --overwrite)")
     a.add_argument("--overwrite", action="store_true")
     a.add_argument("--no-progress", action="store_true")

@@ -150,3 +150,44 @@ def test_interrupted_run_leaves_valid_incomplete_result_and_resumes(tmp_path, so
     assert final["complete"] is True
     assert final["steps"] == final["settle_steps"] + round(0.4 / final["dt_s"])
     assert np.isfinite(final["members"][0]["aor_formula_deg"])
+
+
+def test_arch_criterion_on_recorded_fractions():
+    """An arch is a funnel that still holds > 1 % of the sample and lost less than half the smallest
+    particle's mass over the last 0.5 s; a funnel still draining or already empty is not arched."""
+    from jaxdem.funnel.experiment import ARCH_STILL_S, _arched
+
+    masses = np.full(100, 1e-3)  # one particle = 1 % of the sample; tolerance 0.5 %
+    times = np.arange(1, 41) * 0.02  # 0.02 ... 0.8 s
+    held = np.where(times < 0.2, 1.0 - times, 0.8)  # drains, then blocked from 0.2 s on
+    draining = 1.0 - times
+    empty = np.where(times < 0.5, 1.0 - 2 * times, 0.0)
+    fractions = np.stack([held, draining, empty], axis=1)
+    assert _arched(times, fractions, masses).tolist() == [True, False, False]
+    # not before ARCH_STILL_S of record: the first 0.5 s cannot show an arch
+    early = times < ARCH_STILL_S
+    assert not _arched(times[early], fractions[early], masses).any()
+    # one particle leaking out of the arch within the window is not an arch
+    leak = held.copy()
+    leak[-1] -= 0.01
+    assert not _arched(times, leak[:, None], masses)[0]
+
+
+def test_stop_at_rest_ends_an_arched_run_early(tmp_path):
+    """Frictional spheres over a 2-diameter outlet jam at once (a mechanical arch, no cohesion); with
+    --stop-at-rest the run ends once it is at rest and nothing has come out for 0.5 s, well before the
+    8 s asked for (the Beverloo estimate of the discharge is 7 s), and says so. A cohesive sample over
+    a 3-diameter outlet is NOT such a case: it trickles out for seconds at a kinetic-energy ratio of
+    ~0.02 (measured), and the run goes on."""
+    params = tmp_path / "jam.toml"
+    params.write_text('[[set]]\nlabel = "jam"\nshear_modulus_MPa = 1.0\njkr_surface_energy_J_m2 = 0.0\n')
+    out = tmp_path / "run"
+    args = ["aor", "--material", "sawdust", "--particles", "80", "--duration", "8.0", "--settle", "0.05"]
+    args += ["--outlet-diameter-mm", "14", "--pad-diameter-mm", "60", "--outlet-height-mm", "60"]
+    rc = main([*args, "--no-progress", "--stop-at-rest", "--params-file", str(params), "--out", str(out)])
+    assert rc == 0
+    result = json.loads((out / "result.json").read_text())
+    member = result["members"][0]
+    assert member["arched"] and member["fraction_left_in_funnel"] > 0.5
+    assert member["discharge_time_s"] is None
+    assert result["stopped_at_rest"] and 0.5 <= result["simulated_time_s"] < 3.0

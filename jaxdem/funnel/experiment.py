@@ -18,8 +18,12 @@ folder, runs all members as ONE batch and writes:
 
 Sequence: random loose fill of the blocked funnel (seeded), settling with the
 plug closed for ``settle_s``, release (plug removed, t = 0), discharge and heap
-formation until ``duration_s`` (or, with ``stop_at_rest``, until every member's
-funnel is empty and its heap is at rest). The discharge time is the first time
+formation until ``duration_s`` (or, with ``stop_at_rest``, until every member is
+done: its kinetic energy is below ``rest_threshold`` (:func:`~jaxdem.funnel.measure.at_rest`)
+and its funnel is either empty or *arched* -- no mass has left it for the last
+``ARCH_STILL_S`` = 0.5 s while more than 1 % of the sample is still in it; a static
+arch in a deterministic run stays static, so running on to ``duration_s`` would
+change nothing; members report ``arched``). The discharge time is the first time
 the mass left above the outlet falls below 1 % of the sample.
 
 Particles and material (:func:`resolve_material`, :func:`make_particles`): by
@@ -69,6 +73,7 @@ from .measure import at_rest, heap_metrics, on_pad_mask
 from .scene import build_model
 
 DISCHARGED_FRACTION = 0.01  # mass fraction left above the outlet that counts as "funnel empty"
+ARCH_STILL_S = 0.5  # an arched funnel: nothing has left it for this long (s of simulated time)
 BEVERLOO_C, BEVERLOO_K = 0.58, 1.5  # Beverloo et al. (1961) discharge-rate constants
 
 
@@ -451,7 +456,21 @@ def _all_done(state, masses, radius, record, config) -> bool:
     empty = np.asarray(record["fraction_in_funnel"][-1]) <= DISCHARGED_FRACTION
     ke = np.asarray(jnp.mean(_kinetic(state, masses, radius), -1))
     ref = float(jnp.mean(masses * 9.81 * 2 * radius))
-    return bool(np.all(empty) and np.all(ke / ref < config.rest_threshold))
+    still = _arched(record["time_s"], np.asarray(record["fraction_in_funnel"]), masses)
+    return bool(np.all((empty | still) & (ke / ref < config.rest_threshold)))
+
+
+def _arched(times, fractions, masses) -> np.ndarray:
+    """[B] whether each member's funnel holds more than 1 % of the sample and has lost less than half
+    the smallest particle's mass over the last ``ARCH_STILL_S`` (fractions: [records, B])."""
+    fractions = np.asarray(fractions, float)
+    if fractions.ndim != 2 or not len(times) or times[-1] < ARCH_STILL_S:
+        return np.zeros(fractions.shape[-1] if fractions.ndim == 2 else 0, bool)
+    masses = np.asarray(masses, float)
+    tol = 0.5 * masses.min() / masses.sum()
+    k = int(np.searchsorted(np.asarray(times), times[-1] - ARCH_STILL_S, side="right")) - 1
+    k = max(k, 0)
+    return (fractions[-1] > DISCHARGED_FRACTION) & (fractions[k] - fractions[-1] < tol)
 
 
 def _discharge_time(times, fractions) -> float | None:
@@ -489,6 +508,7 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
             config.rest_threshold,
         )
         f_b = fractions[:, b].tolist() if len(fractions) else []
+        arched = bool(_arched(record["time_s"], fractions[:, b : b + 1], masses)[0]) if len(fractions) else False
         values = dict((run.material or resolve_material(config)).best_fit)
         values.update(member.get("params") or {})
         members.append(
@@ -504,6 +524,7 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
                 "bulk_density_kg_m3": metrics["bulk_density_kg_m3"],
                 "discharge_time_s": _discharge_time(record["time_s"], f_b),
                 "fraction_left_in_funnel": f_b[-1] if f_b else 1.0,
+                "arched": arched,
                 "n_particles": particles.n,
                 "n_on_pad": metrics["n_on_pad"],
                 "n_lost": int(particles.n - active.sum()),
@@ -522,6 +543,7 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
         if b == 0:
             plot_profile(out / "profile.png", metrics, geometry, title=title)
     steps = int(done)
+    simulated = max(0, steps - n_settle) * sim.model.dt
     info = provenance()
     return {
         "complete": complete,
@@ -530,7 +552,8 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
         "wall_time_s": wall,
         "steps": steps,
         "settle_steps": n_settle,
-        "simulated_time_s": max(0, steps - n_settle) * sim.model.dt,
+        "simulated_time_s": simulated,
+        "stopped_at_rest": bool(complete and config.stop_at_rest and simulated < config.duration_s - sim.model.dt),
         "dt_s": sim.model.dt,
         "particle_steps_per_s": steps * particles.n * len(config.members) / max(wall, 1e-9),
         "versions": info["versions"],
