@@ -15,25 +15,25 @@ physical range or inverted, a budget that cannot confirm anything), raising
     [parameters]                         # calibrated: [lower, upper] in the key's unit
     static_friction = [0.01, 0.8]
     rolling_friction = [0.01, 0.8]
-    jkr_surface_energy_J_m2 = [0.05, 0.5]
+    jkr_surface_energy_J_m2 = [0.05, 0.5] # default job: [0, 0.05], see DEFAULT_MAX_SURFACE_ENERGY
     restitution = [0.1, 0.8]
 
     [fixed]                              # other values (default: the preset's best fit)
     shear_modulus_MPa = 6.0
 
     [scene]                              # the scene simulated while optimising (a proxy)
-    particles = 300                      # count; particle size stays the paper's
+    particles = 600                      # count; particle size stays the paper's
     outlet_diameter_mm = 45.0
-    outlet_height_mm = 100.0
+    outlet_height_mm = 60.0
     pad_diameter_mm = 100.0
-    duration_s = 0.7                     # after release
+    duration_s = 0.8                     # after release
     settle_s = 0.05
     dtype = "float64"
 
     [optimizer]
     starts = 2                           # multi-start batch, one run
     seeds = 2                            # fills per start (common to all starts)
-    iterations = 4
+    iterations = 6
     learning_rate = 0.35                 # Adam, in the unconstrained (logit) space
     windows = 2                          # differentiated windows per rollout
     window_steps = 300
@@ -94,6 +94,25 @@ OPTIMIZER_KEYS = {
 CONFIRM_KEYS = {"top": int, "seeds": int, "full": bool}
 
 
+# The default job's upper bound on the JKR surface energy (J/m², jaxdem's = EDEM's convention). In
+# jaxdem's reconstruction of the paper's scene (its particle count and sample mass, so each sawdust
+# particle weighs 0.50 mN) every value of the paper's Table 1 range for sawdust (0.05-0.5) arches the
+# 45 mm outlet: measured on the 1946-particle scene, gamma = 0.06 left 77 % of the sample in the funnel
+# after 1.5 s, 0.12 (F5) 96.5 %; on the default proxy scene, gamma = 0.03 discharged in 0.5 s while
+# 0.02 with rolling friction 0.3 did not empty in 0.8 s (docs/seed_reproduction.md). An arched
+# funnel has no heap to compare with the measured one, and the windowed gradient cannot see the
+# arching threshold, so the default job searches [0, min(Table 1 upper, 0.05)] (0.05: the paper's
+# lower bound for sawdust); a [parameters] entry in a config file restores any range.
+DEFAULT_MAX_SURFACE_ENERGY = 0.05
+
+
+def _default_bounds(mat, name: str) -> tuple:
+    lo, hi = mat.ranges[name]
+    if name == "surface_energy":
+        return (0.0, min(hi, DEFAULT_MAX_SURFACE_ENERGY))
+    return (lo, hi)
+
+
 class ConfigError(ParameterError):
     """A calibration configuration that cannot run; the message names the file and key."""
 
@@ -107,13 +126,13 @@ class Target:
 
 @dataclasses.dataclass(frozen=True)
 class SceneConfig:
-    particles: int = 300
+    particles: int = 600
     outlet_diameter_mm: float = 45.0
-    outlet_height_mm: float = 100.0
+    outlet_height_mm: float = 60.0
     pad_diameter_mm: float = 100.0
     cone_angle_deg: float = 60.0
     top_diameter_mm: float = 150.0
-    duration_s: float = 0.7
+    duration_s: float = 0.8
     settle_s: float = 0.05
     dtype: str = "float64"
 
@@ -122,7 +141,7 @@ class SceneConfig:
 class OptimizerConfig:
     starts: int = 2
     seeds: int = 2
-    iterations: int = 4
+    iterations: int = 6
     learning_rate: float = 0.35
     windows: int = 2
     window_steps: int = 300
@@ -249,8 +268,10 @@ def _parse(data: dict, where: str) -> CalibrationConfig:
         targets.append(Target(name, value, std))
 
     params_in = data.get("parameters")
-    if params_in is None:
-        params_in = {SI_TO_USER[n][0]: [x / SI_TO_USER[n][1] for x in mat.ranges[n]] for n in DEFAULT_CALIBRATED}
+    if params_in is None:  # the default job: Table 1, the surface energy capped (DEFAULT_MAX_SURFACE_ENERGY)
+        params_in = {
+            SI_TO_USER[n][0]: [x / SI_TO_USER[n][1] for x in _default_bounds(mat, n)] for n in DEFAULT_CALIBRATED
+        }
     names, lows, highs = [], [], []
     for key, bounds in params_in.items():
         if key not in USER_KEYS:
@@ -303,7 +324,7 @@ def load_config(path) -> CalibrationConfig:
 
 
 def default_config(material: str, **overrides) -> CalibrationConfig:
-    """The default job for a preset (the paper's measured AoR, Table 1 bounds)."""
+    """The default job for a preset (the paper's measured AoR, Table 1 bounds but the surface energy's)."""
     data = {"material": material}
     data.update(overrides)
     return _parse(data, f"<default config for {material}>")
