@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .optimize import summarize
+from .optimize import starting_points, summarize
 from .rollout import forward
 from .scene import build_scene, member_theta
 
@@ -30,7 +30,7 @@ def cma_es(problem, budget_particle_steps: float, *, popsize=None, seed=0, progr
     popsize = popsize or max(4, problem.optimizer.starts)
     seeds = tuple(range(problem.optimizer.seeds))
     scenes = [build_scene(problem, task, popsize, seeds) for task in problem.tasks]
-    x0 = (space.sample(1, problem.optimizer.seed)[0] - lo) / (hi - lo)
+    x0 = (starting_points(problem)[0] - lo) / (hi - lo)  # the gradient job's first start
     es = cma.CMAEvolutionStrategy(
         x0.tolist(), 0.3, {"bounds": [[0.0] * P, [1.0] * P], "popsize": popsize, "seed": seed + 1, "verbose": -9}
     )

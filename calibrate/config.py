@@ -38,6 +38,7 @@ physical range or inverted, a budget that cannot confirm anything), raising
     windows = 2                          # differentiated windows per rollout
     window_steps = 300
     seed = 0                             # starting points (Latin hypercube)
+    start = "best-fit"                   # start 0 at the paper's set (outside bounds: midpoint); "latin-hypercube"
 
     [confirm]
     top = 1                              # best candidates confirmed
@@ -90,7 +91,9 @@ OPTIMIZER_KEYS = {
     "windows": int,
     "window_steps": int,
     "seed": int,
+    "start": str,
 }
+STARTS = ("best-fit", "latin-hypercube")
 CONFIRM_KEYS = {"top": int, "seeds": int, "full": bool}
 
 
@@ -146,6 +149,10 @@ class OptimizerConfig:
     windows: int = 2
     window_steps: int = 300
     seed: int = 0
+    # "latin-hypercube": every start sampled in the bounds (seeded); "best-fit": start 0 at the base
+    # parameters (a material job: the paper's best fit; a value outside its bounds -> the bounds' midpoint),
+    # the others sampled. A material job defaults to "best-fit", a study calibration to "latin-hypercube".
+    start: str = "latin-hypercube"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,6 +226,8 @@ def _check_numbers(cfg: CalibrationConfig, where: str) -> None:
         raise ConfigError(f"{where}: optimizer.iterations must be at least 1, got {o.iterations}")
     if c.top > o.starts:
         raise ConfigError(f"{where}: confirm.top = {c.top} exceeds optimizer.starts = {o.starts}")
+    if o.start not in STARTS:
+        raise ConfigError(f"{where}: optimizer.start must be one of {', '.join(STARTS)}, got '{o.start}'")
     if s.dtype not in ("float32", "float64"):
         raise ConfigError(f"{where}: scene.dtype must be 'float32' or 'float64', got '{s.dtype}'")
     if s.settle_s < 0:
@@ -304,7 +313,12 @@ def _parse(data: dict, where: str) -> CalibrationConfig:
         space=space,
         fixed=fixed,
         scene=_typed(data.get("scene") or {}, SCENE_KEYS, f"{where} [scene]", SceneConfig),
-        optimizer=_typed(data.get("optimizer") or {}, OPTIMIZER_KEYS, f"{where} [optimizer]", OptimizerConfig),
+        optimizer=_typed(
+            {"start": "best-fit", **(data.get("optimizer") or {})},
+            OPTIMIZER_KEYS,
+            f"{where} [optimizer]",
+            OptimizerConfig,
+        ),
         confirm=_typed(data.get("confirm") or {}, CONFIRM_KEYS, f"{where} [confirm]", ConfirmConfig),
         source=where,
     )

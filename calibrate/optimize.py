@@ -167,7 +167,7 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
     marks = [window_starts(sc, o.windows, o.window_steps) for sc in scenes]
     windows = [WindowGradient(sc, o.window_steps) for sc in scenes]
     opt = optax.adam(o.learning_rate)
-    first = space.sample(o.starts, o.seed) if start_points is None else np.asarray(start_points, float)
+    first = starting_points(problem) if start_points is None else np.asarray(start_points, float)
     u = space.to_unconstrained(first)
     free = np.ones_like(u) if fixed is None else np.isnan(np.asarray(fixed, float)).astype(float)
     held = np.zeros_like(u) if fixed is None else np.nan_to_num(np.asarray(fixed, float))
@@ -242,6 +242,30 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
     return meta
 
 
+def starting_points(problem) -> np.ndarray:
+    """[starts, P]: the optimiser's first iterates (``optimizer.start``, see :class:`calibrate.config.OptimizerConfig`).
+
+    "best-fit": start 0 is the first task's base value of each calibrated parameter (a material job: the
+    paper's best-fit set; an effect strength: 0), replaced by the bounds' midpoint where it lies outside
+    them, or within 5 % of the range from a bound (the unconstrained transform is flat there); the other
+    starts are the Latin hypercube of ``optimizer.seed``. Same points for the gradient job and the baseline.
+    """
+    o, space = problem.optimizer, problem.space
+    if getattr(o, "start", "latin-hypercube") != "best-fit":
+        return space.sample(o.starts, o.seed)
+    lo, hi = (np.asarray(x, float) for x in space.arrays())
+    base = problem.tasks[0].base_values
+    strengths = problem.tasks[0].base_strengths
+    first = []
+    for k, name in enumerate(space.names):
+        v = strengths.get(name[len("effects.") :], 0.0) if name.startswith("effects.") else base.get(name)
+        margin = 0.05 * (hi[k] - lo[k])
+        inside = v is not None and np.isfinite(v) and lo[k] + margin <= v <= hi[k] - margin
+        first.append(float(v) if inside else 0.5 * (lo[k] + hi[k]))
+    rest = space.sample(o.starts - 1, o.seed) if o.starts > 1 else np.zeros((0, space.size))
+    return np.concatenate([np.asarray(first)[None, :], rest], axis=0)
+
+
 def _zero_cost() -> dict:
     return {"particle_steps": 0, "forward_particle_steps": 0, "n_gradient_evals": 0, "n_windows": 0, "wall_time_s": 0.0}
 
@@ -255,4 +279,4 @@ def best_points(history: list, top: int) -> list:
     return sorted(best.values(), key=lambda h: h["loss"])[:top]
 
 
-__all__ = ["best_points", "optimize", "point_loss", "summarize"]
+__all__ = ["best_points", "optimize", "point_loss", "starting_points", "summarize"]
