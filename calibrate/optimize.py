@@ -8,7 +8,15 @@ duration) that gives the measured observables, hence the loss of every start
 
 and the windowed forward-mode derivatives (:mod:`calibrate.rollout`) that give
 its gradient. The gradient is chained to the unconstrained ``u`` and fed to
-``optax.adam``. After every iteration the optimiser state, the history and
+``optax.adam``. Every iterate's loss is measured by complete runs, so each
+start keeps its best iterate and **backtracks** when the measured loss rose: the
+next point is halfway between the best and the rejected iterate, and that
+start's later Adam steps are halved (``step_scale``). Why: the loss has cliffs
+that a windowed gradient cannot see -- a funnel that arches (measured on the
+default sawdust job: from a point 1.5 sigma from both targets, the next steps
+raised rolling friction and cohesion until 24 % and then 71 % of the sample
+stayed in the funnel, loss 4.7 -> 205 -> 1706) -- and the measured loss can.
+After every iteration the optimiser state, the history and
 the cost are written atomically to ``checkpoint.npz`` / ``history.json``, and
 the iteration is appended to ``log.h5``: killed at any point and started again
 with the same configuration, the loop resumes after the last finished
@@ -43,6 +51,7 @@ MISSING_PENALTY_Z = 10.0  # z-score charged for an observable the heap does not 
 # cohesion and friction out of the arching region.
 FUNNEL_LEFT_STD = 0.02
 RUNAWAY_U = 12.0
+BACKTRACK = 0.5  # a rejected iterate: go this fraction of the way back to the best one; later steps x this
 
 
 @dataclasses.dataclass
@@ -56,6 +65,7 @@ class Evaluation:
     gradient_theta: list
     sensitivities: dict  # observable -> d(mean over seeds)/d theta [P], from the windowed surrogate
     particle_steps: int  # cumulative cost of the job when this evaluation was finished
+    accepted: bool = True  # False: the loss rose above this start's best, the next point backtracks
 
 
 def point_loss(problem, obs_mean: dict) -> float:
@@ -206,6 +216,13 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
         grad_u = grads * space.dtheta_du(u) * free
         cost["n_gradient_evals"] += o.starts
         cost["wall_time_s"] += time.perf_counter() - t0
+        best = meta.get("best") or [None] * o.starts  # per start: the lowest measured loss and its u
+        accepted = np.ones(o.starts, bool)
+        for s in range(o.starts):
+            if best[s] is None or (np.isfinite(losses[s]) and losses[s] <= best[s]["loss"]):
+                best[s] = {"u": np.asarray(u[s], float).tolist(), "loss": float(losses[s])}
+            else:
+                accepted[s] = False
         for s in range(o.starts):
             ev = Evaluation(
                 it,
@@ -217,6 +234,7 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
                 grads[s].tolist(),
                 points[s][4],
                 cost["particle_steps"],
+                bool(accepted[s]),
             )
             meta["history"].append(dataclasses.asdict(ev))
         log.append(it, theta, losses, grads, [p[0] for p in points], member_rows)
@@ -224,8 +242,16 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
         if not (np.all(np.isfinite(losses)) and np.all(np.isfinite(grad_u))):
             meta["stopped"] = f"iteration {it}: non-finite loss or gradient (losses {losses}); last good iterate kept"
         else:
-            updates, opt_state = opt.update(grad_u, opt_state)
-            new_u = optax.apply_updates(u, updates)
+            # Adam on the accepted starts (a rejected start's gradient is not used); a rejected start goes
+            # back halfway to its best iterate and its later steps are scaled down
+            updates, opt_state = opt.update(np.where(accepted[:, None], grad_u, 0.0), opt_state)
+            scale = np.asarray(meta.get("step_scale") or [1.0] * o.starts, float)
+            scale = np.where(accepted, scale, BACKTRACK * scale)
+            best_u = np.asarray([b["u"] for b in best], float)
+            new_u = np.where(
+                accepted[:, None], u + scale[:, None] * np.asarray(updates), best_u + BACKTRACK * (u - best_u)
+            )
+            meta["best"], meta["step_scale"] = best, scale.tolist()
             if np.any(np.abs(new_u) > RUNAWAY_U):
                 meta["stopped"] = (
                     f"iteration {it}: a parameter ran onto its bound (|u| > {RUNAWAY_U}); "
