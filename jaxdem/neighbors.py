@@ -163,6 +163,8 @@ def remap_pairs(old_idx, old_slots, new_idx, new_slots, values):
     binary search (funnel N = 1946, P = 7848, K = 15: 0.31 vs 1.46 ms for both
     history leaves), with the same result. A new pair gets zero."""
     N, K = old_idx.shape
+    if K == 0 or old_slots.shape[0] == 0:  # no old pairs (a lone particle): every new pair is new
+        return jnp.zeros(new_slots.shape[:1] + values.shape[1:], values.dtype)
     i1, j1, v1 = pair_ids(new_idx, new_slots)
     hit = old_idx[i1] == j1[:, None]  # [P_new, K_old]: where j sits in the old row i, if at all
     found = v1 & jnp.any(hit, axis=1)
