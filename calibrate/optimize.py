@@ -277,7 +277,7 @@ def starting_points(problem) -> np.ndarray:
     starts are the Latin hypercube of ``optimizer.seed``. Same points for the gradient job and the baseline.
     """
     o, space = problem.optimizer, problem.space
-    if getattr(o, "start", "latin-hypercube") != "best-fit":
+    if o.start != "best-fit":
         return space.sample(o.starts, o.seed)
     lo, hi = (np.asarray(x, float) for x in space.arrays())
     base = problem.tasks[0].base_values
