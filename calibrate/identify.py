@@ -9,7 +9,15 @@ and the calibrated point and returns
   evaluated point, so it is made of complete runs, not of the surrogate; with
   fewer points than parameters + 2 nearby it falls back to the surrogate's
   sensitivities at the calibrated point (``jacobian_source`` says which);
-* ``fisher``: ``Jᵀ diag(1/std²) J``; ``param_std``: the Laplace approximation,
+* ``fisher``: ``Jᵀ diag(1/std²) J``, where std is the measurement std or, given
+  the number of seeds each evaluation averaged (``n_seeds``), the combined std
+  ``sqrt(std_meas² + s²/n_seeds)`` -- s the fill-to-fill spread of the simulated
+  observable, pooled (same weights) over the evaluated points near the
+  calibrated point. The fit's own simulated means scatter by s/sqrt(n_seeds),
+  and that scatter moves the fitted parameters as much as measurement noise
+  does; leaving it out makes the uncertainties too small (measured on the small
+  hidden-effect study: a strength std 4x smaller than its error);
+  ``param_std``: the Laplace approximation,
   posterior std from ``(F + Σ0⁻¹)⁻¹`` where the prior Σ0 is the uniform
   distribution over the bounds (std = range/√12) -- without it one AoR would
   leave the matrix singular;
@@ -30,8 +38,7 @@ def local_jacobian(history: list, names: list, targets, theta0, lower, upper, wi
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     X = np.array([h["theta"] for h in history], float)
     x0 = np.asarray(theta0, float)
-    dn = (X - x0) / (hi - lo)
-    w = np.exp(-0.5 * np.sum(dn**2, axis=1) / width**2)
+    w = _weights(history, x0, lo, hi, width)
     P = len(names)
     rows, ok = [], np.count_nonzero(w > 0.05) >= P + 2
     if ok:
@@ -46,11 +53,35 @@ def local_jacobian(history: list, names: list, targets, theta0, lower, upper, wi
     return np.array([best["sensitivities"][key] for key in keys], float), "windowed surrogate at the optimum"
 
 
-def identifiability(history: list, names: list, targets, theta0, lower, upper, keys=None) -> dict:
-    """See the module docstring; ``keys``: the history's observable key of each target (default its name)."""
+def _weights(history: list, theta0, lower, upper, width: float = 0.25):
+    X = np.array([h["theta"] for h in history], float)
+    dn = (X - np.asarray(theta0, float)) / (np.asarray(upper, float) - np.asarray(lower, float))
+    return np.exp(-0.5 * np.sum(dn**2, axis=1) / width**2)
+
+
+def simulation_std(history: list, keys, theta0, lower, upper) -> np.ndarray:
+    """Fill-to-fill std of each observable, pooled (variance, Gaussian weights) over the evaluated points
+    near ``theta0``; NaN where no point has a std (one seed per point)."""
+    w = _weights(history, theta0, lower, upper)
+    out = []
+    for key in keys:
+        s = np.array([h.get("observables_std", {}).get(key, np.nan) for h in history], float)
+        good = np.isfinite(s) & (w > 0)
+        out.append(float(np.sqrt(np.sum(w[good] * s[good] ** 2) / np.sum(w[good]))) if good.any() else np.nan)
+    return np.array(out)
+
+
+def identifiability(history: list, names: list, targets, theta0, lower, upper, keys=None, n_seeds=None) -> dict:
+    """See the module docstring; ``keys``: the history's observable key of each target (default its name);
+    ``n_seeds``: the fills each evaluation averaged (None: measurement std only)."""
     keys = [t.name for t in targets] if keys is None else list(keys)
     J, source = local_jacobian(history, names, targets, theta0, lower, upper, keys=keys)
-    std = np.array([t.std for t in targets], float)
+    measured_std = np.array([t.std for t in targets], float)
+    sim_std = np.full(len(keys), np.nan)
+    std = measured_std
+    if n_seeds:
+        sim_std = simulation_std(history, keys, theta0, lower, upper)
+        std = np.sqrt(measured_std**2 + np.nan_to_num(sim_std) ** 2 / n_seeds)
     F = J.T @ np.diag(1.0 / std**2) @ J
     prior_std = (np.asarray(upper, float) - np.asarray(lower, float)) / np.sqrt(12.0)
     cov = np.linalg.inv(F + np.diag(1.0 / prior_std**2))
@@ -69,6 +100,9 @@ def identifiability(history: list, names: list, targets, theta0, lower, upper, k
         "jacobian": J.tolist(),
         "jacobian_source": source,
         "fisher": F.tolist(),
+        "target_std": dict(zip(keys, std.tolist(), strict=True)),
+        "simulation_std": dict(zip(keys, [None if not np.isfinite(v) else float(v) for v in sim_std], strict=True)),
+        "n_seeds": n_seeds,
         "param_std": dict(zip(names, post.tolist(), strict=True)),
         "prior_std": dict(zip(names, prior_std.tolist(), strict=True)),
         "constrained": dict(zip(names, (1.0 - post / prior_std).tolist(), strict=True)),

@@ -80,7 +80,15 @@ def run_calibration(config: CalibrationConfig, out_dir, *, full: bool | None = N
     order = sorted(range(len(confirmed["candidates"])), key=lambda k: confirmed_loss(confirmed["candidates"][k]))
     best = confirmed["candidates"][order[0]]
     theta_best = np.array([best["params"][n] for n in space.names])
-    ident = identifiability(history, list(space.names), config.targets, theta_best, space.lower, space.upper)
+    ident = identifiability(
+        history,
+        list(space.names),
+        config.targets,
+        theta_best,
+        space.lower,
+        space.upper,
+        n_seeds=config.optimizer.seeds,
+    )
     cost = dict(meta["cost"])
     cost["optimisation_particle_steps"] = cost["particle_steps"]
     cost["confirmation_particle_steps"] = confirmed["particle_steps"]

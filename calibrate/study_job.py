@@ -85,6 +85,7 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
         problem.space.lower,
         problem.space.upper,
         keys=[k for k, _ in problem.targets()],
+        n_seeds=optimizer.seeds,
     )
     title = f"study {study.path}: {len(history)} evaluations"
     plot_loss(out / "loss.png", history, title)
