@@ -32,12 +32,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--budget-factor", type=float, default=3.0, help="CMA-ES budget / gradient job cost")
     ap.add_argument("--popsize", type=int, default=None)
+    ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
 
     from calibrate.baseline import cma_es, cost_to_tolerance
     from calibrate.config import default_config, load_config
     from calibrate.optimize import optimize
     from calibrate.problem import from_config
+    from calibrate.progress import Progress
     from jaxdem.io.results import provenance, write_json
 
     cfg = load_config(args.config) if args.config else default_config(args.material)
@@ -46,13 +48,25 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     t0 = time.perf_counter()
-    meta = optimize(problem, out / "gradient", cfg.to_dict())
+    bar = Progress(cfg.optimizer.iterations, not args.no_progress, f"gradient {cfg.material}")
+    try:
+        meta = optimize(problem, out / "gradient", cfg.to_dict(), progress=bar)
+    finally:
+        bar.close()
     grad_wall = time.perf_counter() - t0
     grad_cost = meta["cost"]["particle_steps"]
     grad_hit = cost_to_tolerance(problem, meta["history"])
 
     t0 = time.perf_counter()
-    cma = cma_es(problem, args.budget_factor * grad_cost, popsize=args.popsize, seed=cfg.optimizer.seed)
+    budget = args.budget_factor * grad_cost
+
+    def report(generation, spent, best):
+        if not args.no_progress:
+            print(
+                f"CMA-ES generation {generation}: {spent:.3g} / {budget:.3g} particle-steps, best loss of the generation {best:.3g}"
+            )
+
+    cma = cma_es(problem, budget, popsize=args.popsize, seed=cfg.optimizer.seed, progress=report)
     cma_wall = time.perf_counter() - t0
     cma_hit = cost_to_tolerance(problem, cma["history"])
 
