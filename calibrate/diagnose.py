@@ -26,7 +26,8 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
    others two-sided (p = 2Φ(-|z|)); the reported statistic is z²;
 4. confirms by a short refit with each candidate added (all candidates in one
    batch: start k frees only candidate k's strength), giving each
-   ``refit_chi2_dof`` and the fitted strength;
+   ``refit_chi2_dof`` and the fitted strength (``refit_strength``; the
+   linearised estimate ``U*/V`` is reported too, ``one_step_strength``);
 5. says ``verdict``: the best-ranked candidate if its p-value is below
    ``alpha / K`` (Bonferroni over the K candidates, alpha = 0.05) and its refit
    lowers χ²/dof, else ``none``.
@@ -159,7 +160,19 @@ def score_test(J, residual, sigma, present: list, candidates: list, one_sided: d
             pv = float(norm.sf(z))
         else:
             pv = float(2 * norm.sf(abs(z)))
-        out.append({"effect": name, "z": z, "statistic": z * z, "p_value": pv, "fisher": float(max(v_eff, 0.0))})
+        # Gauss-Newton step from 0 with the present parameters re-fitted alongside: the strength that the
+        # linearised model fits (exact for a linear Gaussian model), a first guess for the calibration
+        one_step = float(u_eff / v_eff) if v_eff > 0 else None
+        out.append(
+            {
+                "effect": name,
+                "z": z,
+                "statistic": z * z,
+                "p_value": pv,
+                "fisher": float(max(v_eff, 0.0)),
+                "one_step_strength": one_step,
+            }
+        )
     return out
 
 

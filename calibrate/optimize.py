@@ -271,10 +271,12 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
 def starting_points(problem) -> np.ndarray:
     """[starts, P]: the optimiser's first iterates (``optimizer.start``, see :class:`calibrate.config.OptimizerConfig`).
 
-    "best-fit": start 0 is the first task's base value of each calibrated parameter (a material job: the
-    paper's best-fit set; an effect strength: 0), replaced by the bounds' midpoint where it lies outside
-    them, or within 5 % of the range from a bound (the unconstrained transform is flat there); the other
-    starts are the Latin hypercube of ``optimizer.seed``. Same points for the gradient job and the baseline.
+    "best-fit": start 0 is the problem's written value of each calibrated parameter (``Problem.initial``:
+    a study's model as written, its effect strengths included; otherwise the first task's base value -- a
+    material job: the paper's best-fit set; an effect strength: 0), replaced by the bounds' midpoint where
+    it lies outside them, or within 5 % of the range from a bound (the unconstrained transform is flat
+    there); the other starts are the Latin hypercube of ``optimizer.seed``. Same points for the gradient
+    job and the baseline.
     """
     o, space = problem.optimizer, problem.space
     if o.start != "best-fit":
@@ -284,7 +286,12 @@ def starting_points(problem) -> np.ndarray:
     strengths = problem.tasks[0].base_strengths
     first = []
     for k, name in enumerate(space.names):
-        v = strengths.get(name[len("effects.") :], 0.0) if name.startswith("effects.") else base.get(name)
+        if name in problem.initial:
+            v = problem.initial[name]
+        elif name.startswith("effects."):
+            v = strengths.get(name[len("effects.") :], 0.0)
+        else:
+            v = base.get(name)
         margin = 0.05 * (hi[k] - lo[k])
         inside = v is not None and np.isfinite(v) and lo[k] + margin <= v <= hi[k] - margin
         first.append(float(v) if inside else 0.5 * (lo[k] + hi[k]))

@@ -8,9 +8,10 @@ opens the answer key (``truth.json``) to score it:
 2. ``compare`` the starting model (the study's materials, no effects) -- does it
    flag the misfit?
 3. ``diagnose`` it over the candidate effects -- which one does it recommend?
-4. if it recommends one, add that effect with bounds to the model and
-   ``calibrate`` it on the study: chi²/dof before and after, the recovered
-   strength and its Laplace std.
+4. if it recommends one, add that effect with bounds to the model, at the
+   strength the diagnosis found (:func:`calibration_start`), and ``calibrate``
+   it on the study: chi²/dof before and after, the recovered strength and its
+   Laplace std.
 
 It returns one JSON-serialisable row; :func:`score_row` states the targets of
 the proof (hidden effect ranked first, chi²/dof from above 5 to below 1.5,
@@ -31,6 +32,7 @@ CANDIDATES = ("air_drag", "wall_friction", "rolling_friction", "cohesion")
 FLAG_CHI2_DOF = 5.0
 FITTED_CHI2_DOF = 1.5
 RECOVERY_SIGMAS = 2.0
+RANKING_KEYS = ("effect", "z", "statistic", "p_value", "refit_chi2_dof", "refit_strength", "one_step_strength")
 
 
 def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=True) -> dict:
@@ -56,15 +58,15 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
         "compare_failures": cmp["failures"],
         "diagnose_chi2_dof": diag["chi2_dof"],
         "verdict": diag["verdict"],
-        "ranking": [
-            {k: r[k] for k in ("effect", "z", "statistic", "p_value", "refit_chi2_dof", "refit_strength")}
-            for r in diag["ranking"]
-        ],
+        "ranking": [{k: r.get(k) for k in RANKING_KEYS} for r in diag["ranking"]],
         "diagnose_particle_steps": diag["cost"]["particle_steps"],
     }
     if diag["verdict"] != "none":
         name = diag["verdict"]
-        with_effect = model.with_effect(name, 0.0, BOUNDS.get(name, (-1.0, 1.0)))
+        bounds = BOUNDS.get(name, (-1.0, 1.0))
+        start = calibration_start(next(r for r in diag["ranking"] if r["effect"] == name), bounds)
+        row["calibrate_start"] = start
+        with_effect = model.with_effect(name, start, bounds)
         cal = calibrate_study(study, with_effect, out / "calibrate", optimizer=optimizer, progress=progress)
         row.update(
             chi2_dof_before=cal["chi2_dof_before"],
@@ -77,6 +79,15 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
     truth = json.loads((study_dir / "truth.json").read_text())
     row["hidden"] = {n: truth["truth"]["strengths"][n] for n in truth["truth"]["hidden_effects"]}
     return score_row(row)
+
+
+def calibration_start(entry: dict, bounds) -> float:
+    """The strength the calibration starts from: what the diagnosis recommends (its refit's strength,
+    else the linearised one-step estimate), inside the bounds; 0 when it gave neither."""
+    value = entry.get("refit_strength")
+    if value is None:
+        value = entry.get("one_step_strength")
+    return 0.0 if value is None else float(min(max(value, bounds[0]), bounds[1]))
 
 
 def score_row(row: dict) -> dict:
@@ -102,4 +113,4 @@ def score_row(row: dict) -> dict:
     return row
 
 
-__all__ = ["BOUNDS", "CANDIDATES", "prove_design", "score_row"]
+__all__ = ["BOUNDS", "CANDIDATES", "calibration_start", "prove_design", "score_row"]

@@ -2,7 +2,10 @@
 
 Contract: :func:`calibrate_study` fits the model's free parameters (its
 ``[calibrate]`` entries and effects with ``bounds``) to every measurement of
-the study with :func:`calibrate.optimize.optimize` (one task per experiment),
+the study with :func:`calibrate.optimize.optimize` (one task per experiment;
+start 0 is the model as written -- its parameter values and effect strengths,
+the bounds' midpoint where a value lies outside them or within 5 % of one --,
+the other starts a Latin hypercube),
 then runs ``jaxdem compare`` twice -- the model as written (``before/``) and
 the calibrated model (``after/``) -- over fresh seeds, and writes into the
 output folder ``calibration.json`` (``params`` with ``param_std`` from the
@@ -52,6 +55,8 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    # start 0 is the model as written (e.g. the strength a diagnosis recommends), the others Latin hypercube
+    optimizer = dataclasses.replace(optimizer, start="best-fit")
     problem = from_study(study, model, optimizer, ConfirmConfig(top=1, seeds=confirm_seeds))
     if problem.space.size == 0:
         raise ParameterError(

@@ -41,6 +41,19 @@ def test_score_statistic_equals_the_chi2_reduction_of_a_linear_model():
         assert row["p_value"] == pytest.approx(2 * norm.sf(np.sqrt(drop)), rel=1e-9)
 
 
+def test_one_step_strength_is_the_least_squares_fit_of_a_linear_model():
+    """The Gauss-Newton step U*/V from strength 0 (present parameter re-fitted) equals the candidate's
+    coefficient when it is fitted together with the present parameter (exact for a linear Gaussian model:
+    tolerance 1e-9 relative)."""
+    J, sigma, data, residual = _linear_problem(seed=2, n=40, hidden=0.8)
+    W = np.diag(1 / sigma**2)
+    rows = score_test(J, residual, sigma, ["present"], ["a", "b"], {})
+    for k, row in enumerate(rows):
+        A = J[:, [0, 1 + k]]
+        coef = np.linalg.solve(A.T @ W @ A, A.T @ W @ data)
+        assert row["one_step_strength"] == pytest.approx(coef[1], rel=1e-9)
+
+
 def test_hidden_parameter_is_found_and_no_false_alarm_at_5_percent():
     """Ranking: with a strong hidden effect (5x its noise level) candidate 'a' comes first with a tiny
     p-value; without one, the smallest Bonferroni-corrected p-value exceeds 5 % in about 95 % of
