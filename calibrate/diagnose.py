@@ -374,19 +374,31 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float) -> s
     else:
         top = ranking[0]
         direction = "positive" if top["z"] > 0 else "negative"
+        lo, hi = DEFAULT_BOUNDS.get(verdict, (-1.0, 1.0))
+        guess = top.get("one_step_strength")
+        guess = top["refit_strength"] if guess is None else min(max(guess, lo), hi)
         lines.append(
             f"The misfit points to '{verdict}': score z = {top['z']:.2f} (p = {top['p_value']:.2g}), "
-            f"a {direction} strength would reduce it; refitted with it, chi2/dof = {top['refit_chi2_dof']:.2f} "
-            f"at strength {top['refit_strength']:.3g}. Add it to model.toml and run jaxdem calibrate on the study."
+            f"a {direction} strength would reduce it; the linearised fit puts it at {_g(top.get('one_step_strength'))}"
+            f", and a short refit with it reached chi2/dof = {top['refit_chi2_dof']:.2f} at strength "
+            f"{top['refit_strength']:.3g}. Add it to model.toml and run jaxdem calibrate on the study:"
         )
+        lines += ["", "```toml", f"[effects.{verdict}]", f"strength = {guess:.4g}", f"bounds = [{lo:g}, {hi:g}]", "```"]
     lines.append("")
-    lines.append("| effect | z | p | refit chi2/dof | refit strength | method |")
-    lines.append("|---|---|---|---|---|---|")
+    lines.append("| effect | z | p | one-step strength | refit chi2/dof | refit strength | method |")
+    lines.append("|---|---|---|---|---|---|---|")
     for e in ranking:
         rc = "-" if e["refit_chi2_dof"] is None else f"{e['refit_chi2_dof']:.2f}"
-        rs = "-" if e["refit_strength"] is None else f"{e['refit_strength']:.3g}"
-        lines.append(f"| {e['effect']} | {e['z']:.2f} | {e['p_value']:.2g} | {rc} | {rs} | {e['method']} |")
+        rs = _g(e["refit_strength"])
+        lines.append(
+            f"| {e['effect']} | {e['z']:.2f} | {e['p_value']:.2g} | {_g(e.get('one_step_strength'))} | {rc} | {rs} "
+            f"| {e['method']} |"
+        )
     return "\n".join(lines)
+
+
+def _g(value) -> str:
+    return "-" if value is None else f"{value:.3g}"
 
 
 def _plot(path, ranking, threshold):

@@ -82,11 +82,14 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
 
 
 def calibration_start(entry: dict, bounds) -> float:
-    """The strength the calibration starts from: what the diagnosis recommends (its refit's strength,
-    else the linearised one-step estimate), inside the bounds; 0 when it gave neither."""
-    value = entry.get("refit_strength")
+    """The strength the calibration starts from: what the diagnosis recommends (the linearised one-step
+    estimate of the score test, else its short refit's strength), inside the bounds; 0 when it gave neither.
+
+    The one-step estimate comes first: on small_rolling_friction (session 6) it was 0.158 against the
+    truth's 0.15, while the two-iteration refit had not moved from its start (0.02)."""
+    value = entry.get("one_step_strength")
     if value is None:
-        value = entry.get("one_step_strength")
+        value = entry.get("refit_strength")
     return 0.0 if value is None else float(min(max(value, bounds[0]), bounds[1]))
 
 
