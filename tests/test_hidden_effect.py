@@ -11,7 +11,7 @@ The checks are the issue's targets:
 (a) compare flags the misfit: chi²/dof above 5;
 (b) diagnose ranks the hidden effect first and recommends it;
 (c) after adding it, calibration brings chi²/dof below 1.5 and recovers the
-    hidden strength within 2 of its reported (Laplace) std;
+    hidden strength within 2 of its reported (Laplace) std (two tests);
 (d) on the control, diagnose says ``none``.
 
 Each is a statistical statement about one noise realisation (the designs' fixed
@@ -113,10 +113,10 @@ KNOWN_MISS = (
 )
 AIR_DRAG_MISS = pytest.param("small_air_drag", marks=pytest.mark.xfail(strict=True, reason=KNOWN_MISS))
 ROLLING_FIT_MISS = (
-    "measured in session 5 (runs/proof-rf): compare chi2/dof 8.97, rolling_friction ranked first (z 9.53) and "
-    "recommended, but the calibration with it ends at chi2/dof 2.08 (target < 1.5) and a strength of "
-    "0.138 +- 0.003 against the truth's 0.15 (4 sigma): heaps of 130 particles scatter more than the Laplace "
-    "std says, and the optimiser's steps beyond its first iterate half-blocked an outlet"
+    "measured in session 6 (runs/proof-rf6): the score test's one-step estimate was 0.158 (truth 0.15) and the "
+    "calibration started there, but the fit's two seeds prefer 0.188 (loss 21.7 against 33.1 at 0.158; the "
+    "steps to 0.194-0.211 left 11-37 % of a sample in a funnel), and its Laplace std with the simulation noise is "
+    "0.010: 3.7 sigma"
 )
 ROLLING_FIT = pytest.param("small_rolling_friction", marks=pytest.mark.xfail(strict=True, reason=ROLLING_FIT_MISS))
 
@@ -138,10 +138,17 @@ def test_diagnose_ranks_the_hidden_effect_first(proofs, design):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", [ROLLING_FIT, AIR_DRAG_MISS])
-def test_adding_it_brings_chi2_near_one_and_recovers_the_strength(proofs, design):
+@pytest.mark.parametrize("design", ["small_rolling_friction", AIR_DRAG_MISS])
+def test_adding_it_brings_chi2_below_1_5(proofs, design):
+    # small_rolling_friction, session 6: 0.40 over the fresh seeds 2000-2002 (compare gave 8.97 over 0-2)
     row = proofs[design]
     assert row["chi2_dof_after"] < 1.5, row
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("design", [ROLLING_FIT, AIR_DRAG_MISS])
+def test_adding_it_recovers_the_strength_within_2_sigma(proofs, design):
+    row = proofs[design]
     assert row["checks"]["strength_within_2_sigma"], (row["recovered"], row["recovered_std"], row["truth"])
 
 
