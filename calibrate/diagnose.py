@@ -375,8 +375,7 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float) -> s
         top = ranking[0]
         direction = "positive" if top["z"] > 0 else "negative"
         lo, hi = DEFAULT_BOUNDS.get(verdict, (-1.0, 1.0))
-        guess = top.get("one_step_strength")
-        guess = top["refit_strength"] if guess is None else min(max(guess, lo), hi)
+        guess = recommended_strength(top, (lo, hi))
         lines.append(
             f"The misfit points to '{verdict}': score z = {top['z']:.2f} (p = {top['p_value']:.2g}), "
             f"a {direction} strength would reduce it; the linearised fit puts it at {_g(top.get('one_step_strength'))}"
@@ -395,6 +394,18 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float) -> s
             f"| {e['method']} |"
         )
     return "\n".join(lines)
+
+
+def recommended_strength(entry: dict, bounds) -> float:
+    """The strength to add a ranked candidate at: the linearised one-step estimate, else the short refit's
+    strength, inside the bounds; 0 when there is neither.
+
+    The one-step estimate comes first: on small_rolling_friction (session 6) it was 0.158 against the
+    truth's 0.15, while the two-iteration refit had not moved from its start (0.02)."""
+    value = entry.get("one_step_strength")
+    if value is None:
+        value = entry.get("refit_strength")
+    return 0.0 if value is None else float(min(max(value, bounds[0]), bounds[1]))
 
 
 def _g(value) -> str:

@@ -271,9 +271,9 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
 def starting_points(problem) -> np.ndarray:
     """[starts, P]: the optimiser's first iterates (``optimizer.start``, see :class:`calibrate.config.OptimizerConfig`).
 
-    "best-fit": start 0 is the problem's written value of each calibrated parameter (``Problem.initial``:
-    a study's model as written, its effect strengths included; otherwise the first task's base value -- a
-    material job: the paper's best-fit set; an effect strength: 0), replaced by the bounds' midpoint where
+    "best-fit": start 0 is the first task's base value of each calibrated parameter (a material job: the
+    paper's best-fit set; a study: its model as written) and, for a calibrated effect, its strength in the
+    model as written (``Problem.initial``, else 0), replaced by the bounds' midpoint where
     it lies outside them, or within 5 % of the range from a bound (the unconstrained transform is flat
     there); the other starts are the Latin hypercube of ``optimizer.seed``. Same points for the gradient
     job and the baseline.

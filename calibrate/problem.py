@@ -45,8 +45,8 @@ class Problem:
     confirm: ConfirmConfig
     label: str
     material: str = ""
-    # calibrated name -> its value in the model as written (a study's model: its [parameters] or the
-    # material's value, an effect's strength); start 0 of optimizer.start = "best-fit" takes these
+    # calibrated effect ("effects.<name>") -> its strength in the model as written (a calibrated effect is
+    # not among the tasks' base_strengths); start 0 of optimizer.start = "best-fit" takes these
     initial: dict = dataclasses.field(default_factory=dict)
 
     @property
@@ -99,7 +99,7 @@ def from_study(study, model, optimizer: OptimizerConfig, confirm: ConfirmConfig,
         free[f"effects.{name}"] = tuple(bounds)
     names = tuple(free)
     space = ParameterSpace(names, tuple(float(b[0]) for b in free.values()), tuple(float(b[1]) for b in free.values()))
-    tasks, initial = [], {}
+    tasks = []
     for experiment in study.experiments:
         measured = study.measured(experiment.id)
         if not measured:
@@ -114,11 +114,6 @@ def from_study(study, model, optimizer: OptimizerConfig, confirm: ConfirmConfig,
         # 300-step window is comparable to the parameter effect being measured)
         aor = dataclasses.replace(group.config, dtype="float64")
         tasks.append(Task(experiment.id, aor, targets, r["base"], strengths, model.options()))
-        if not initial:
-            for name in names:
-                effect = name.removeprefix("effects.")
-                value = model.effects[effect].strength if name.startswith("effects.") else r["base"].get(name)
-                if value is not None:
-                    initial[name] = float(value)
+    initial = {n: float(model.effects[n.removeprefix("effects.")].strength) for n in names if n.startswith("effects.")}
     label = label or str(getattr(study, "path", "study"))
     return Problem(space, tuple(tasks), optimizer, confirm, label, initial=initial)

@@ -9,7 +9,7 @@ opens the answer key (``truth.json``) to score it:
    flag the misfit?
 3. ``diagnose`` it over the candidate effects -- which one does it recommend?
 4. if it recommends one, add that effect with bounds to the model, at the
-   strength the diagnosis found (:func:`calibration_start`), and ``calibrate``
+   strength the diagnosis recommends (:func:`calibrate.diagnose.recommended_strength`), and ``calibrate``
    it on the study: chi²/dof before and after, the recovered strength and its
    Laplace std.
 
@@ -26,6 +26,7 @@ import json
 from pathlib import Path
 
 from .diagnose import DEFAULT_BOUNDS as BOUNDS  # the bounds the verdict's effect is calibrated within
+from .diagnose import recommended_strength
 
 CANDIDATES = ("air_drag", "wall_friction", "rolling_friction", "cohesion")
 # the targets of the proof (issue: "from above 5 to below 1.5", "within 2 sigma")
@@ -64,7 +65,7 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
     if diag["verdict"] != "none":
         name = diag["verdict"]
         bounds = BOUNDS.get(name, (-1.0, 1.0))
-        start = calibration_start(next(r for r in diag["ranking"] if r["effect"] == name), bounds)
+        start = recommended_strength(next(r for r in diag["ranking"] if r["effect"] == name), bounds)
         row["calibrate_start"] = start
         with_effect = model.with_effect(name, start, bounds)
         cal = calibrate_study(study, with_effect, out / "calibrate", optimizer=optimizer, progress=progress)
@@ -79,18 +80,6 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
     truth = json.loads((study_dir / "truth.json").read_text())
     row["hidden"] = {n: truth["truth"]["strengths"][n] for n in truth["truth"]["hidden_effects"]}
     return score_row(row)
-
-
-def calibration_start(entry: dict, bounds) -> float:
-    """The strength the calibration starts from: what the diagnosis recommends (the linearised one-step
-    estimate of the score test, else its short refit's strength), inside the bounds; 0 when it gave neither.
-
-    The one-step estimate comes first: on small_rolling_friction (session 6) it was 0.158 against the
-    truth's 0.15, while the two-iteration refit had not moved from its start (0.02)."""
-    value = entry.get("one_step_strength")
-    if value is None:
-        value = entry.get("refit_strength")
-    return 0.0 if value is None else float(min(max(value, bounds[0]), bounds[1]))
 
 
 def score_row(row: dict) -> dict:
@@ -116,4 +105,4 @@ def score_row(row: dict) -> dict:
     return row
 
 
-__all__ = ["BOUNDS", "CANDIDATES", "calibration_start", "prove_design", "score_row"]
+__all__ = ["BOUNDS", "CANDIDATES", "prove_design", "score_row"]

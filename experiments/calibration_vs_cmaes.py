@@ -63,7 +63,8 @@ def main(argv=None) -> int:
     def report(generation, spent, best):
         if not args.no_progress:
             print(
-                f"CMA-ES generation {generation}: {spent:.3g} / {budget:.3g} particle-steps, best loss of the generation {best:.3g}"
+                f"CMA-ES generation {generation}: {spent:.3g} / {budget:.3g} particle-steps, "
+                f"best loss of the generation {best:.3g}"
             )
 
     cma = cma_es(problem, budget, popsize=args.popsize, seed=cfg.optimizer.seed, progress=report)
