@@ -12,6 +12,10 @@ On the CPU, XLA 0.10's YNNPACK reduction fusions were measured 3-8x slower than
 plain loop fusion for the short per-particle reductions of a DEM step, so they
 are switched off here (``JAXDEM_KEEP_XLA_FLAGS=1`` leaves XLA_FLAGS untouched).
 This only works if jaxdem is imported before JAX runs its first computation.
+
+The ``jaxdem`` commands keep XLA's persistent compilation cache
+(:mod:`jaxdem.compile_cache`); library code gets it when
+``JAXDEM_COMPILATION_CACHE`` names a folder.
 """
 
 import os
@@ -30,5 +34,10 @@ if not os.environ.get("JAXDEM_KEEP_XLA_FLAGS") and "ynn_fusion_type" not in os.e
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+if os.environ.get("JAXDEM_COMPILATION_CACHE"):  # library use opts in; the commands always use a cache
+    from .compile_cache import enable as _enable_cache
+
+    _enable_cache()
 
 __version__ = "0.1.0"

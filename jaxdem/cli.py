@@ -306,6 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .compile_cache import enable as enable_compilation_cache
+
+    enable_compilation_cache()  # programs compiled by an earlier run are read back (jaxdem/compile_cache.py)
     try:
         return args.func(args)
     except InputError as e:

@@ -12,5 +12,49 @@ matplotlib.use("Agg")
 os.environ.setdefault("TQDM_DISABLE", "1")
 
 import jaxdem  # noqa: E402,F401  (enables x64 and the XLA CPU flags before JAX starts)
+from jaxdem import compile_cache  # noqa: E402
+
+
+def pytest_configure(config):
+    """One compilation cache for the whole run: xdist workers and the CLI subprocesses of the tests
+    inherit the folder through the environment, so a program compiled by one test is read back by the
+    others (most of a small test's time is compiling). A fresh folder per run unless the user chose
+    one, so the suite's timing does not depend on what an earlier run left behind."""
+    if "JAXDEM_COMPILATION_CACHE" not in os.environ and not hasattr(config, "workerinput"):
+        import tempfile
+
+        config._jaxdem_cache = os.environ["JAXDEM_COMPILATION_CACHE"] = tempfile.mkdtemp(prefix="jaxdem-test-xla-")
+    compile_cache.enable(min_compile_s=0.3)
+
+
+# Seconds each module's default tests took (session 7, `--durations`, 2 workers): the longest go
+# first, so no worker ends the run alone on a long module (xdist's default order, most tests first,
+# left the 256 s whole-workflow test to the end). Modules not listed follow in collection order.
+MODULE_SECONDS = {
+    "test_hidden_effect.py": 256,
+    "test_sharding.py": 215,
+    "test_calibrate.py": 190,
+    "test_aor_experiment.py": 175,
+    "test_half_list.py": 170,
+    "test_wall_lists.py": 160,
+    "test_notebooks.py": 145,
+    "test_engine_physics.py": 140,
+    "test_verify.py": 130,
+    "test_synthetic.py": 90,
+    "test_study.py": 60,
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: -MODULE_SECONDS.get(item.path.name, 0))  # stable: order within a module kept
+
+
+def pytest_unconfigure(config):
+    made = getattr(config, "_jaxdem_cache", None)
+    if made:
+        import shutil
+
+        shutil.rmtree(made, ignore_errors=True)
+
 
 warnings.filterwarnings("error", module="jaxdem")

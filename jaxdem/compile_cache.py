@@ -1,0 +1,52 @@
+"""XLA's persistent compilation cache for jaxdem's commands and tests.
+
+Contract: :func:`enable` points JAX's on-disk compilation cache at one folder, so
+a program compiled once (a funnel chunk of a given batch size and list
+capacities, a gradient window) is read back instead of recompiled by every later
+process that builds the same program. Why it matters here: on the CPU a DEM
+chunk takes 5-15 s to compile and a small job compiles dozens of them, so a
+resumed calibration, a second ``compare`` of the same study or the test suite
+spend most of their wall time compiling (measured: 232 s of the 254 s of the
+tiny whole-workflow test).
+
+The folder is ``$JAXDEM_COMPILATION_CACHE`` if set (``off``, ``0`` or an empty
+value switch the cache off), else ``$XDG_CACHE_HOME/jaxdem/xla`` (default
+``~/.cache/jaxdem/xla``). Entries are keyed by JAX on the program, the compile
+options, the devices and the jax/jaxlib versions, so a stale entry is never
+used; deleting the folder is always safe. Only programs that took at least
+``min_compile_s`` to compile are stored (small ones are cheaper to compile than
+to read).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+
+OFF = {"", "0", "off", "false", "no"}
+
+
+def cache_dir() -> Path | None:
+    """The folder the cache uses, or None when it is switched off."""
+    value = os.environ.get("JAXDEM_COMPILATION_CACHE")
+    if value is not None:
+        return None if value.strip().lower() in OFF else Path(value).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "jaxdem" / "xla"
+
+
+def enable(min_compile_s: float = 0.5) -> Path | None:
+    """Switch the persistent cache on (idempotent); returns its folder, or None if off or unusable."""
+    path = cache_dir()
+    if path is None:
+        return None
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home: run without the cache rather than fail the job
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
