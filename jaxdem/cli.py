@@ -257,7 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument(
         "--stop-at-rest",
         action="store_true",
-        help="stop once every member is at rest with its funnel empty or arched (nothing out for 0.5 s)",
+        help="stop once every member has been at rest for 0.1 s, its funnel empty or arched (nothing out for 0.5 s)",
     )
     a.add_argument("--out", required=True, help="output folder (refused if it exists, unless --overwrite)")
     a.add_argument("--overwrite", action="store_true")

@@ -83,7 +83,7 @@ def test_different_seeds_give_different_heaps(run_dir):
 def test_output_files_exist(run_dir):
     import h5py
 
-    for name in ("heap.png", "heap_1.png", "profile.png", "trajectory.h5", "trajectory.xdmf"):
+    for name in ("heap.png", "heap_1.png", "profile.png", "discharge.png", "trajectory.h5", "trajectory.xdmf"):
         assert (run_dir / name).stat().st_size > 0, name
     assert not (run_dir / "checkpoint.npz").exists()  # removed once complete
     with h5py.File(run_dir / "trajectory.h5") as f:
@@ -171,6 +171,35 @@ def test_arch_criterion_on_recorded_fractions():
     leak = held.copy()
     leak[-1] -= 0.01
     assert not _arched(times, leak[:, None], masses)[0]
+
+
+def test_rest_must_hold_before_a_run_stops():
+    """--stop-at-rest needs the kinetic-energy ratio below the threshold at every record of the last
+    REST_HOLD_S, not at one instant: a dip of one record (a moving particle removed at the pad rim)
+    does not stop the run, the same dip held for REST_HOLD_S does."""
+    from types import SimpleNamespace
+
+    from jaxdem.funnel.experiment import REST_HOLD_S, _all_done
+
+    n = 100
+    masses, radius = np.full(n, 1e-3), np.full(n, 2e-3)
+    ref = 1e-3 * 9.81 * 2 * 2e-3
+    times = np.arange(1, 61) * 0.02  # 0.02 ... 1.2 s after release
+    fractions = np.where(times < 0.2, 1.0 - times, 0.8)[:, None]  # arched from 0.2 s on
+    moving = np.full((len(times), 1), 1e-2 * ref * n)  # kinetic-energy sum: ratio 1e-2
+    config = SimpleNamespace(rest_threshold=1e-4)
+
+    def done(ke):
+        record = {"time_s": times.tolist(), "fraction_in_funnel": fractions.tolist(), "kinetic_energy_J": ke.tolist()}
+        return _all_done(masses, radius, record, config)
+
+    assert not done(moving)
+    dip = moving.copy()
+    dip[-1] = 1e-6 * ref * n
+    assert not done(dip)
+    held = moving.copy()
+    held[times >= times[-1] - REST_HOLD_S - 1e-9] = 1e-6 * ref * n
+    assert done(held)
 
 
 def test_stop_at_rest_ends_an_arched_run_early(tmp_path):

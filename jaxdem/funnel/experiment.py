@@ -11,7 +11,8 @@ folder, runs all members as ONE batch and writes:
   versions``, ``complete`` and the configuration. Written atomically; an
   interrupted run (Ctrl-C) leaves one with ``complete: false``.
 * ``heap.png`` (member 0; ``heap_<k>.png`` for the others) with the fitted
-  flanks and the formula cone; ``profile.png``;
+  flanks and the formula cone; ``profile.png``; ``discharge.png`` (every member's
+  fraction in the funnel and kinetic energy against time: arches show as plateaus);
 * ``trajectory.h5`` (member 0, down-sampled frames) and ``trajectory.xdmf``;
 * ``checkpoint.npz`` after every chunk: rerunning the same command in the same
   folder resumes from it.
@@ -19,8 +20,8 @@ folder, runs all members as ONE batch and writes:
 Sequence: random loose fill of the blocked funnel (seeded), settling with the
 plug closed for ``settle_s``, release (plug removed, t = 0), discharge and heap
 formation until ``duration_s`` (or, with ``stop_at_rest``, until every member is
-done: its kinetic energy is below ``rest_threshold`` (:func:`~jaxdem.funnel.measure.at_rest`)
-and its funnel is either empty or *arched* -- no mass has left it for the last
+done: its kinetic energy has stayed below ``rest_threshold`` (:func:`~jaxdem.funnel.measure.at_rest`)
+for the last ``REST_HOLD_S`` = 0.1 s and its funnel is either empty or *arched* -- no mass has left it for the last
 ``ARCH_STILL_S`` = 0.5 s while more than 1 % of the sample is still in it; a static
 arch in a deterministic run stays static, so running on to ``duration_s`` would
 change nothing; members report ``arched``). The discharge time is the first time
@@ -74,6 +75,7 @@ from .scene import build_model
 
 DISCHARGED_FRACTION = 0.01  # mass fraction left above the outlet that counts as "funnel empty"
 ARCH_STILL_S = 0.5  # an arched funnel: nothing has left it for this long (s of simulated time)
+REST_HOLD_S = 0.1  # --stop-at-rest: the kinetic-energy criterion must hold for this long (s)
 BEVERLOO_C, BEVERLOO_K = 0.58, 1.5  # Beverloo et al. (1961) discharge-rate constants
 
 
@@ -429,7 +431,7 @@ def run_aor(
                     writer.write_frame(
                         t, np.asarray(state.position[0]), np.asarray(state.velocity[0]), np.asarray(state.active[0])
                     )
-                if config.stop_at_rest and _all_done(state, masses, radius, record, config):
+                if config.stop_at_rest and _all_done(masses, radius, record, config):
                     total = done
             checkpoint.save(
                 out / "checkpoint.npz",
@@ -452,12 +454,19 @@ def run_aor(
     return result
 
 
-def _all_done(state, masses, radius, record, config) -> bool:
+def _all_done(masses, radius, record, config) -> bool:
     empty = np.asarray(record["fraction_in_funnel"][-1]) <= DISCHARGED_FRACTION
-    ke = np.asarray(jnp.mean(_kinetic(state, masses, radius), -1))
+    times = np.asarray(record["time_s"], float)
+    if times[-1] < REST_HOLD_S:
+        return False
     ref = float(jnp.mean(masses * 9.81 * 2 * radius))
+    # Recorded as a sum over particles; the criterion is per particle (`measure.at_rest`).
+    ke_ratio = np.asarray(record["kinetic_energy_J"], float).reshape(len(times), -1) / masses.shape[-1] / ref
+    # Held for REST_HOLD_S, not read at one instant: the kinetic energy dips for a moment
+    # whenever a moving particle leaves over the pad rim and is removed.
+    quiet = np.all(ke_ratio[times >= times[-1] - REST_HOLD_S] < config.rest_threshold, axis=0)
     still = _arched(record["time_s"], np.asarray(record["fraction_in_funnel"]), masses)
-    return bool(np.all((empty | still) & (ke / ref < config.rest_threshold)))
+    return bool(np.all((empty | still) & quiet))
 
 
 def _arched(times, fractions, masses) -> np.ndarray:
@@ -487,7 +496,7 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
     import matplotlib
 
     matplotlib.use("Agg")
-    from .plots import plot_heap, plot_profile
+    from .plots import plot_discharge, plot_heap, plot_profile
 
     particles, geometry, sim = run.particles, config.geometry, run.sim
     masses = particles.mass()
@@ -542,6 +551,20 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
         plot_heap(out / name, pos, particles.radius, on_pad, metrics, geometry, title=title)
         if b == 0:
             plot_profile(out / "profile.png", metrics, geometry, title=title)
+    if record["time_s"]:
+        # The kinetic energy is recorded as a sum over particles; the at-rest criterion reads it
+        # per particle against m g 2r (`_all_done`), and so does the plot.
+        ref = float(np.mean(np.asarray(masses) * 9.81 * 2 * np.asarray(particles.radius)))
+        plot_discharge(
+            out / "discharge.png",
+            record["time_s"],
+            fractions,
+            np.asarray(record["kinetic_energy_J"], float) / particles.n / ref,
+            [f"{m['label']} seed {m['seed']}" for m in members],
+            discharged_fraction=DISCHARGED_FRACTION,
+            rest_threshold=config.rest_threshold,
+            title=f"{config.material}: discharge and kinetic energy",
+        )
     steps = int(done)
     simulated = max(0, steps - n_settle) * sim.model.dt
     info = provenance()

@@ -1,4 +1,5 @@
-"""Figures of a simulated heap: side view with both angle readings, and the radial profile.
+"""Figures of a simulated heap: side view with both angle readings, the radial profile, and the
+discharge history (fraction of the sample in the funnel and kinetic energy against time).
 
 Contract: functions take plain arrays plus the dict from
 :func:`jaxdem.funnel.measure.heap_metrics`, write one PNG and return its path.
@@ -21,7 +22,7 @@ from matplotlib.colors import ListedColormap  # noqa: E402
 from jaxdem.funnel.geometry import FunnelGeometry  # noqa: E402
 from jaxdem.funnel.measure import silhouette  # noqa: E402
 
-__all__ = ["plot_heap", "plot_profile"]
+__all__ = ["plot_discharge", "plot_heap", "plot_profile"]
 
 _HEAP_COLOR = "#b0875a"  # sawdust brown
 _IMAGE_COLOR = "tab:red"
@@ -163,6 +164,48 @@ def plot_profile(
     ax.set_ylim(0.0, max(h.max(initial=0.0), height) * _MM * 1.15 + 1.0)
     ax.set_title(title or "radial profile of the heap")
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return os.fspath(path)
+
+
+def plot_discharge(
+    path: str | os.PathLike,
+    time_s,
+    fraction_in_funnel,
+    kinetic_energy_ratio,
+    labels: list[str],
+    *,
+    discharged_fraction: float,
+    rest_threshold: float,
+    title: str | None = None,
+    dpi: int = 120,
+) -> str:
+    """Two panels against time after release, one line per batch member: the mass fraction
+    of the sample still above the outlet (an arched funnel shows as a plateau), and the
+    kinetic energy per particle over ``m g 2r`` on a log scale (the at-rest criterion).
+
+    ``fraction_in_funnel`` and ``kinetic_energy_ratio`` are [records, members].
+    """
+    t = np.asarray(time_s, dtype=float)
+    frac = np.asarray(fraction_in_funnel, dtype=float).reshape(len(t), -1)
+    ke = np.asarray(kinetic_energy_ratio, dtype=float).reshape(len(t), -1)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6.4, 5.6), sharex=True)
+    for b in range(frac.shape[1]):
+        label = labels[b] if b < len(labels) else f"member {b}"
+        (line,) = top.plot(t, frac[:, b], lw=1.4, label=label)
+        # A kinetic energy of exactly zero (an empty scene) has no place on a log axis.
+        bottom.semilogy(t, np.where(ke[:, b] > 0, ke[:, b], np.nan), lw=1.0, color=line.get_color())
+    top.axhline(discharged_fraction, color="0.5", ls=":", lw=1, label=f"empty ({discharged_fraction:.0%} left)")
+    top.set_ylabel("fraction of the sample in the funnel")
+    top.set_ylim(-0.02, 1.02)
+    top.legend(fontsize=8, ncol=2)
+    bottom.axhline(rest_threshold, color="0.5", ls=":", lw=1, label="at-rest threshold")
+    bottom.set_ylabel("kinetic energy / (m g 2r)")
+    bottom.set_xlabel("time after release (s)")
+    bottom.legend(fontsize=8)
+    top.set_title(title or "discharge")
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
