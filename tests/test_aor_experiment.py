@@ -220,3 +220,29 @@ def test_stop_at_rest_ends_an_arched_run_early(tmp_path):
     assert member["arched"] and member["fraction_left_in_funnel"] > 0.5
     assert member["discharge_time_s"] is None
     assert result["stopped_at_rest"] and 0.5 <= result["simulated_time_s"] < 3.0
+
+
+def test_cohesive_arching_warning_follows_the_bond_number():
+    """The warning fires when the JKR pull-off 3πγR* exceeds 1.5 particle weights with an outlet
+    under 10 mean diameters: F5's γ = 0.12 J/m² on the paper's sawdust particles (r̄ 3.16 mm,
+    0.50 mN) is Bo = 3.5 (by hand: 3π·0.12·1.58e-3 / 5.04e-4 = 3.55); γ = 0 and the same γ over a
+    100 mm outlet (15.8 diameters) do not warn."""
+    from types import SimpleNamespace
+
+    from jaxdem.funnel.experiment import cohesive_arching_warnings
+    from jaxdem.funnel.geometry import FunnelGeometry
+    from jaxdem.materials import ParticleSet
+
+    n = 200
+    rng = np.random.default_rng(0)
+    radius = 3.16e-3 * (1 + 0.1 * rng.uniform(-1, 1, n))
+    radius *= 3.16e-3 / radius.mean()
+    particles = ParticleSet(radius, np.zeros(n, int), ("sawdust",), (383.3,), 0.6, 0.1, 0.1)
+    weight = particles.mass().mean() * 9.81
+    params = SimpleNamespace(pp=SimpleNamespace(surface_energy=np.array([[[0.12]], [[0.0]]])))
+    warns = cohesive_arching_warnings(params, particles, FunnelGeometry(), ["F5", "dry"])
+    assert len(warns) == 1 and warns[0].startswith("F5:")
+    expected = 3 * np.pi * 0.12 * 3.16e-3 / 2 / weight
+    assert f"{expected:.1f} times" in warns[0] and abs(expected - 3.55) < 0.05
+    wide = FunnelGeometry(outlet_diameter_m=0.1, top_diameter_m=0.3, pad_diameter_m=0.3)
+    assert cohesive_arching_warnings(params, particles, wide) == []

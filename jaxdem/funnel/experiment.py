@@ -55,6 +55,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -75,6 +76,8 @@ from .scene import build_model
 
 DISCHARGED_FRACTION = 0.01  # mass fraction left above the outlet that counts as "funnel empty"
 ARCH_STILL_S = 0.5  # an arched funnel: nothing has left it for this long (s of simulated time)
+ARCH_BOND_NUMBER = 1.5  # cohesive arching warning: pull-off over weight above this ...
+ARCH_OUTLET_DIAMETERS = 10.0  # ... with an outlet narrower than this many mean diameters
 REST_HOLD_S = 0.1  # --stop-at-rest: the kinetic-energy criterion must hold for this long (s)
 BEVERLOO_C, BEVERLOO_K = 0.58, 1.5  # Beverloo et al. (1961) discharge-rate constants
 
@@ -319,6 +322,7 @@ def prepare(config: AorConfig) -> PreparedRun:
     params = stack(
         [material_params(mat, particles, m.get("params"), effects=member_effects(config, m)) for m in config.members]
     )
+    warnings += cohesive_arching_warnings(params, particles, geometry, [m.get("label", "") for m in config.members])
     dt = choose_time_step(params, particles.radius, particles.type_id, config.rayleigh_fraction)
     seeds = [int(m.get("seed", 0)) for m in config.members]
     fills = [random_packing(geometry, particles.radius, seed=s) for s in seeds]
@@ -340,6 +344,33 @@ def prepare(config: AorConfig) -> PreparedRun:
     sim = Simulation(model, particles.radius, particles.type_id, n_types=len(particles.type_names))
     sim.check_params(params)
     return PreparedRun(config, particles, sim, params, positions, warnings, [f[1] for f in fills], mat)
+
+
+def cohesive_arching_warnings(params, particles: ParticleSet, geometry: FunnelGeometry, labels=()) -> list[str]:
+    """Warn when JKR cohesion is likely to arch the outlet: a granular Bond number
+    ``Bo = 3πγR* / (m g)`` (pull-off of two particles of mean size over the lighter one's weight,
+    the largest over the type pairs) above ``ARCH_BOND_NUMBER`` with an outlet of fewer than
+    ``ARCH_OUTLET_DIAMETERS`` mean particle diameters. A heuristic from this scene's measured runs
+    (docs/seed_reproduction.md): Bo 0.9 at 7 diameters discharged; Bo 1.8 at 7 left 77 % in the
+    funnel after 1.5 s; F5 (Bo 3.5, 7 diameters) arched in one of three fills over 6 s; A7 (Bo 4.4,
+    5.6 diameters) in all three."""
+    gamma = np.asarray(params.pp.surface_energy, float).reshape(-1, *np.shape(params.pp.surface_energy)[-2:])
+    n_types = gamma.shape[-1]
+    r_mean = np.array([particles.radius[particles.type_id == t].mean() for t in range(n_types)])
+    m_mean = np.array([particles.mass()[particles.type_id == t].mean() for t in range(n_types)])
+    r_star = r_mean[:, None] * r_mean[None, :] / (r_mean[:, None] + r_mean[None, :])
+    weight = np.minimum(m_mean[:, None], m_mean[None, :]) * 9.81
+    bond = (3.0 * np.pi * gamma * r_star / weight).reshape(len(gamma), -1).max(-1)
+    n_diam = geometry.outlet_diameter_m / (2.0 * float(particles.radius.mean()))
+    out = []
+    for b, bo in enumerate(bond):
+        if bo > ARCH_BOND_NUMBER and n_diam < ARCH_OUTLET_DIAMETERS:
+            name = labels[b] if b < len(labels) and labels[b] else f"member {b}"
+            out.append(
+                f"{name}: the JKR pull-off is {bo:.1f} times a particle's weight (Bond number) and the outlet "
+                f"only {n_diam:.1f} mean particle diameters: the funnel is likely to arch (see `arched` in the results)"
+            )
+    return out
 
 
 def _attraction_margin(params, particles) -> float:
@@ -376,6 +407,9 @@ def run_aor(
         for f in ("checkpoint.npz", "result.json", "trajectory.h5", "trajectory.xdmf"):
             (out / f).unlink(missing_ok=True)
     run = prepared or prepare(config)
+    if progress:  # before hours of running, not only in the summary at the end
+        for w in run.warnings:
+            print(f"warning: {w}", file=sys.stderr)
     sim, params, particles, geometry = run.sim, run.params, run.particles, config.geometry
     dt = sim.model.dt
     B = len(config.members)
