@@ -141,13 +141,20 @@ def _fidelity(args) -> int:
         return 2
     from pathlib import Path
 
+    from jaxdem.errors import ParameterError
     from jaxdem.io.results import provenance, write_json
 
-    from .fidelity import format_report, gradient_fidelity
+    from .fidelity import format_report, gradient_fidelity, parse_point
     from .problem import from_config
 
+    problem = from_config(cfg)
+    try:
+        points = [parse_point(problem.space, a) for a in args.at] if args.at else None
+    except ParameterError as e:
+        print(f"jaxdem fidelity: {e}", file=sys.stderr)
+        return 2
     result = gradient_fidelity(
-        from_config(cfg), n_points=args.points, n_seeds=args.seeds, step=args.step, seed=args.seed
+        problem, n_points=args.points, n_seeds=args.seeds, step=args.step, seed=args.seed, points=points
     )
     print(format_report(result))
     if args.out:
@@ -204,6 +211,13 @@ def add_commands(sub) -> None:
     f.add_argument("--seeds", type=int, default=3, help="fills per point (default 3)")
     f.add_argument("--step", type=float, default=0.1, help="finite-difference step, fraction of each range")
     f.add_argument("--seed", type=int, default=1, help="seed of the points")
+    f.add_argument(
+        "--at",
+        action="append",
+        metavar="NAME=VALUE,...",
+        help="a point to check instead of random ones (every calibrated parameter, user units, "
+        "e.g. static_friction=0.74,rolling_friction=0.16,jkr_surface_energy_J_m2=0.03,restitution=0.39); repeatable",
+    )
     f.add_argument("--out", help="folder for fidelity.json")
     f.set_defaults(func=_fidelity)
 

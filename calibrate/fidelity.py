@@ -1,7 +1,8 @@
 """Gradient fidelity: the windowed surrogate gradient against finite differences of complete runs.
 
 Contract: :func:`gradient_fidelity` picks ``n_points`` points of the parameter
-space (Latin hypercube, seeded) and, at each, computes for every calibrated
+space (Latin hypercube, seeded; or the points the caller gives, :func:`parse_point`
+reads ``--at``) and, at each, computes for every calibrated
 parameter and every target observable
 
 * the finite-difference slope of the complete run's observable, central
@@ -27,16 +28,49 @@ from .rollout import WindowGradient, forward, observable_sensitivities, window_s
 from .scene import build_scene, member_theta
 
 
-def gradient_fidelity(problem, *, n_points=2, n_seeds=3, step=0.1, seed=1) -> dict:
-    """See the module docstring; ``problem`` must have one task."""
+def parse_point(space, text: str) -> np.ndarray:
+    """``"static_friction=0.6,rolling_friction=0.1,..."`` (user keys, units in the names, every
+    calibrated parameter once) as a point θ in SI; a clear error for anything else."""
+    from jaxdem.errors import ParameterError
+
+    users = [space.user_name(n) for n in space.names]
+    index = {u: (k, f) for k, (u, f) in enumerate(users)}
+    theta = np.full(space.size, np.nan)
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in index:
+            known = ", ".join(u for u, _ in users)
+            raise ParameterError(f"--at: '{item}' is not NAME=VALUE with NAME one of {known}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise ParameterError(f"--at: {key}={value!r} is not a number") from None
+        k, factor = index[key]
+        theta[k] = v * factor
+    missing = [u for (u, _), t in zip(users, theta, strict=True) if np.isnan(t)]
+    if missing:
+        raise ParameterError(f"--at: no value for {', '.join(missing)}")
+    lo, hi = space.arrays()
+    for (u, f), t, a, b in zip(users, theta, lo, hi, strict=True):
+        if not a <= t <= b:
+            raise ParameterError(f"--at: {u}={t / f:g} is outside its bounds [{a / f:g}, {b / f:g}]")
+    return theta
+
+
+def gradient_fidelity(problem, *, n_points=2, n_seeds=3, step=0.1, seed=1, points=None) -> dict:
+    """See the module docstring; ``problem`` must have one task. ``points`` ([n, P], SI), if
+    given, replaces the Latin-hypercube points (each moved inside the bounds by one step)."""
     space = problem.space
     task = problem.tasks[0]
     P = space.size
     lo, hi = space.arrays()
     width = hi - lo
     h = step * width
+    chosen = space.sample(n_points, seed) if points is None else np.atleast_2d(np.asarray(points, float))
+    n_points = len(chosen)
     # keep the ± steps inside the bounds
-    points = np.clip(space.sample(n_points, seed), lo + 1.01 * h, hi - 1.01 * h)
+    points = np.clip(chosen, lo + 1.01 * h, hi - 1.01 * h)
     seeds = tuple(range(n_seeds))
     o = problem.optimizer
     names = [t.name for t in task.targets]

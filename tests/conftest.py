@@ -33,7 +33,7 @@ def pytest_configure(config):
 MODULE_SECONDS = {
     "test_hidden_effect.py": 256,
     "test_sharding.py": 215,
-    "test_calibrate.py": 190,
+    "test_calibrate.py": 250,
     "test_aor_experiment.py": 175,
     "test_half_list.py": 170,
     "test_wall_lists.py": 160,

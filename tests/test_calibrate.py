@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -243,3 +244,46 @@ def test_material_job_starts_from_the_papers_set_inside_its_bounds():
     np.testing.assert_allclose(starting_points(from_config(lhs)), lhs.space.sample(lhs.optimizer.starts, 0))
     with pytest.raises(ConfigError, match="optimizer.start"):
         default_config("sawdust", optimizer={"start": "random"})
+
+
+# ------------------------------------------------------------------ fidelity
+def test_fidelity_point_parsing_names_what_is_wrong(tmp_path):
+    """``jaxdem fidelity --at`` takes every calibrated parameter once, in user units, inside its bounds."""
+    from calibrate.fidelity import parse_point
+    from calibrate.problem import from_config
+    from jaxdem.errors import ParameterError
+
+    space = from_config(load_config(write(tmp_path, TINY))).space
+    theta = parse_point(space, "rolling_friction=0.1, static_friction=0.5")
+    assert np.allclose(theta, [0.5, 0.1])
+    for text, message in [
+        ("static_friction=0.5", "no value for rolling_friction"),
+        ("static_friction=0.5,rolling_friction=0.1,restitution=0.3", "'restitution=0.3' is not NAME=VALUE"),
+        ("static_friction=0.9,rolling_friction=0.1", "outside its bounds [0.2, 0.8]"),
+        ("static_friction=high,rolling_friction=0.1", "is not a number"),
+    ]:
+        with pytest.raises(ParameterError, match=re.escape(message)):
+            parse_point(space, text)
+
+
+def test_fidelity_command_at_a_given_point(tmp_path):
+    """The fidelity command on the tiny scene at a point given with --at: one row per target observable
+    with, for every parameter, a finite-difference slope, its standard error over the 2 seeds and the
+    surrogate slope, the point as given, and the particle-steps it cost. What the numbers say about
+    the surrogate is not tested here (a 60-particle heap is noise); that they are computed is."""
+    config = write(tmp_path, TINY)
+    out = tmp_path / "fid"
+    at = "static_friction=0.5,rolling_friction=0.1"
+    r = run_cli(["fidelity", "--config", str(config), "--seeds", "2", "--at", at, "--out", str(out)])
+    assert r.returncode == 0, r.stderr
+    assert "cosine similarity" in r.stdout
+    result = json.loads((out / "fidelity.json").read_text())
+    (row,) = result["rows"]
+    assert row["observable"] == "aor_formula_deg"
+    assert row["point"] == pytest.approx({"static_friction": 0.5, "rolling_friction": 0.1})
+    assert row["parameters"] == ["static_friction", "rolling_friction"]
+    assert np.all(np.isfinite(row["fd_slope"])) and np.all(np.isfinite(row["surrogate_slope"]))
+    assert np.all(np.asarray(row["fd_stderr"]) >= 0)
+    assert result["n_seeds"] == 2 and result["particle_steps"] > 0
+    bad = run_cli(["fidelity", "--config", str(config), "--at", "static_friction=0.5"])
+    assert bad.returncode == 2 and "no value for rolling_friction" in bad.stderr
