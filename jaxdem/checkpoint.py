@@ -78,8 +78,9 @@ def load(path, sim, template: State) -> tuple[State, dict]:
             lambda h: jax.vmap(lambda hb, sb: hb.reshape(N * K, 3)[jnp.minimum(sb, N * K - 1)])(h, old_slots),
             old_history,
         )
-    P = neighbors.pair_capacity(nbrs.idx, sim.spec.capacity_multiplier)
-    pair_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, P)[0])(nbrs.idx)
+    x, r = values["position"], values["radius"]
+    P = neighbors.pair_capacity(nbrs.idx, sim.spec.capacity_multiplier, 0, x, r, sim.pair_reach)
+    pair_slots = jax.vmap(lambda idx, xb, rb: neighbors.pair_slots(idx, P, xb, rb, sim.pair_reach)[0])(nbrs.idx, x, r)
     history = jax.vmap(sim._carry_history)(old_idx, old_slots, nbrs.idx, pair_slots, old_history)
     walls = []
     for k, ws in enumerate(template.walls):

@@ -18,7 +18,10 @@ Contract:
   matching particle ids, because jax-md reorders slots on every rebuild
   (:func:`remap_slots` does the same for per-slot values of the full rows).
 * The *half list* (:func:`pair_slots`): the flat slots ``i*K + k`` of the rows
-  that hold each pair once (partner ``idx[i, k] > i``), in row order, padded
+  that hold each pair once (partner ``idx[i, k] > i``) and whose gap is below
+  skin + attraction margin (pairs further apart cannot touch before the next
+  rebuild; a pair force acting across a larger gap needs a larger
+  ``Model.attraction_margin``), in row order, padded
   with ``N*K`` to a static capacity P that is sized on the mean occupancy
   (:func:`pair_capacity`); it is rebuilt with the list, and a count above P is
   the same overflow flag. The pair laws run on these P pairs only.
@@ -169,26 +172,53 @@ def remap_pairs(old_idx, old_slots, new_idx, new_slots, values):
     hit = old_idx[i1] == j1[:, None]  # [P_new, K_old]: where j sits in the old row i, if at all
     found = v1 & jnp.any(hit, axis=1)
     old_slot = i1 * K + jnp.argmax(hit, axis=1)
-    pair_of_slot = jnp.zeros(N * K + 1, jnp.int32).at[old_slots].set(
-        jnp.arange(old_slots.shape[0], dtype=jnp.int32), mode="drop"
+    pair_of_slot = (
+        jnp.zeros(N * K + 1, jnp.int32).at[old_slots].set(jnp.arange(old_slots.shape[0], dtype=jnp.int32), mode="drop")
     )  # padding slots (N*K) land on the spare last entry
     picked = values[pair_of_slot[old_slot]]
     return jnp.where(found.reshape(found.shape + (1,) * (picked.ndim - 1)), picked, 0)
 
 
-def pair_slots(idx, capacity: int):
+def _half_mask(idx, position, radius, reach, xp):
+    """[N, K] bool: the slot holds a pair i < j and, if ``position`` is given, the pair's gap
+    ``|x_i - x_j| - r_i - r_j`` is below ``reach``."""
+    N = idx.shape[0]
+    upper = (idx < N) & (idx > xp.arange(N)[:, None])
+    if position is None:
+        return upper
+    j = xp.minimum(idx, N - 1)
+    d2 = xp.sum((position[:, None, :] - position[j]) ** 2, axis=-1)
+    limit = radius[:, None] + radius[j] + reach
+    return upper & (d2 < limit**2)
+
+
+def pair_slots(idx, capacity: int, position=None, radius=None, reach: float | None = None):
     """Flat slots (``i*K + k``, row-major, so i ascending) of the pairs i < j of a
     Dense list ``idx`` [N, K]; [capacity] int32 padded with ``N*K``, and whether
-    the pairs did not fit (overflow). Jittable; ``capacity`` is static."""
+    the pairs did not fit (overflow). Jittable; ``capacity`` is static.
+
+    With ``position`` [N, 3], ``radius`` [N] and ``reach`` (skin + attraction margin), only
+    pairs whose gap is below ``reach`` are kept. The rows hold every pair closer than
+    ``2 R_max + margin + skin``, which for a small particle beside a large one, or two small
+    ones, is far beyond what can touch before the next rebuild: each particle moves less than
+    skin/2 in between, so a pair whose gap exceeds skin + margin now cannot come within the
+    margin of contact. Measured: 56 % of the rows' pairs kept in the sawdust–leaf mixture,
+    82 % for sawdust alone (radii ±10 %); the pair laws run on the kept ones only."""
     N, K = idx.shape
-    rows = jnp.arange(N, dtype=idx.dtype)[:, None]
-    upper = ((idx < N) & (idx > rows)).reshape(-1)
+    if position is not None:
+        position = jax.lax.stop_gradient(position)  # a discrete choice, like the list itself
+        radius = jax.lax.stop_gradient(radius)
+    upper = _half_mask(idx, position, radius, reach, jnp).reshape(-1)
     (slots,) = jnp.nonzero(upper, size=capacity, fill_value=N * K)
     return slots.astype(jnp.int32), jnp.sum(upper) > capacity
 
 
-def pair_capacity(idx, multiplier: float, minimum: int = 0) -> int:
-    """Static half-list capacity for Dense lists ``idx`` [B, N, K] (host side).
+def pair_capacity(
+    idx, multiplier: float, minimum: int = 0, position=None, radius=None, reach: float | None = None
+) -> int:
+    """Static half-list capacity for Dense lists ``idx`` [B, N, K] (host side); with
+    ``position`` [B, N, 3], ``radius`` [B, N] and ``reach``, counting the pairs that
+    :func:`pair_slots` keeps.
 
     ``multiplier`` x the largest member's pair count, at least ``minimum`` (a
     reallocation's size) and 2N (four neighbours per particle: headroom for a
@@ -199,8 +229,14 @@ def pair_capacity(idx, multiplier: float, minimum: int = 0) -> int:
     3200 pairs, 1.6 ms -> 0.71 ms per step with the history on the half list."""
     idx = np.asarray(idx)
     N, K = idx.shape[-2:]
-    upper = (idx < N) & (idx > np.arange(N)[:, None])
-    count = int(upper.reshape(upper.shape[0], -1).sum(axis=1).max()) if upper.size else 0
+    idx = idx.reshape(int(np.prod(idx.shape[:-2])), N, K)  # not -1: K may be 0 (a lone particle)
+    if position is None:
+        counts = [int(_half_mask(row, None, None, None, np).sum()) for row in idx]
+    else:
+        position = np.asarray(position, float).reshape(-1, N, 3)
+        radius = np.broadcast_to(np.asarray(radius, float), (len(idx), N))
+        counts = [int(_half_mask(row, x, r, reach, np).sum()) for row, x, r in zip(idx, position, radius, strict=True)]
+    count = max(counts) if counts else 0
     want = max(int(np.ceil(multiplier * count)) + 1, minimum, 2 * N)
     return max(min(want, (N * K) // 2), count)
 

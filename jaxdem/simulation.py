@@ -87,6 +87,8 @@ class Simulation:
         self.pair_history = half_list_supported(model.law)
         self.max_radius = float(radius.max())
         self.skin = float(model.skin if model.skin is not None else 0.3 * self.max_radius)
+        # the half list keeps the pairs whose gap is below this (neighbors.pair_slots)
+        self.pair_reach = self.skin + float(model.attraction_margin)
         cutoff = 2.0 * self.max_radius + model.attraction_margin
         self.parking = self._parking_positions(cutoff + self.skin)
         lower = np.minimum(np.asarray(model.domain_lower), self.parking.min(0)) - cutoff
@@ -166,7 +168,9 @@ class Simulation:
         self._check_initial_overlaps(position, nbrs, overlap_tolerance)
         K = nbrs.idx.shape[-1]
         N = self.n_particles
-        P = neighbors.pair_capacity(nbrs.idx, self.spec.capacity_multiplier)
+        P = neighbors.pair_capacity(
+            nbrs.idx, self.spec.capacity_multiplier, position=position, radius=self.radius, reach=self.pair_reach
+        )
         walls = []
         for wall in self.model.walls:
             S = wall.n_slots
@@ -272,7 +276,9 @@ class Simulation:
 
     def _rebuild(self, state: State) -> State:
         nbrs = state.nbrs.update(neighbors.to_box(self.spec, state.position))
-        pair_slots, pairs_over = neighbors.pair_slots(nbrs.idx, state.pair_slots.shape[-1])
+        pair_slots, pairs_over = neighbors.pair_slots(
+            nbrs.idx, state.pair_slots.shape[-1], state.position, state.radius, self.pair_reach
+        )
         history = self._carry_history(state.nbrs.idx, state.pair_slots, nbrs.idx, pair_slots, state.history)
         error = jnp.where(neighbors.overflowed(nbrs), ErrorCode.NEIGHBOR_OVERFLOW, 0) | jnp.where(
             pairs_over, ErrorCode.PAIR_OVERFLOW, 0
@@ -462,10 +468,16 @@ class Simulation:
         if overflow & ErrorCode.PAIR_OVERFLOW:
             minimum = int(math.ceil(old_p * grow)) + 1
             if seen is not None and not overflow & ErrorCode.NEIGHBOR_OVERFLOW:  # its rows hold every pair
-                need = neighbors.pair_capacity(seen.nbrs.idx, self.spec.capacity_multiplier)
+                need = neighbors.pair_capacity(
+                    seen.nbrs.idx, self.spec.capacity_multiplier, 0, seen.position, seen.radius, self.pair_reach
+                )
                 minimum = max(int(math.ceil(1.1 * old_p)) + 1, need)  # grows even if the count fell again
-        P = neighbors.pair_capacity(nbrs.idx, self.spec.capacity_multiplier, minimum=minimum)
-        pair_slots = jax.vmap(lambda idx: neighbors.pair_slots(idx, P)[0])(nbrs.idx)
+        P = neighbors.pair_capacity(
+            nbrs.idx, self.spec.capacity_multiplier, minimum, state.position, state.radius, self.pair_reach
+        )
+        pair_slots = jax.vmap(lambda idx, x, r: neighbors.pair_slots(idx, P, x, r, self.pair_reach)[0])(
+            nbrs.idx, state.position, state.radius
+        )
         history = jax.vmap(self._carry_history)(old_idx, old_slots, nbrs.idx, pair_slots, state.history)
         walls = state.walls
         if overflow & ErrorCode.WALL_LIST_OVERFLOW:  # which wall overflowed is not recorded: all lists grow
