@@ -8,6 +8,8 @@
 * A half list too small for the pairs sets the overflow flag at the rebuild;
   ``run`` reallocates it and continues as if it had been large enough.
 * EPSD with the contact-point lever (two springs per pair) takes the rows path.
+* The half list holds only the pairs that can touch before the next rebuild (gap below
+  skin + attraction margin); the forces are those of every pair of the rows.
 """
 
 from __future__ import annotations
@@ -141,6 +143,38 @@ def test_half_list_overflow_is_reallocated():
     assert int(out.error[0]) == 0
     # the same trajectory (round-off: sums in another order after the reallocation)
     np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
+
+
+def test_half_list_drops_only_pairs_that_cannot_touch():
+    """The half list keeps a pair of the rows only if its gap is below skin + attraction margin:
+    fewer pairs than the rows hold on this polydisperse cluster, and forces, torques and new
+    history equal those computed on every pair of the rows (float64 round-off of another
+    summation order: 1e-12 of the largest value); a gap just inside the reach is kept, just
+    outside is dropped."""
+    law = ContactLaw(normal="jkr", rolling="constant_torque")
+    sim, params, state = _scene(law, effects=("test_pair_couple",))
+    p = B._member(sim.check_params(broadcast_batch(params, 1)))
+    s = B._member(state)
+    N, K = s.nbrs.idx.shape
+    every, _ = neighbors.pair_slots(s.nbrs.idx, N * K // 2)
+    n_kept = int(jnp.sum(s.pair_slots < N * K))
+    assert n_kept < int(jnp.sum(every < N * K))
+    s_every = s.replace(
+        pair_slots=every, history=sim._carry_history(s.nbrs.idx, s.pair_slots, s.nbrs.idx, every, s.history)
+    )
+    mass, inertia = forces.masses(p, s)
+    effects = forces._pair_effects(sim.model, p, "pair")
+    run = jax.jit(lambda p, s: forces.particle_pairs(sim.model, p, s, mass, inertia, effects))
+    kept, ref = run(p, s), run(p, s_every)
+    for a, b in zip(kept[:2], ref[:2], strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * float(jnp.abs(b).max()))
+    np.testing.assert_array_equal(kept[4], ref[4])  # contact counts: exact
+    # two spheres of radius 1 and 2 at gap g, reach 0.5: kept for g < 0.5 only
+    idx = jnp.array([[1], [0]])
+    for gap, expected in [(0.49, 1), (0.51, 0)]:
+        x = jnp.array([[0.0, 0.0, 0.0], [3.0 + gap, 0.0, 0.0]])
+        slots, _ = neighbors.pair_slots(idx, 1, x, jnp.array([1.0, 2.0]), 0.5)
+        assert int(jnp.sum(slots < 2)) == expected, gap
 
 
 def test_pair_capacity_bounds():
