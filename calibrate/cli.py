@@ -154,7 +154,13 @@ def _fidelity(args) -> int:
         print(f"jaxdem fidelity: {e}", file=sys.stderr)
         return 2
     result = gradient_fidelity(
-        problem, n_points=args.points, n_seeds=args.seeds, step=args.step, seed=args.seed, points=points
+        problem,
+        n_points=args.points,
+        n_seeds=args.seeds,
+        step=args.step,
+        seed=args.seed,
+        points=points,
+        progress=not args.no_progress,
     )
     print(format_report(result))
     if args.out:
@@ -219,6 +225,7 @@ def add_commands(sub) -> None:
         "e.g. static_friction=0.74,rolling_friction=0.16,jkr_surface_energy_J_m2=0.03,restitution=0.39); repeatable",
     )
     f.add_argument("--out", help="folder for fidelity.json")
+    f.add_argument("--no-progress", action="store_true", help="no progress bar")
     f.set_defaults(func=_fidelity)
 
 

@@ -58,9 +58,21 @@ def parse_point(space, text: str) -> np.ndarray:
     return theta
 
 
-def gradient_fidelity(problem, *, n_points=2, n_seeds=3, step=0.1, seed=1, points=None) -> dict:
+def gradient_fidelity(problem, *, n_points=2, n_seeds=3, step=0.1, seed=1, points=None, progress=False) -> dict:
     """See the module docstring; ``problem`` must have one task. ``points`` ([n, P], SI), if
-    given, replaces the Latin-hypercube points (each moved inside the bounds by one step)."""
+    given, replaces the Latin-hypercube points (each moved inside the bounds by one step).
+    ``progress``: a bar over the three phases (the complete runs at the points, their
+    gradient windows, the complete runs at the ± steps), each with its completion."""
+    from .progress import Progress
+
+    bar = Progress(3, progress, "fidelity")
+    try:
+        return _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar)
+    finally:
+        bar.close()
+
+
+def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> dict:
     space = problem.space
     task = problem.tasks[0]
     P = space.size
@@ -77,10 +89,15 @@ def gradient_fidelity(problem, *, n_points=2, n_seeds=3, step=0.1, seed=1, point
 
     center = build_scene(problem, task, n_points, seeds)
     marks = window_starts(center, o.windows, o.window_steps)
-    fwd_c = forward(center, member_theta(points, n_seeds), marks)
+    fwd_c = forward(center, member_theta(points, n_seeds), marks, progress=bar.sub(None, "runs at the points"))
+    bar.bar.update(1)
     window = WindowGradient(center, o.window_steps)
-    d_soft = [window(member_theta(points, n_seeds), s) for s in fwd_c.snapshots]
+    d_soft = []
+    for k, s in enumerate(fwd_c.snapshots):
+        bar.sub(None, "gradient windows")(k / max(1, len(fwd_c.snapshots)))
+        d_soft.append(window(member_theta(points, n_seeds), s))
     sens = observable_sensitivities(center, fwd_c, d_soft, o.window_steps)
+    bar.bar.update(1)
 
     shifted = []
     for x in points:
@@ -90,7 +107,8 @@ def gradient_fidelity(problem, *, n_points=2, n_seeds=3, step=0.1, seed=1, point
                 y[p] += sign * h[p]
                 shifted.append(y)
     fd_scene = build_scene(problem, task, len(shifted), seeds)
-    fwd_fd = forward(fd_scene, member_theta(np.array(shifted), n_seeds))
+    fwd_fd = forward(fd_scene, member_theta(np.array(shifted), n_seeds), progress=bar.sub(None, "runs at the ± steps"))
+    bar.bar.update(1)
     cost = fwd_c.particle_steps + len(d_soft) * window.particle_steps() + fwd_fd.particle_steps
 
     report = []

@@ -17,9 +17,11 @@ class Progress:
 
         self.bar = tqdm(total=total, disable=not enabled, desc=desc, unit="it", dynamic_ncols=True)
 
-    def sub(self, it: int, phase: str):
+    def sub(self, it: int | None, phase: str):
+        prefix = "" if it is None else f"iteration {it} "
+
         def update(fraction: float):
-            self.bar.set_description(f"iteration {it} {phase} {100 * fraction:3.0f}%")
+            self.bar.set_description(f"{prefix}{phase} {100 * fraction:3.0f}%")
 
         return update
 

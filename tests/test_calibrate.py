@@ -274,7 +274,7 @@ def test_fidelity_command_at_a_given_point(tmp_path):
     config = write(tmp_path, TINY)
     out = tmp_path / "fid"
     at = "static_friction=0.5,rolling_friction=0.1"
-    r = run_cli(["fidelity", "--config", str(config), "--seeds", "2", "--at", at, "--out", str(out)])
+    r = run_cli(["fidelity", "--config", str(config), "--seeds", "2", "--at", at, "--out", str(out), "--no-progress"])
     assert r.returncode == 0, r.stderr
     assert "cosine similarity" in r.stdout
     result = json.loads((out / "fidelity.json").read_text())
