@@ -36,7 +36,9 @@ class Model:
     # None: chosen per scene (Simulation: all pairs when N² <= 2 x the cell count, else a cell list)
     cell_list: bool | None = None
     capacity_multiplier: float = 1.25
-    batch_mode: str | None = None  # "map" (members in turn; CPU default) or "vmap" (GPU default)
+    # "map" (members in turn in a loop; CPU default), "unroll" (members in turn, the loop unrolled:
+    # faster on the CPU, compile time grows with the batch) or "vmap" (GPU default)
+    batch_mode: str | None = None
 
     def __post_init__(self):
         if not (np.isfinite(self.dt) and self.dt > 0):

@@ -114,8 +114,8 @@ class Simulation:
         self._jit_step = jax.jit(self.step)
         self._jit_chunk = jax.jit(self._chunk)
         self.batch_mode = model.batch_mode or ("map" if jax.default_backend() == "cpu" else "vmap")
-        if self.batch_mode not in ("map", "vmap"):
-            raise ParameterError(f"batch_mode must be 'map' or 'vmap', got '{self.batch_mode}'")
+        if self.batch_mode not in ("map", "unroll", "vmap"):
+            raise ParameterError(f"batch_mode must be 'map', 'unroll' or 'vmap', got '{self.batch_mode}'")
         self._jit_rebuild = jax.jit(jax.vmap(self._rebuild))
         if devices is not None:
             distributed._check_device_count(devices)
@@ -372,11 +372,22 @@ class Simulation:
 
     def _over_batch(self, fn):
         """Apply a one-member function to every member: ``vmap`` (one wide
-        computation, best on GPU) or ``lax.map`` (members one after another,
+        computation, best on GPU), ``lax.map`` (members one after another,
         best on CPU, where a member's arrays fit the cache: measured 1.6x more
-        particle-steps/s at B = 8 than ``vmap``). Same results either way."""
+        particle-steps/s at B = 8 than ``vmap``) or the same one after another
+        unrolled (``"unroll"``: no inner loop, whose carried batch costs ~1.25-1.45x
+        at B = 3 on the mixture's funnel, measured; compile time grows about
+        linearly with B, 7 -> 13 s at B = 3). Same results up to round-off."""
         if self.batch_mode == "vmap":
             return jax.vmap(fn)
+        if self.batch_mode == "unroll":
+
+            def unrolled(*args):
+                n = jax.tree_util.tree_leaves(args)[0].shape[0]
+                outs = [fn(*jax.tree_util.tree_map(lambda x, b=b: x[b], args)) for b in range(n)]
+                return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *outs)
+
+            return unrolled
         return lambda *args: jax.lax.map(lambda a: fn(*a), args)
 
     def _chunk(self, params, state, n_steps, axis_name=None):

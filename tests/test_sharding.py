@@ -491,3 +491,23 @@ def test_padding_repeats_the_last_member():
     assert distributed.unpad_batch(padded, n)["a"].tolist() == [0, 1, 2, 3, 4]
     same, n = distributed.pad_batch(tree, 5)
     assert same is tree and n == 5
+
+
+def test_unrolled_batch_equals_the_mapped_batch():
+    """``batch_mode="unroll"`` (members one after another without the inner loop; the funnel
+    experiment's choice for long CPU runs of few members) gives the same run as ``"map"``: the same
+    rebuilds, and positions equal to float64 round-off (the same operations, fused differently)."""
+    import dataclasses
+
+    from jaxdem.funnel.experiment import long_run_batch_mode
+    from jaxdem.simulation import Simulation
+
+    sim, params, positions, velocity = _scene(batch=3, dtype="float64", devices=1, mode="map")
+    unrolled = Simulation(dataclasses.replace(sim.model, batch_mode="unroll"), sim.radius, sim.type_id, devices=1)
+    a = sim.run(params, sim.init(params, positions, velocity), 200, chunk=100)
+    b = unrolled.run(params, unrolled.init(params, positions, velocity), 200, chunk=100)
+    np.testing.assert_array_equal(np.asarray(a.n_rebuilds), np.asarray(b.n_rebuilds))
+    assert int(np.asarray(a.n_rebuilds).min()) > 1  # the comparison spans rebuilds
+    np.testing.assert_allclose(np.asarray(b.position), np.asarray(a.position), rtol=0, atol=1e-12)
+    assert long_run_batch_mode(3, 4e5) == "unroll"
+    assert long_run_batch_mode(3, 5e4) is None and long_run_batch_mode(8, 4e5) is None

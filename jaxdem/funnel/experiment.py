@@ -78,6 +78,8 @@ DISCHARGED_FRACTION = 0.01  # mass fraction left above the outlet that counts as
 ARCH_STILL_S = 0.5  # an arched funnel: nothing has left it for this long (s of simulated time)
 ARCH_BOND_NUMBER = 1.5  # cohesive arching warning: pull-off over weight above this ...
 ARCH_OUTLET_DIAMETERS = 10.0  # ... with an outlet narrower than this many mean diameters
+UNROLL_MAX_MEMBERS = 4  # CPU runs of at most this many members ...
+UNROLL_MIN_STEPS = 100_000  # ... and at least this many steps unroll the batch (Simulation._over_batch)
 REST_HOLD_S = 0.1  # --stop-at-rest: the kinetic-energy criterion must hold for this long (s)
 BEVERLOO_C, BEVERLOO_K = 0.58, 1.5  # Beverloo et al. (1961) discharge-rate constants
 
@@ -340,10 +342,21 @@ def prepare(config: AorConfig) -> PreparedRun:
         effects=tuple(config.effects),
         dtype=config.dtype,
         funnel_mesh=mesh,
+        batch_mode=long_run_batch_mode(len(config.members), (config.settle_s + config.duration_s) / dt),
     )
     sim = Simulation(model, particles.radius, particles.type_id, n_types=len(particles.type_names))
     sim.check_params(params)
     return PreparedRun(config, particles, sim, params, positions, warnings, [f[1] for f in fills], mat)
+
+
+def long_run_batch_mode(n_members: int, n_steps: float) -> str | None:
+    """``"unroll"`` for a long CPU run of few members (its extra compile time is seconds of an
+    hour's run), else None (the simulation's default)."""
+    import jax
+
+    if jax.default_backend() == "cpu" and n_members <= UNROLL_MAX_MEMBERS and n_steps >= UNROLL_MIN_STEPS:
+        return "unroll"
+    return None
 
 
 def cohesive_arching_warnings(params, particles: ParticleSet, geometry: FunnelGeometry, labels=()) -> list[str]:

@@ -41,6 +41,7 @@ def build_model(
     dtype: str = "float32",
     mesh_capacity: int = 16,
     use_mesh: bool = False,
+    batch_mode: str | None = None,
 ) -> Model:
     if funnel_mesh is None and use_mesh:
         funnel_mesh = TriangleMesh.from_trimesh(geometry.funnel_mesh(), name="funnel")
@@ -90,4 +91,5 @@ def build_model(
         attraction_margin=attraction_margin,
         remove_below_z=pad_z - 2.0 * max_radius,
         dtype=dtype,
+        batch_mode=batch_mode,
     )
