@@ -143,6 +143,10 @@ def test_interrupted_run_leaves_valid_incomplete_result_and_resumes(tmp_path, so
     partial = json.loads((out / "result.json").read_text())
     assert partial["complete"] is False and partial["steps"] > 0
     assert (out / "checkpoint.npz").exists()
+    from jaxdem.io.trajectory import read_trajectory
+
+    before = read_trajectory(out / "trajectory.h5")["time"]
+    assert len(before) > 0
     monkeypatch.setattr(Simulation, "run", real_run)
     rc = main(["aor", *SMALL, "--params-file", str(soft_params), "--out", str(out)])
     assert rc == 0
@@ -150,6 +154,10 @@ def test_interrupted_run_leaves_valid_incomplete_result_and_resumes(tmp_path, so
     assert final["complete"] is True
     assert final["steps"] == final["settle_steps"] + round(0.4 / final["dt_s"])
     assert np.isfinite(final["members"][0]["aor_formula_deg"])
+    # the resumed run continued the trajectory: the frames before the interruption are still there
+    after = read_trajectory(out / "trajectory.h5")["time"]
+    np.testing.assert_array_equal(after[: len(before)], before)
+    assert len(after) > len(before) and np.all(np.diff(after) > 0)
 
 
 def test_arch_criterion_on_recorded_fractions():

@@ -49,6 +49,32 @@ def test_frames_round_trip(tmp_path):
     assert data["attrs"]["version"] == "0.1" and data["attrs"]["seed"] == 3  # plain values untouched
 
 
+def test_resuming_keeps_the_frames_up_to_the_checkpoint(tmp_path):
+    """A run resumed from a checkpoint at t = 0.2 s continues its file: frames 0, 0.1, 0.2 are kept
+    (bit-identical), 0.3 and 0.4 (written after the checkpoint, written again by the resumed run)
+    are dropped; a file of another particle count is replaced, not appended to."""
+    path = tmp_path / "run.h5"
+    frames, attrs = _write(path)
+    with TrajectoryWriter(path, N, attrs, radius=np.full(N, 0.003)) as w:
+        pass  # a plain open starts a new file
+    assert read_trajectory(path)["time"].shape == (0,)
+    frames, attrs = _write(path)
+    w = TrajectoryWriter(path, N, attrs, radius=np.full(N, 0.003))
+    w.open(resume_after=0.2)
+    assert w.n_frames == 3
+    w.write_frame(0.3, np.zeros((N, 3)))
+    w.close()
+    data = read_trajectory(path)
+    np.testing.assert_array_equal(data["time"], [0.0, 0.1, 0.2, 0.3])
+    np.testing.assert_array_equal(data["position"][:3], np.float32([fr[1] for fr in frames[:3]]))
+    np.testing.assert_array_equal(data["position"][3], 0.0)
+    assert data["attrs"]["params"] == attrs["params"]
+    other = TrajectoryWriter(path, N + 1, attrs)
+    other.open(resume_after=0.2)
+    other.close()
+    assert read_trajectory(path)["position"].shape == (0, N + 1, 3)
+
+
 def test_xdmf_references_existing_datasets(tmp_path):
     path = tmp_path / "run.h5"
     frames, _ = _write(path)

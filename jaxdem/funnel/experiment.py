@@ -457,9 +457,8 @@ def run_aor(
     t0 = time.perf_counter()
     complete = False
     try:
-        if not (resume and traj_path.exists()):
-            traj_path.unlink(missing_ok=True)
-        writer.open()
+        # a resumed run continues its trajectory: the frames up to the checkpoint are kept
+        writer.open(resume_after=max(0, done - n_settle) * dt if resume else None)
         while done < total:
             if done == n_settle:  # release: remove the plug
                 state = sim.set_wall(state, "plug", enabled=False)

@@ -17,7 +17,8 @@ can load it. Root attributes hold the user's ``attrs`` (scalars and strings as
 they are, nested values as JSON strings, listed in the JSON attribute
 ``json_attrs``) plus ``format`` and ``n_particles``.
 
-Crash safety: the datasets are chunked one frame per chunk and resizable; the
+Crash safety and resuming: ``open(resume_after=t)`` continues an existing file,
+keeping its frames up to ``t``. The datasets are chunked one frame per chunk and resizable; the
 file is opened in HDF5 SWMR mode (single writer, multiple readers) and flushed
 after every frame, so every completed frame survives a crash of the writer and
 can be read while the run is going (``h5py.File(path, "r", swmr=True)``).
@@ -121,7 +122,14 @@ class TrajectoryWriter:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def open(self) -> None:
+    def open(self, resume_after: float | None = None) -> None:
+        """Create the file; with ``resume_after`` (the simulated time of the checkpoint a run
+        resumes from), continue an existing trajectory of the same particle count instead, keeping
+        its frames up to that time and dropping later ones (written after the checkpoint, they
+        will be written again). A file that is missing, unreadable or of another layout is
+        replaced by a new one."""
+        if resume_after is not None and self._reopen(resume_after):
+            return
         # libver="latest" is required for SWMR
         f = h5py.File(self.path, "w", libver="latest")
         n = self.n
@@ -145,6 +153,32 @@ class TrajectoryWriter:
         f.swmr_mode = True
         f.flush()
         self._file = f
+
+    def _reopen(self, resume_after: float) -> bool:
+        if not os.path.exists(self.path):
+            return False
+        try:
+            f = h5py.File(self.path, "a", libver="latest")
+        except OSError:  # a crash while the file was being created: start anew
+            return False
+        try:
+            ok = f.attrs.get("format") == FORMAT and int(f.attrs.get("n_particles", -1)) == self.n
+            if ok:
+                times = f["time"][:]
+                # frames up to the checkpoint (a relative tolerance: times are sums of float steps)
+                keep = int(np.searchsorted(times, resume_after * (1 + 1e-9) + 1e-12, side="right"))
+                for name in ("time", "position", "velocity", "active"):
+                    f[name].resize(keep, axis=0)
+                f.swmr_mode = True
+                f.flush()
+        except Exception:
+            f.close()
+            raise
+        if not ok:
+            f.close()
+            return False
+        self._file, self.n_frames = f, keep
+        return True
 
     def write_frame(self, time: float, position, velocity=None, active=None) -> None:
         """Append one frame (position [N,3] m, velocity [N,3] m/s, active [N] bool) and flush."""
