@@ -50,13 +50,31 @@ def _check_folder(out: Path, config: CalibrationConfig, overwrite: bool) -> None
                     f"output folder '{out}' holds something else (pass --overwrite to replace it; "
                     "the same job in the same folder resumes)"
                 )
-            shutil.rmtree(out)
+            # empty it rather than remove it: the folder itself carries this job's lock
+            for child in out.iterdir():
+                if child.is_dir() and not child.is_symlink():
+                    shutil.rmtree(child)
+                else:
+                    child.unlink()
     out.mkdir(parents=True, exist_ok=True)
     write_json(marker, {"key": key})
 
 
 def run_calibration(config: CalibrationConfig, out_dir, *, full: bool | None = None, overwrite=False, progress=True):
+    """The calibration job into ``out_dir``, which stays locked while it runs (a second job into
+    the same folder fails at once, :mod:`jaxdem.io.folder_lock`)."""
+    from jaxdem import distributed
+    from jaxdem.io.folder_lock import folder_lock
+
     out = Path(out_dir)
+    if not distributed.is_primary():  # several processes: only process 0 writes into the folder
+        return _run_calibration(config, out, full, overwrite, progress)
+    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out):
+        return _run_calibration(config, out, full, overwrite, progress)
+
+
+def _run_calibration(config, out, full, overwrite, progress):
     _check_folder(out, config, overwrite)
     full = config.confirm.full if full is None else full
     t0 = time.perf_counter()

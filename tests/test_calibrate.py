@@ -287,3 +287,17 @@ def test_fidelity_command_at_a_given_point(tmp_path):
     assert result["n_seeds"] == 2 and result["particle_steps"] > 0
     bad = run_cli(["fidelity", "--config", str(config), "--at", "static_friction=0.5"])
     assert bad.returncode == 2 and "no value for rolling_friction" in bad.stderr
+
+
+def test_a_second_calibration_into_a_busy_folder_is_refused(tmp_path):
+    """While one job holds the output folder, the same command elsewhere exits with status 2 and says
+    why, before it simulates or writes anything."""
+    from jaxdem.io.folder_lock import folder_lock
+
+    config = write(tmp_path, TINY)
+    out = tmp_path / "busy"
+    out.mkdir()
+    with folder_lock(out):
+        r = run_cli(["calibrate", "--config", str(config), "--out", str(out), "--no-progress"])
+    assert r.returncode == 2 and "is in use by another jaxdem process" in r.stderr
+    assert list(out.iterdir()) == []

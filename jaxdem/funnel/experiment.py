@@ -407,7 +407,19 @@ def _kinetic(state, masses, radius):
 def run_aor(
     config: AorConfig, out_dir, *, overwrite: bool = False, progress: bool = True, prepared: PreparedRun | None = None
 ) -> dict:
+    """Run the experiment into ``out_dir`` (see the module docstring); the folder is locked for
+    the run (:mod:`jaxdem.io.folder_lock`): a second run into it fails at once."""
+    from ..io.folder_lock import folder_lock
+
     out = Path(out_dir)
+    if not distributed.is_primary():  # several processes: only process 0 writes into the folder
+        return _run_aor(config, out, overwrite, progress, prepared)
+    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out):
+        return _run_aor(config, out, overwrite, progress, prepared)
+
+
+def _run_aor(config, out, overwrite, progress, prepared) -> dict:
     ckpt_path = out / "checkpoint.npz"
     key = config.key()
     resume = ckpt_path.exists() and checkpoint.read_meta(ckpt_path).get("config_key") == key and not overwrite
