@@ -11,7 +11,9 @@ and it adds no dependency or start-up time.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import tomllib
 from pathlib import Path
 
@@ -303,12 +305,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate_like_ctrl_c(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from .compile_cache import enable as enable_compilation_cache
 
     enable_compilation_cache()  # programs compiled by an earlier run are read back (jaxdem/compile_cache.py)
+    # SIGTERM (kill, a batch scheduler's time limit) ends a run the way Ctrl-C does: results so far
+    # written as incomplete, the checkpoint kept. A job started in the background by a script ignores
+    # SIGINT (the shell's doing), so SIGTERM is the way to stop it cleanly. Python runs the handler
+    # between two compiled chunks, not inside one.
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)
     try:
         return args.func(args)
     except InputError as e:
@@ -317,6 +330,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -254,3 +254,35 @@ def test_cohesive_arching_warning_follows_the_bond_number():
     assert f"{expected:.1f} times" in warns[0] and abs(expected - 3.55) < 0.05
     wide = FunnelGeometry(outlet_diameter_m=0.1, top_diameter_m=0.3, pad_diameter_m=0.3)
     assert cohesive_arching_warnings(params, particles, wide) == []
+
+
+def test_sigterm_ends_a_run_like_ctrl_c(tmp_path, soft_params):
+    """``kill`` (SIGTERM, also a batch scheduler's time limit) stops ``jaxdem aor`` as Ctrl-C does:
+    exit status 130, a valid result.json marked incomplete, the checkpoint kept for a resume. The
+    run is started the way a script starts a background job, with SIGINT ignored."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "jaxdem.cli", "aor", *SMALL, "--duration", "30", "--params-file", str(soft_params)]
+    proc = subprocess.Popen(
+        [*args, "--out", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    try:
+        deadline = time.time() + 300
+        while not (out / "checkpoint.npz").exists() and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+        assert (out / "checkpoint.npz").exists(), "no checkpoint within 300 s"
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=300)
+    finally:
+        proc.kill()
+    assert rc == 130, proc.stderr.read()
+    result = json.loads((out / "result.json").read_text())
+    assert result["complete"] is False and result["steps"] > 0
+    assert (out / "checkpoint.npz").exists()
