@@ -260,6 +260,7 @@ def test_sigterm_ends_a_run_like_ctrl_c(tmp_path, soft_params):
     """``kill`` (SIGTERM, also a batch scheduler's time limit) stops ``jaxdem aor`` as Ctrl-C does:
     exit status 130, a valid result.json marked incomplete, the checkpoint kept for a resume. The
     run is started the way a script starts a background job, with SIGINT ignored."""
+    import shlex
     import signal
     import subprocess
     import sys
@@ -267,12 +268,10 @@ def test_sigterm_ends_a_run_like_ctrl_c(tmp_path, soft_params):
 
     out = tmp_path / "run"
     args = [sys.executable, "-m", "jaxdem.cli", "aor", *SMALL, "--duration", "30", "--params-file", str(soft_params)]
-    proc = subprocess.Popen(
-        [*args, "--out", str(out)],
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
-    )
+    # `trap '' INT; exec ...`: SIGINT ignored as in a script's background job (no preexec_fn, which
+    # would run Python in a forked copy of this multithreaded process)
+    command = "trap '' INT; exec " + " ".join(shlex.quote(a) for a in [*args, "--out", str(out)])
+    proc = subprocess.Popen(["sh", "-c", command], stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 300
         while not (out / "checkpoint.npz").exists() and time.time() < deadline and proc.poll() is None:
