@@ -121,6 +121,32 @@ def test_a_crashed_writer_loses_no_written_frame(tmp_path):
     np.testing.assert_array_equal(data["position"][2], np.full((4, 3), 2.0, np.float32))
 
 
+def test_resuming_after_a_crashed_writer_keeps_its_frames(tmp_path):
+    """A writer that died with the file open (SWMR write flag left set, so HDF5 refuses to open it
+    for writing) is resumed all the same: the frames up to the checkpoint are copied into a fresh
+    file and the run appends after them."""
+    path = tmp_path / "crash.h5"
+    code = (
+        "import os, numpy as np\n"
+        "from jaxdem.io.trajectory import TrajectoryWriter\n"
+        f"w = TrajectoryWriter({str(path)!r}, 4, {{'seed': 1}})\n"
+        "w.open()\n"
+        "for t in range(3):\n"
+        "    w.write_frame(t * 0.5, np.full((4, 3), t, float), active=np.ones(4, bool))\n"
+        "os._exit(1)  # die without closing the file\n"
+    )
+    subprocess.run([sys.executable, "-c", code], cwd=REPO, check=False, timeout=60)
+    w = TrajectoryWriter(path, 4, {"seed": 1})
+    w.open(resume_after=0.5)  # the checkpoint was at t = 0.5: frames 0 and 0.5 are kept
+    w.write_frame(1.0, np.full((4, 3), 9.0))
+    w.close()
+    data = read_trajectory(path)
+    np.testing.assert_array_equal(data["time"], [0.0, 0.5, 1.0])
+    np.testing.assert_array_equal(data["position"][1], np.full((4, 3), 1.0, np.float32))
+    np.testing.assert_array_equal(data["position"][2], np.full((4, 3), 9.0, np.float32))
+    assert not os.path.exists(str(path) + ".crashed")
+
+
 def test_bad_input(tmp_path):
     with pytest.raises(ParameterError, match="n_particles"):
         TrajectoryWriter(tmp_path / "a.h5", 0)

@@ -159,8 +159,11 @@ class TrajectoryWriter:
             return False
         try:
             f = h5py.File(self.path, "a", libver="latest")
-        except OSError:  # a crash while the file was being created: start anew
-            return False
+        except OSError:
+            # A writer killed while the file was open in SWMR mode leaves it marked as open for
+            # writing, and HDF5 refuses to open it for writing again; reading still works. Copy the
+            # frames up to the checkpoint into a new file (nothing if they cannot be read either).
+            return self._recover(resume_after)
         try:
             ok = f.attrs.get("format") == FORMAT and int(f.attrs.get("n_particles", -1)) == self.n
             if ok:
@@ -178,6 +181,25 @@ class TrajectoryWriter:
             f.close()
             return False
         self._file, self.n_frames = f, keep
+        return True
+
+    def _recover(self, resume_after: float) -> bool:
+        old = self.path + ".crashed"
+        os.replace(self.path, old)
+        try:
+            with h5py.File(old, "r", swmr=True) as f:
+                ok = f.attrs.get("format") == FORMAT and int(f.attrs.get("n_particles", -1)) == self.n
+                if ok:
+                    times = f["time"][:]
+                    keep = int(np.searchsorted(times, resume_after * (1 + 1e-9) + 1e-12, side="right"))
+                    frames = [(times[k], f["position"][k], f["velocity"][k], f["active"][k]) for k in range(keep)]
+        except OSError:
+            ok = False
+        self.open()
+        if ok:
+            for t, x, v, a in frames:
+                self.write_frame(float(t), x, v, a.astype(bool))
+        os.remove(old)
         return True
 
     def write_frame(self, time: float, position, velocity=None, active=None) -> None:
