@@ -104,8 +104,9 @@ def test_xdmf_references_existing_datasets(tmp_path):
         assert grid.find("Topology").get("TopologyType") == "Polyvertex"
 
 
-def test_a_crashed_writer_loses_no_written_frame(tmp_path):
-    path = tmp_path / "crash.h5"
+def _crash_a_writer(path):
+    """A writer process that appends frames at t = 0, 0.5, 1.0 (positions 0, 1, 2) and dies
+    without closing the file."""
     code = (
         "import os, numpy as np\n"
         "from jaxdem.io.trajectory import TrajectoryWriter\n"
@@ -116,6 +117,11 @@ def test_a_crashed_writer_loses_no_written_frame(tmp_path):
         "os._exit(1)  # die without closing the file\n"
     )
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=False, timeout=60)
+
+
+def test_a_crashed_writer_loses_no_written_frame(tmp_path):
+    path = tmp_path / "crash.h5"
+    _crash_a_writer(path)
     data = read_trajectory(path)
     assert data["position"].shape == (3, 4, 3)
     np.testing.assert_array_equal(data["position"][2], np.full((4, 3), 2.0, np.float32))
@@ -126,16 +132,7 @@ def test_resuming_after_a_crashed_writer_keeps_its_frames(tmp_path):
     for writing) is resumed all the same: the frames up to the checkpoint are copied into a fresh
     file and the run appends after them."""
     path = tmp_path / "crash.h5"
-    code = (
-        "import os, numpy as np\n"
-        "from jaxdem.io.trajectory import TrajectoryWriter\n"
-        f"w = TrajectoryWriter({str(path)!r}, 4, {{'seed': 1}})\n"
-        "w.open()\n"
-        "for t in range(3):\n"
-        "    w.write_frame(t * 0.5, np.full((4, 3), t, float), active=np.ones(4, bool))\n"
-        "os._exit(1)  # die without closing the file\n"
-    )
-    subprocess.run([sys.executable, "-c", code], cwd=REPO, check=False, timeout=60)
+    _crash_a_writer(path)
     w = TrajectoryWriter(path, 4, {"seed": 1})
     w.open(resume_after=0.5)  # the checkpoint was at t = 0.5: frames 0 and 0.5 are kept
     w.write_frame(1.0, np.full((4, 3), 9.0))
