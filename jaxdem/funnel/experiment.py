@@ -512,14 +512,20 @@ def _run_aor(config, out, overwrite, progress, prepared) -> dict:
     return result
 
 
+def _recorded_ke_ratio(record, masses, radius) -> np.ndarray:
+    """[records, B] kinetic energy per particle over m g 2r, the quantity of the at-rest criterion
+    (`measure.at_rest`), from the record, which holds the sum over particles."""
+    masses, radius = np.asarray(masses, float), np.asarray(radius, float)
+    ke = np.asarray(record["kinetic_energy_J"], float).reshape(len(record["time_s"]), -1)
+    return ke / masses.shape[-1] / float(np.mean(masses * 9.81 * 2 * radius))
+
+
 def _all_done(masses, radius, record, config) -> bool:
     empty = np.asarray(record["fraction_in_funnel"][-1]) <= DISCHARGED_FRACTION
     times = np.asarray(record["time_s"], float)
     if times[-1] < REST_HOLD_S:
         return False
-    ref = float(jnp.mean(masses * 9.81 * 2 * radius))
-    # Recorded as a sum over particles; the criterion is per particle (`measure.at_rest`).
-    ke_ratio = np.asarray(record["kinetic_energy_J"], float).reshape(len(times), -1) / masses.shape[-1] / ref
+    ke_ratio = _recorded_ke_ratio(record, masses, radius)
     # Held for REST_HOLD_S, not read at one instant: the kinetic energy dips for a moment
     # whenever a moving particle leaves over the pad rim and is removed.
     quiet = np.all(ke_ratio[times >= times[-1] - REST_HOLD_S] < config.rest_threshold, axis=0)
@@ -610,14 +616,11 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
         if b == 0:
             plot_profile(out / "profile.png", metrics, geometry, title=title)
     if record["time_s"]:
-        # The kinetic energy is recorded as a sum over particles; the at-rest criterion reads it
-        # per particle against m g 2r (`_all_done`), and so does the plot.
-        ref = float(np.mean(np.asarray(masses) * 9.81 * 2 * np.asarray(particles.radius)))
         plot_discharge(
             out / "discharge.png",
             record["time_s"],
             fractions,
-            np.asarray(record["kinetic_energy_J"], float) / particles.n / ref,
+            _recorded_ke_ratio(record, masses, particles.radius),
             [f"{m['label']} seed {m['seed']}" for m in members],
             discharged_fraction=DISCHARGED_FRACTION,
             rest_threshold=config.rest_threshold,

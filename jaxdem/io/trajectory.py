@@ -65,6 +65,11 @@ def _json_default(obj):
     raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
 
 
+def _frames_up_to(times, t: float) -> int:
+    """How many frames lie at or before ``t`` (a relative tolerance: times are sums of float steps)."""
+    return int(np.searchsorted(times, t * (1 + 1e-9) + 1e-12, side="right"))
+
+
 class TrajectoryWriter:
     """Append frames of an N-particle run to an HDF5 file.
 
@@ -168,8 +173,7 @@ class TrajectoryWriter:
             ok = f.attrs.get("format") == FORMAT and int(f.attrs.get("n_particles", -1)) == self.n
             if ok:
                 times = f["time"][:]
-                # frames up to the checkpoint (a relative tolerance: times are sums of float steps)
-                keep = int(np.searchsorted(times, resume_after * (1 + 1e-9) + 1e-12, side="right"))
+                keep = _frames_up_to(times, resume_after)
                 for name in ("time", "position", "velocity", "active"):
                     f[name].resize(keep, axis=0)
                 f.swmr_mode = True
@@ -191,7 +195,7 @@ class TrajectoryWriter:
                 ok = f.attrs.get("format") == FORMAT and int(f.attrs.get("n_particles", -1)) == self.n
                 if ok:
                     times = f["time"][:]
-                    keep = int(np.searchsorted(times, resume_after * (1 + 1e-9) + 1e-12, side="right"))
+                    keep = _frames_up_to(times, resume_after)
                     frames = [(times[k], f["position"][k], f["velocity"][k], f["active"][k]) for k in range(keep)]
         except OSError:
             ok = False
