@@ -140,7 +140,8 @@ def write_report(out_dir, result: dict) -> Path:
             heaps[eid] = target.relative_to(out).as_posix()
     c = result["chi2"]
     md = [f"# Model vs measurement: {result.get('study_title', '')}", ""]
-    md += [f"Study: `{result.get('study')}`. Model: `{result.get('model') or 'material presets, no effects'}`.", ""]
+    model = result.get("model") or "the study's materials as given, no effects"
+    md += [f"Study: `{result.get('study')}`. Model: `{model}`.", ""]
     summary = c["chi2_per_dof"]
     md += [
         f"**χ²/dof = {_num(summary)}** (χ² = {c['total']:.3g} over {c['n_compared']} measured values, "
