@@ -54,7 +54,7 @@ def _study_inputs(args, study_path):
 def _calibrate_study(args) -> int:
     from jaxdem.errors import ParameterError
 
-    from .study_job import calibrate_study
+    from .study_job import calibrate_study, chi2_summary
 
     try:
         study, model = _study_inputs(args, args.study)
@@ -63,6 +63,7 @@ def _calibrate_study(args) -> int:
         print(f"jaxdem calibrate: error: {e}", file=sys.stderr)
         return 2
     print(f"chi2/dof before {result['chi2_dof_before']:.2f} -> after {result['chi2_dof_after']:.2f}")
+    print(f"  {chi2_summary(result)}")
     for k, v in result["params"].items():
         print(f"  {k:<26} {v:10.4g} ± {result['param_std'][k]:.3g}")
     print(f"-> {args.out}/calibration.json, {args.out}/report.md")

@@ -132,6 +132,8 @@ def _report(result, before, after) -> str:
         "",
         f"chi2/dof before: **{result['chi2_dof_before']:.2f}**, after: **{result['chi2_dof_after']:.2f}**",
         "",
+        chi2_summary(result),
+        "",
         "| parameter | calibrated | ± std (Laplace) |",
         "|---|---|---|",
     ]
@@ -148,10 +150,26 @@ def _report(result, before, after) -> str:
     return "\n".join(lines)
 
 
+def chi2_summary(result) -> str:
+    """chi2 and dof on both sides in words: with few values per free parameter, chi2/dof can rise
+    while chi2 falls, because fitting k parameters takes k degrees of freedom from 'after'."""
+    text = (
+        f"chi2 {result['chi2_before']:.4g} over {result['dof_before']} dof (nothing fitted) -> "
+        f"{result['chi2_after']:.4g} over {result['dof_after']} dof ({result['dof_before'] - result['dof_after']} "
+        "parameters fitted)"
+    )
+    if result["chi2_after"] < result["chi2_before"] and result["chi2_dof_after"] >= result["chi2_dof_before"]:
+        k = result["dof_before"] - result["dof_after"]
+        text += (
+            f"; chi2 fell, but chi2/dof rose: the {k} fitted parameters use up {k} of the {result['dof_before']} dof"
+        )
+    return text
+
+
 def _sim(row) -> str:
     if not row or row.get("simulated_mean") is None:
         return "-"
     return f"{row['simulated_mean']:.3g} (z = {row['z']:+.1f})"
 
 
-__all__ = ["calibrate_study", "calibrated_model"]
+__all__ = ["calibrate_study", "calibrated_model", "chi2_summary"]

@@ -301,3 +301,15 @@ def test_a_second_calibration_into_a_busy_folder_is_refused(tmp_path):
         r = run_cli(["calibrate", "--config", str(config), "--out", str(out), "--no-progress"])
     assert r.returncode == 2 and "is in use by another jaxdem process" in r.stderr
     assert list(out.iterdir()) == []
+
+
+def test_study_summary_names_chi2_and_dof_when_chi2_dof_rises_as_chi2_falls():
+    """3 values, 2 fitted parameters: chi2 318 -> 226 is a fall, chi2/dof 106 -> 226 a rise; the
+    summary must say both, or a user reads the calibration as having made the model worse."""
+    from calibrate.study_job import chi2_summary
+
+    fell = {"chi2_before": 318.4, "dof_before": 3, "chi2_dof_before": 106.1}
+    text = chi2_summary({**fell, "chi2_after": 226.0, "dof_after": 1, "chi2_dof_after": 226.0})
+    assert "318.4 over 3 dof" in text and "226 over 1 dof" in text and "use up 2 of the 3 dof" in text
+    better = chi2_summary({**fell, "chi2_after": 2.0, "dof_after": 1, "chi2_dof_after": 2.0})
+    assert "rose" not in better
