@@ -63,6 +63,7 @@ DEFAULT_BOUNDS = {
     "wall_friction": (-0.5, 0.4),
 }
 SIZE_SPREAD_STEP = 0.1
+RIVAL_MARGIN = 4.0  # chi² gap below which another candidate fits the misfit as well as the top one
 
 
 def default_candidates(model) -> list:
@@ -174,6 +175,41 @@ def score_test(J, residual, sigma, present: list, candidates: list, one_sided: d
             }
         )
     return out
+
+
+def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: float = RIVAL_MARGIN) -> list:
+    """The candidates that explain the misfit about as well as the best-ranked one.
+
+    In the linearised model, fitting candidate k alone (present parameters re-fitted) lowers chi2 by
+    exactly its statistic z_k² (tests/test_diagnose.py), so two single-effect models differ in fitted
+    chi2 by z_top² - z_k². Below ``margin`` (4: the data prefer the top one by less than "2 sigma")
+    the data do not tell them apart. ``pattern_correlation``: the correlation of the two candidates'
+    predicted changes (efficient Jacobian columns, present parameters projected out, weighted by
+    1/sigma²): near ±1 means they move the measured values the same way, and only experiments that
+    separate them can decide. Returns [{effect, statistic_gap, pattern_correlation}], closest first.
+    Only candidates whose own test says something (one-sided ones in their possible direction) count."""
+    if not ranking:
+        return []
+    W = np.diag(1.0 / np.asarray(sigma, float) ** 2)
+    info = J.T @ W @ J
+    p = len(present)
+    if p:
+        Ipp = info[:p, :p] + 1e-12 * np.trace(info[:p, :p]) * np.eye(p)
+        eff = info[p:, p:] - info[p:, :p] @ np.linalg.solve(Ipp, info[:p, p:])
+    else:
+        eff = info[p:, p:]
+    top = ranking[0]
+    t = candidates.index(top["effect"])
+    out = []
+    for entry in ranking[1:]:
+        gap = top["statistic"] - entry["statistic"]
+        if gap >= margin or entry["p_value"] >= 0.5:
+            continue
+        k = candidates.index(entry["effect"])
+        denom = math.sqrt(max(eff[t, t], 0.0) * max(eff[k, k], 0.0))
+        corr = float(eff[t, k] / denom) if denom > 0 else None
+        out.append({"effect": entry["effect"], "statistic_gap": float(gap), "pattern_correlation": corr})
+    return sorted(out, key=lambda r: r["statistic_gap"])
 
 
 def diagnose(
@@ -310,6 +346,7 @@ def diagnose(
         )
 
     ranking.sort(key=lambda e: e["p_value"])
+    close = rivals(J[good], sigma[good], present_names, ranking, traced + static)
     chi2_dof = chi2 / dof
     top = ranking[0] if ranking else None
     threshold = ALPHA / max(1, len(ranking))
@@ -327,6 +364,8 @@ def diagnose(
         "present_parameters": dict(zip(present_names, theta_present.tolist(), strict=True)),
         "ranking": ranking,
         "verdict": verdict,
+        # other candidates the data cannot tell from the top one (see rivals); [] when it stands alone
+        "rivals": close if verdict != "none" else [],
         "alpha": ALPHA,
         "threshold_p": threshold,
         "residuals": {
@@ -337,7 +376,7 @@ def diagnose(
         "jacobian_method": jacobian,
         "cost": {**cost, "particle_steps": int(sum(cost.values()))},
         "seeds": list(seeds),
-        "explanation": explain(ranking, verdict, chi2_dof, threshold),
+        "explanation": explain(ranking, verdict, chi2_dof, threshold, close),
         **provenance(),
     }
     write_json(out / "diagnosis.json", result)
@@ -364,7 +403,7 @@ def _static_shift(study, model, optimizer, confirm, name, extra, theta0, seeds, 
     return evaluate(problem, theta0, seeds, gradients=False, progress=progress, desc=f"diagnose: {name} step")
 
 
-def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float) -> str:
+def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, close: list = ()) -> str:
     lines = [f"The fitted model has chi2/dof = {chi2_dof:.2f}."]
     if verdict == "none":
         lines.append(
@@ -383,6 +422,19 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float) -> s
             f"{top['refit_strength']:.3g}. Add it to model.toml and run jaxdem calibrate on the study:"
         )
         lines += ["", "```toml", f"[effects.{verdict}]", f"strength = {guess:.4g}", f"bounds = [{lo:g}, {hi:g}]", "```"]
+        if close:
+            names = ", ".join(
+                f"'{r['effect']}' (chi2 gap {r['statistic_gap']:.2g}, "
+                f"pattern correlation {_g(r['pattern_correlation'])})"
+                for r in close
+            )
+            lines += [
+                "",
+                f"**Not decisive:** {names} would explain the misfit about as well (in the linearised model, "
+                f"a fit with either leaves chi2 within {RIVAL_MARGIN:g} of the other). Before trusting "
+                f"'{verdict}', add experiments whose conditions move these effects differently (fall "
+                "height, particle size, outlet), or calibrate each and compare on fresh seeds.",
+            ]
     lines.append("")
     lines.append("| effect | z | p | one-step strength | refit chi2/dof | refit strength | method |")
     lines.append("|---|---|---|---|---|---|---|")

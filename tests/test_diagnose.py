@@ -75,3 +75,28 @@ def test_one_sided_effects_ignore_the_impossible_direction():
     J, sigma, _, residual = _linear_problem(seed=5, n=30, hidden=-2.0)
     row = score_test(J, residual, sigma, ["present"], ["a"], {"a": True})[0]
     assert row["z"] < 0 and row["p_value"] >= 0.5
+
+
+def test_rivals_are_the_candidates_that_fit_the_misfit_about_as_well():
+    """Candidate 'b' is 'a' plus a little noise (the same predicted pattern): whichever ranks first,
+    the other is its rival, with a pattern correlation near 1 (> 0.95, as built), and its statistic gap
+    equals the difference of the two single-effect chi² drops (exact for a linear model: 1e-9). An
+    unrelated candidate 'c' whose fit is far worse (gap >= 4) is not a rival."""
+    from calibrate.diagnose import rivals
+
+    rng = np.random.default_rng(7)
+    n = 30
+    x, a = rng.normal(size=n), rng.normal(size=n)
+    J = np.column_stack([x, a, a + 0.05 * rng.normal(size=n), rng.normal(size=n)])
+    sigma = rng.uniform(0.5, 1.5, n)
+    data = 1.5 * a + sigma * rng.normal(size=n)
+    W = np.diag(1 / sigma**2)
+    residual = data - (x @ W @ data) / (x @ W @ x) * x
+    ranking = sorted(score_test(J, residual, sigma, ["present"], ["a", "b", "c"], {}), key=lambda r: r["p_value"])
+    assert {ranking[0]["effect"], ranking[1]["effect"]} == {"a", "b"}
+    close = rivals(J, sigma, ["present"], ranking, ["a", "b", "c"])
+    assert [r["effect"] for r in close] == [ranking[1]["effect"]]
+    assert close[0]["pattern_correlation"] > 0.95
+    assert close[0]["statistic_gap"] == pytest.approx(ranking[0]["statistic"] - ranking[1]["statistic"], rel=1e-9)
+    gap_c = ranking[0]["statistic"] - next(r for r in ranking if r["effect"] == "c")["statistic"]
+    assert gap_c >= 4
