@@ -138,24 +138,28 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
     return {"mean": mean, "std": std, "loss": rows[0][2], "d": d, "particle_steps": cost}
 
 
+def _efficient(J, sigma, residual, p: int):
+    """Efficient scores ``U*`` [K] and information ``I*`` [K, K] of the candidates (columns p: of J),
+    the p present parameters projected out: ``U* = U_c - I_cp I_pp⁻¹ U_p``,
+    ``I* = I_cc - I_cp I_pp⁻¹ I_pc`` (``W = diag(1/σ²)``, ``U = Jᵀ W r``, ``I = Jᵀ W J``)."""
+    W = np.diag(1.0 / np.asarray(sigma, float) ** 2)
+    U = J.T @ W @ np.asarray(residual, float)
+    info = J.T @ W @ J
+    if not p:
+        return U, info
+    Ipp = info[:p, :p] + 1e-12 * np.trace(info[:p, :p]) * np.eye(p)
+    A = np.linalg.solve(Ipp, info[:p, p:])
+    return U[p:] - A.T @ U[:p], info[p:, p:] - info[p:, :p] @ A
+
+
 def score_test(J, residual, sigma, present: list, candidates: list, one_sided: dict) -> list:
     """Rao score statistics (module docstring). ``J`` [n_obs, P] with columns present + candidates."""
     from scipy.stats import norm
 
-    W = np.diag(1.0 / np.asarray(sigma, float) ** 2)
-    U = J.T @ W @ residual
-    info = J.T @ W @ J
-    p = len(present)
+    u, info = _efficient(J, sigma, residual, len(present))
     out = []
     for k, name in enumerate(candidates):
-        c = p + k
-        if p:
-            Ipp = info[:p, :p] + 1e-12 * np.trace(info[:p, :p]) * np.eye(p)
-            a = np.linalg.solve(Ipp, info[:p, c])
-            u_eff = U[c] - a @ U[:p]
-            v_eff = info[c, c] - info[c, :p] @ a
-        else:
-            u_eff, v_eff = U[c], info[c, c]
+        u_eff, v_eff = u[k], info[k, k]
         z = float(u_eff / math.sqrt(v_eff)) if v_eff > 0 else 0.0
         if one_sided.get(name, False):
             pv = float(norm.sf(z))
@@ -190,14 +194,7 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: flo
     Only candidates whose own test says something (one-sided ones in their possible direction) count."""
     if not ranking:
         return []
-    W = np.diag(1.0 / np.asarray(sigma, float) ** 2)
-    info = J.T @ W @ J
-    p = len(present)
-    if p:
-        Ipp = info[:p, :p] + 1e-12 * np.trace(info[:p, :p]) * np.eye(p)
-        eff = info[p:, p:] - info[p:, :p] @ np.linalg.solve(Ipp, info[:p, p:])
-    else:
-        eff = info[p:, p:]
+    _, eff = _efficient(J, sigma, np.zeros(J.shape[0]), len(present))
     top = ranking[0]
     t = candidates.index(top["effect"])
     out = []

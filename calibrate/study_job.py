@@ -153,13 +153,12 @@ def _report(result, before, after) -> str:
 def chi2_summary(result) -> str:
     """chi2 and dof on both sides in words: with few values per free parameter, chi2/dof can rise
     while chi2 falls, because fitting k parameters takes k degrees of freedom from 'after'."""
+    k = result["dof_before"] - result["dof_after"]
     text = (
         f"chi2 {result['chi2_before']:.4g} over {result['dof_before']} dof (nothing fitted) -> "
-        f"{result['chi2_after']:.4g} over {result['dof_after']} dof ({result['dof_before'] - result['dof_after']} "
-        "parameters fitted)"
+        f"{result['chi2_after']:.4g} over {result['dof_after']} dof ({k} parameters fitted)"
     )
     if result["chi2_after"] < result["chi2_before"] and result["chi2_dof_after"] >= result["chi2_dof_before"]:
-        k = result["dof_before"] - result["dof_after"]
         text += (
             f"; chi2 fell, but chi2/dof rose: the {k} fitted parameters use up {k} of the {result['dof_before']} dof"
         )
