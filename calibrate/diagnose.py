@@ -24,13 +24,20 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
    effect is absent" z ~ N(0, 1). Effects whose strength can only be positive
    (air drag, cohesion from zero) are tested one-sided (p = Φ(-z)), the
    others two-sided (p = 2Φ(-|z|)); the reported statistic is z²;
-4. confirms by a short refit with each candidate added (all candidates in one
-   batch: start k frees only candidate k's strength), giving each
-   ``refit_chi2_dof`` and the fitted strength (``refit_strength``; the
-   linearised estimate ``U*/V`` is reported too, ``one_step_strength``);
-5. says ``verdict``: the best-ranked candidate if its p-value is below
-   ``alpha / K`` (Bonferroni over the K candidates, alpha = 0.05) and its refit
-   lowers χ²/dof, else ``none``.
+4. confirms with complete runs (all candidates and points in one batch per
+   experiment, over the score test's fills): for each traced candidate, the
+   linearised single-effect fit (strength ``U*/V``, the present parameters
+   moved by ``-I_pp⁻¹ I_pk U*/V``) at 0.5, 1 and 2 times its step
+   (:func:`line_points`); the best point gives ``refit_chi2_dof`` and
+   ``refit_strength`` (all of them: ``refit_points``). With free present
+   parameters a short gradient refit from that point follows (``refit_iterations``);
+5. ranks the significant candidates (p < ``alpha / K``, Bonferroni over the K
+   candidates, alpha = 0.05) by the chi²/dof that adding each reaches
+   (``fitted_chi2_dof``: the confirmation runs, for static candidates the
+   linearised fit), the others after them by p (:func:`rank`), and says
+   ``verdict``: the first if it is significant and lowers χ²/dof, else ``none``.
+   Why the confirmation decides the order: the score is a slope at zero, and on
+   small_air_drag a steeper but worse-fitting effect outscored the hidden one.
 
 Costs are counted in simulated particle-steps like every job.
 """
@@ -99,6 +106,7 @@ def evaluate(problem, theta, seeds, *, gradients=True, progress=False, desc="eva
 
 
 FD_STEP = 0.1  # forward-difference step, fraction of each parameter's bounds
+LINE_MULTIPLES = (0.5, 1.0, 2.0)  # confirmation runs at these multiples of the linearised fit (line_points)
 
 
 def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> dict:
@@ -111,8 +119,6 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
     surrogate's few short windows see a small part of it: on the small air-drag study the surrogate
     gave d(mass on pad)/d(C_d) = 0.0011-0.0023 g where the truth runs show about 0.03-0.07 g.
     """
-    from tqdm import tqdm
-
     theta = np.asarray(theta, float)
     lo, hi = (np.asarray(x, float) for x in problem.space.arrays())
     P = theta.size
@@ -120,15 +126,7 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
     steps = np.where(theta + steps <= hi, steps, -steps)  # stay inside the bounds
     points = np.tile(theta, (P + 1, 1))
     points[1:] += np.diag(steps)
-    per_task, cost = [], 0
-    bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
-    for task in bar:
-        bar.set_postfix_str(task.id)
-        scene = build_scene(problem, task, P + 1, seeds)
-        fwd = forward(scene, member_theta(points, len(seeds)), ())
-        cost += fwd.particle_steps
-        per_task.append((fwd.observables, None))
-    rows = summarize(problem, per_task, P + 1, len(seeds))
+    rows, cost = complete_runs(problem, points, seeds, progress=progress, desc=desc)
     mean, std = rows[0][0], rows[0][1]
     # a value missing at the base or a shifted point gives a zero slope (the observable is left out)
     d = {}
@@ -136,6 +134,77 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
         slopes = [(rows[k + 1][0].get(key, math.nan) - mean[key]) / steps[k] for k in range(P)]
         d[key] = np.nan_to_num(slopes, nan=0.0, posinf=0.0, neginf=0.0).tolist()
     return {"mean": mean, "std": std, "loss": rows[0][2], "d": d, "particle_steps": cost}
+
+
+def complete_runs(problem, points, seeds, *, progress=False, desc="complete runs"):
+    """Complete runs of every point (rows of ``points`` [N, P]) over the same fill seeds, one batch per
+    experiment; returns (:func:`calibrate.optimize.summarize` rows, one per point; particle-steps)."""
+    from tqdm import tqdm
+
+    points = np.atleast_2d(np.asarray(points, float))
+    per_task, cost = [], 0
+    bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
+    for task in bar:
+        bar.set_postfix_str(task.id)
+        scene = build_scene(problem, task, len(points), seeds)
+        fwd = forward(scene, member_theta(points, len(seeds)), ())
+        cost += fwd.particle_steps
+        per_task.append((fwd.observables, None))
+    return summarize(problem, per_task, len(points), len(seeds)), cost
+
+
+def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0, lo, hi):
+    """The points of the confirmation runs: for each candidate k, the linearised single-effect fit
+    scaled by each of ``LINE_MULTIPLES``.
+
+    The linearised fit sets strength k to its one-step estimate ``s = U*/V`` and moves the present
+    parameters by ``-I_pp⁻¹ I_pk s`` (how their optimum shifts when k is added; the fit before it is
+    kept). Multiples, because that estimate is only as good as the linear model: on small_air_drag it
+    put the drag coefficient at 4.2 against the truth's 8 (drag slows the fall more the longer it
+    acts, so complete-run slopes at 0 under-read it). A strength whose estimate is missing or points
+    where the bounds forbid falls back to 5 % of its range in the score's direction (the other way if
+    the bounds forbid that too: a one-sided effect whose score points below zero). Every point is
+    clipped into the bounds; duplicates after clipping are dropped. ``J`` [n_obs, p + K] has the
+    columns present + candidates. Returns (points [N, P], owners: the candidate index of each row)."""
+    p0 = len(present)
+    theta0 = np.asarray(theta0, float)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    width = hi - lo
+    inner_lo, inner_hi = lo + 1e-6 * width, hi - 1e-6 * width
+    W = np.diag(1.0 / np.asarray(sigma, float) ** 2)
+    info = J.T @ W @ J
+    by_name = {r["effect"]: r for r in ranking}
+    points, owners = [], []
+    for k, name in enumerate(candidates):
+        col = p0 + k
+        entry = by_name[name]
+        s = entry.get("one_step_strength")
+        base = np.clip(theta0[col], inner_lo[col], inner_hi[col])
+
+        def moves(step, col=col, base=base):
+            return abs(np.clip(theta0[col] + step, inner_lo[col], inner_hi[col]) - base) > 1e-9 * width[col]
+
+        if s is None or not math.isfinite(s) or not moves(s):
+            # 5 % of the range in the score's direction, or the other way where the bounds forbid it
+            s = (1.0 if entry["z"] >= 0 else -1.0) * 0.05 * width[col]
+            s = s if moves(s) else -s
+        per_unit = np.zeros(p0)  # shift of the present optimum per unit of strength
+        if p0:
+            Ipp = info[:p0, :p0] + 1e-12 * np.trace(info[:p0, :p0]) * np.eye(p0)
+            per_unit = -np.linalg.solve(Ipp, info[:p0, col])
+        seen = []
+        for m in LINE_MULTIPLES:
+            point = theta0.copy()
+            point[col] = np.clip(theta0[col] + m * s, inner_lo[col], inner_hi[col])
+            # the present parameters follow the strength actually run (clipped or not)
+            point[:p0] = theta0[:p0] + per_unit * (point[col] - theta0[col])
+            point = np.clip(point, inner_lo, inner_hi)
+            if any(np.array_equal(point, q) for q in seen):
+                continue
+            seen.append(point)
+            points.append(point)
+            owners.append(k)
+    return np.array(points), owners
 
 
 def _efficient(J, sigma, residual, p: int):
@@ -181,16 +250,34 @@ def score_test(J, residual, sigma, present: list, candidates: list, one_sided: d
     return out
 
 
+def rank(entries: list, threshold: float) -> list:
+    """Best first: the candidates whose score test is significant (p < ``threshold``) by the chi²/dof
+    that adding each reaches (``fitted_chi2_dof``: the confirmation runs, else the linearised fit), then
+    the others by p-value.
+
+    Why not by p alone: the score is a slope at zero strength, and effects that act nonlinearly (drag
+    grows along the fall) can be outscored by others whose slope is steeper but whose fit is worse.
+    On small_air_drag (session 9) cohesion outscored the hidden drag (z² 114 against 71) while its own
+    complete runs left chi²/dof at 5.0."""
+    significant = sorted(
+        (e for e in entries if e["p_value"] < threshold), key=lambda e: (e["fitted_chi2_dof"], e["p_value"])
+    )
+    rest = sorted((e for e in entries if e["p_value"] >= threshold), key=lambda e: e["p_value"])
+    return significant + rest
+
+
 def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: float = RIVAL_MARGIN) -> list:
     """The candidates that explain the misfit about as well as the best-ranked one.
 
-    In the linearised model, fitting candidate k alone (present parameters re-fitted) lowers chi2 by
-    exactly its statistic z_k² (tests/test_diagnose.py), so two single-effect models differ in fitted
-    chi2 by z_top² - z_k². Below ``margin`` (4: the data prefer the top one by less than "2 sigma")
-    the data do not tell them apart. ``pattern_correlation``: the correlation of the two candidates'
-    predicted changes (efficient Jacobian columns, present parameters projected out, weighted by
-    1/sigma²): near ±1 means they move the measured values the same way, and only experiments that
-    separate them can decide. Returns [{effect, statistic_gap, pattern_correlation}], closest first.
+    The gap between two single-effect models is the difference of their fitted chi² (``refit_chi2``
+    of the confirmation runs) where both have one; otherwise that of the linearised model, where
+    fitting candidate k alone (present parameters re-fitted) lowers chi2 by exactly its statistic z_k²
+    (tests/test_diagnose.py), so the gap is z_top² - z_k². Below ``margin`` (4: the data prefer the
+    top one by less than "2 sigma") the data do not tell them apart. ``pattern_correlation``: the
+    correlation of the two candidates' predicted changes (efficient Jacobian columns, present
+    parameters projected out, weighted by 1/sigma²): near ±1 means they move the measured values the
+    same way, and only experiments that separate them can decide. Returns [{effect, statistic_gap,
+    pattern_correlation}], closest first.
     Only candidates whose own test says something (one-sided ones in their possible direction) count."""
     if not ranking:
         return []
@@ -199,7 +286,10 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: flo
     t = candidates.index(top["effect"])
     out = []
     for entry in ranking[1:]:
-        gap = top["statistic"] - entry["statistic"]
+        if top.get("refit_chi2") is not None and entry.get("refit_chi2") is not None:
+            gap = entry["refit_chi2"] - top["refit_chi2"]
+        else:
+            gap = top["statistic"] - entry["statistic"]
         if gap >= margin or entry["p_value"] >= 0.5:
             continue
         k = candidates.index(entry["effect"])
@@ -291,27 +381,46 @@ def diagnose(
     chi2 = float(np.sum((residual[good] / sigma[good]) ** 2))
     dof = max(1, n_obs - len(present_names))
 
-    # 3. refit with each traced candidate (one batch: start k frees candidate k only)
-    refit_iterations = refit_iterations or max(2, optimizer.iterations // 3)
+    # 3. confirm with complete runs along each traced candidate's linearised fit (one batch for all)
+    p0 = len(present_names)
+    refit_dof = max(1, n_obs - p0 - 1)
     if traced:
+        lo, hi = full.space.arrays()
+        points, owners = line_points(
+            J[good][:, : p0 + len(traced)], sigma[good], present_names, traced, ranking, theta0, lo, hi
+        )
+        rows, steps = complete_runs(full, points, seeds, progress=progress, desc="diagnose: confirm along the fit")
+        cost["refit"] += steps
+        for k, name in enumerate(traced):
+            entry = next(r for r in ranking if r["effect"] == name)
+            mine = [i for i in range(len(points)) if owners[i] == k]
+            # chi² with the same sigma as the statistic above (measurement and simulation variance), so that
+            # "it lowers chi²/dof" compares like with like
+            tried = [
+                {"strength": float(points[i][p0 + k]), "chi2": _chi2(rows[i][0], keys, measured, sigma, good)}
+                for i in mine
+            ]
+            b = int(np.argmin([t["chi2"] for t in tried]))
+            entry["refit_points"] = [{**t, "chi2_dof": t["chi2"] / refit_dof} for t in tried]
+            entry["refit_chi2"] = tried[b]["chi2"]
+            entry["refit_chi2_dof"] = tried[b]["chi2"] / refit_dof
+            entry["refit_strength"] = tried[b]["strength"]
+            entry["refit_theta"] = points[mine[b]].tolist()
+
+    # 3b. with free present parameters, polish each candidate's best point with a short gradient refit
+    # (all candidates in one batch: start k frees candidate k only)
+    if refit_iterations is None:
+        refit_iterations = max(2, optimizer.iterations // 3) if present_names else 0
+    if traced and refit_iterations > 0:
         refit_opt = dataclasses.replace(optimizer, starts=len(traced), iterations=refit_iterations)
         refit = from_study(study, model, refit_opt, confirm, extra_effects=extra)
         P = refit.space.size
-        p0 = len(present_names)
-        start = np.tile(theta0, (len(traced), 1))
+        start = np.array([next(r for r in ranking if r["effect"] == name)["refit_theta"] for name in traced])
         fixed = np.full((len(traced), P), np.nan)
-        lo, hi = refit.space.arrays()
         for k in range(len(traced)):
             for j in range(len(traced)):
                 if j != k:
                     fixed[k, p0 + j] = 0.0
-            # start inside the bounds, a little way from zero in the direction the score points
-            sign = 1.0 if ranking[k]["z"] >= 0 else -1.0
-            width = hi[p0 + k] - lo[p0 + k]
-            start[k, p0 + k] = np.clip(sign * 0.05 * width, lo[p0 + k] + 1e-3 * width, hi[p0 + k] - 1e-3 * width)
-        start[:, :p0] = np.clip(
-            start[:, :p0], lo[:p0] + 1e-6 * (hi[:p0] - lo[:p0]), hi[:p0] - 1e-6 * (hi[:p0] - lo[:p0])
-        )
         bar = Progress(refit_iterations, progress, f"diagnose: refit with each of {len(traced)} candidates")
         try:
             meta = optimize(
@@ -324,17 +433,17 @@ def diagnose(
             )
         finally:
             bar.close()
-        cost["refit"] = meta["cost"]["particle_steps"]
+        cost["refit"] += meta["cost"]["particle_steps"]
         for k, name in enumerate(traced):
-            rows = [h for h in meta["history"] if h["start"] == k]
-            # chi² of each refit iterate with the same sigma as the statistic above (measurement and
-            # simulation variance), so that "the refit lowers chi²/dof" compares like with like; the
-            # optimiser's own loss has the measurement std only and a funnel penalty
-            chi2s = [_chi2(h["observables"], keys, measured, sigma, good) for h in rows]
-            best = int(np.argmin(chi2s))
             entry = next(r for r in ranking if r["effect"] == name)
-            entry["refit_chi2_dof"] = chi2s[best] / max(1, n_obs - p0 - 1)
-            entry["refit_strength"] = rows[best]["theta"][p0 + k]
+            for h in meta["history"]:
+                if h["start"] != k:
+                    continue
+                chi2_h = _chi2(h["observables"], keys, measured, sigma, good)
+                if chi2_h < entry["refit_chi2"]:
+                    entry.update(
+                        refit_chi2=chi2_h, refit_chi2_dof=chi2_h / refit_dof, refit_strength=h["theta"][p0 + k]
+                    )
     for entry in ranking:
         entry.setdefault("refit_chi2_dof", None)
         entry.setdefault("refit_strength", None)
@@ -342,15 +451,25 @@ def diagnose(
             "finite difference" if entry["effect"] in static or jacobian == "complete-runs" else "windowed surrogate"
         )
 
-    ranking.sort(key=lambda e: e["p_value"])
-    close = rivals(J[good], sigma[good], present_names, ranking, traced + static)
     chi2_dof = chi2 / dof
-    top = ranking[0] if ranking else None
     threshold = ALPHA / max(1, len(ranking))
+    for entry in ranking:
+        entry.pop("refit_theta", None)
+        entry.setdefault("refit_chi2", None)
+        entry.setdefault("refit_points", [])
+        # what adding the effect does to chi2/dof: the confirmation runs where there are any, else the
+        # linearised fit (chi² drops by exactly the statistic)
+        entry["fitted_chi2_dof"] = (
+            entry["refit_chi2_dof"]
+            if entry["refit_chi2_dof"] is not None
+            else max(chi2 - entry["statistic"], 0.0) / refit_dof
+        )
+    ranking[:] = rank(ranking, threshold)
+    close = rivals(J[good], sigma[good], present_names, ranking, traced + static)
+    top = ranking[0] if ranking else None
     verdict = "none"
-    if top is not None and top["p_value"] < threshold:
-        improves = top["refit_chi2_dof"] is None or top["refit_chi2_dof"] < chi2_dof
-        verdict = top["effect"] if improves else "none"
+    if top is not None and top["p_value"] < threshold and top["fitted_chi2_dof"] < chi2_dof:
+        verdict = top["effect"]
     result = {
         "study": str(study.path),
         "model": str(model.path) if model.path else None,
@@ -377,7 +496,7 @@ def diagnose(
         **provenance(),
     }
     write_json(out / "diagnosis.json", result)
-    _plot(out / "diagnosis.png", ranking, threshold)
+    _plot(out / "diagnosis.png", ranking, threshold, chi2_dof)
     (out / "diagnosis.md").write_text(result["explanation"] + "\n")
     return result
 
@@ -407,7 +526,14 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
             f"No missing effect stands out: no candidate's score test reaches p < {threshold:.3g} "
             "(5 % after Bonferroni over the candidates) with a refit that lowers chi2/dof."
         )
-    else:
+    elif len(ranking) > 1 and ranking[0]["statistic"] < max(e["statistic"] for e in ranking):
+        steepest = max(ranking, key=lambda e: e["statistic"])
+        lines.append(
+            f"Ranked by the chi2/dof each significant candidate reaches when added: '{verdict}' fits better "
+            f"than '{steepest['effect']}', whose score at zero strength is larger (z = {steepest['z']:.2f}) "
+            f"but whose runs reached only chi2/dof = {steepest['fitted_chi2_dof']:.2f}."
+        )
+    if verdict != "none":
         top = ranking[0]
         direction = "positive" if top["z"] > 0 else "negative"
         lo, hi = DEFAULT_BOUNDS.get(verdict, (-1.0, 1.0))
@@ -415,8 +541,7 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
         lines.append(
             f"The misfit points to '{verdict}': score z = {top['z']:.2f} (p = {top['p_value']:.2g}), "
             f"a {direction} strength would reduce it; the linearised fit puts it at {_g(top.get('one_step_strength'))}"
-            f", and a short refit with it reached chi2/dof = {top['refit_chi2_dof']:.2f} at strength "
-            f"{top['refit_strength']:.3g}. Add it to model.toml and run jaxdem calibrate on the study:"
+            f"{_confirmation(top)}. Add it to model.toml and run jaxdem calibrate on the study:"
         )
         lines += ["", "```toml", f"[effects.{verdict}]", f"strength = {guess:.4g}", f"bounds = [{lo:g}, {hi:g}]", "```"]
         if close:
@@ -427,8 +552,8 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
             )
             lines += [
                 "",
-                f"**Not decisive:** {names} would explain the misfit about as well (in the linearised model, "
-                f"a fit with either leaves chi2 within {RIVAL_MARGIN:g} of the other). Before trusting "
+                f"**Not decisive:** {names} would explain the misfit about as well (a fit with either leaves "
+                f"chi2 within {RIVAL_MARGIN:g} of the other). Before trusting "
                 f"'{verdict}', add experiments whose conditions move these effects differently (fall "
                 "height, particle size, outlet), or calibrate each and compare on fresh seeds.",
             ]
@@ -445,13 +570,31 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
     return "\n".join(lines)
 
 
-def recommended_strength(entry: dict, bounds) -> float:
-    """The strength to add a ranked candidate at: the linearised one-step estimate, else the short refit's
-    strength, inside the bounds; 0 when there is neither.
+def _confirmation(entry: dict) -> str:
+    if entry.get("refit_points"):
+        tried = ", ".join(f"{t['strength']:.3g} -> {t['chi2_dof']:.2f}" for t in entry["refit_points"])
+        return (
+            f", and complete runs with it reached chi2/dof = {entry['refit_chi2_dof']:.2f} at strength "
+            f"{entry['refit_strength']:.3g} (strength -> chi2/dof: {tried})"
+        )
+    if entry.get("refit_chi2_dof") is not None:
+        return (
+            f", and a short refit with it reached chi2/dof = {entry['refit_chi2_dof']:.2f} at strength "
+            f"{_g(entry['refit_strength'])}"
+        )
+    return f", which would bring chi2/dof to {entry['fitted_chi2_dof']:.2f} in the linearised model"
 
-    The one-step estimate comes first: on small_rolling_friction (session 6) it was 0.158 against the
-    truth's 0.15, while the two-iteration refit had not moved from its start (0.02)."""
-    value = entry.get("one_step_strength")
+
+def recommended_strength(entry: dict, bounds) -> float:
+    """The strength to add a ranked candidate at, inside the bounds: the best of its confirmation runs
+    where it has them (they include the linearised one-step estimate, so that point is never worse in
+    chi²), else the one-step estimate, else a gradient refit's strength; 0 when there is none.
+
+    Why not the gradient refit first: on small_rolling_friction (session 6) the one-step estimate was
+    0.158 against the truth's 0.15, while the two-iteration refit had not moved from its start (0.02)."""
+    value = entry.get("refit_strength") if entry.get("refit_points") else None
+    if value is None:
+        value = entry.get("one_step_strength")
     if value is None:
         value = entry.get("refit_strength")
     return 0.0 if value is None else float(min(max(value, bounds[0]), bounds[1]))
@@ -461,20 +604,33 @@ def _g(value) -> str:
     return "-" if value is None else f"{value:.3g}"
 
 
-def _plot(path, ranking, threshold):
+def _plot(path, ranking, threshold, chi2_dof):
+    """Left: the score statistics against the significance threshold. Right: chi²/dof of each
+    candidate's confirmation runs against its strength, the fitted model's chi²/dof as a line."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from scipy.stats import norm
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.8))
     names = [e["effect"] for e in ranking]
     ax.barh(names[::-1], [e["statistic"] for e in ranking][::-1], color="tab:blue")
     ax.axvline(norm.isf(threshold) ** 2, color="r", ls="--", label=f"threshold (p = {threshold:.3g}, one-sided)")
     ax.set_xlabel("score statistic z²")
-    ax.set_title("missing-effect ranking")
+    ax.set_title("missing-effect ranking (best first)")
     ax.legend(fontsize=8)
+    for e in ranking:
+        pts = sorted(e.get("refit_points") or [], key=lambda t: t["strength"])
+        if pts:
+            bx.plot([t["strength"] for t in pts], [t["chi2_dof"] for t in pts], "o-", label=e["effect"])
+    bx.axhline(chi2_dof, color="k", ls="--", lw=1, label="without any (fitted model)")
+    bx.axhline(1.0, color="0.6", ls=":", lw=1)
+    bx.set_xscale("symlog", linthresh=1e-2)
+    bx.set_xlabel("strength of the added effect (catalog units)")
+    bx.set_ylabel("chi²/dof")
+    bx.set_title("confirmation runs along each linearised fit")
+    bx.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -100,3 +100,61 @@ def test_rivals_are_the_candidates_that_fit_the_misfit_about_as_well():
     assert close[0]["statistic_gap"] == pytest.approx(ranking[0]["statistic"] - ranking[1]["statistic"], rel=1e-9)
     gap_c = ranking[0]["statistic"] - next(r for r in ranking if r["effect"] == "c")["statistic"]
     assert gap_c >= 4
+
+
+def test_confirmation_points_follow_the_joint_linear_fit():
+    """The 1x confirmation point of each candidate is the joint weighted least-squares fit of a linear
+    model (present parameter moved by -I_pp⁻¹ I_pk s, strength s = U*/V): exact, 1e-9 relative; the
+    0.5x and 2x points lie on the same line; points are clipped into the bounds."""
+    from calibrate.diagnose import LINE_MULTIPLES, line_points
+
+    J, sigma, data, residual = _linear_problem(seed=2, n=40, hidden=0.8)
+    W = np.diag(1 / sigma**2)
+    x = J[:, 0]
+    a0 = (x @ W @ data) / (x @ W @ x)
+    rows = score_test(J, residual, sigma, ["present"], ["a", "b"], {})
+    theta0 = np.array([a0, 0.0, 0.0])
+    lo, hi = np.full(3, -100.0), np.full(3, 100.0)
+    points, owners = line_points(J, sigma, ["present"], ["a", "b"], rows, theta0, lo, hi)
+    assert owners == [0] * len(LINE_MULTIPLES) + [1] * len(LINE_MULTIPLES)
+    for k in range(2):
+        A = J[:, [0, 1 + k]]
+        coef = np.linalg.solve(A.T @ W @ A, A.T @ W @ data)
+        mine = points[[i for i, o in enumerate(owners) if o == k]]
+        one = mine[LINE_MULTIPLES.index(1.0)]
+        assert one[0] == pytest.approx(coef[0], rel=1e-9) and one[1 + k] == pytest.approx(coef[1], rel=1e-9)
+        assert one[2 - k] == 0.0  # the other candidate stays off
+        for m, point in zip(LINE_MULTIPLES, mine, strict=True):
+            assert point - theta0 == pytest.approx(m * (one - theta0), rel=1e-9, abs=1e-12)
+    # tight bounds: the points are clipped inside, and duplicates after clipping are dropped
+    hi_tight = np.array([100.0, 1e-3, 100.0])
+    points, owners = line_points(J, sigma, ["present"], ["a", "b"], rows, theta0, lo, hi_tight)
+    assert rows[0]["one_step_strength"] > 2e-3  # so that every multiple clips to the bound: one point left
+    assert np.all(points[:, 1] <= 1e-3) and owners.count(0) == 1
+
+
+def test_a_one_sided_candidate_pointing_below_zero_is_still_confirmed_inside_its_bounds():
+    """Strength bounds [0, 20] and a score pointing negative: the confirmation steps into the allowed
+    side (5 % of the range, +1.0) rather than sitting at zero."""
+    from calibrate.diagnose import line_points
+
+    J, sigma, _, residual = _linear_problem(seed=5, n=30, hidden=-2.0)
+    rows = score_test(J[:, [0, 1]], residual, sigma, ["present"], ["a"], {"a": True})
+    assert rows[0]["one_step_strength"] < 0
+    points, _ = line_points(J[:, [0, 1]], sigma, ["present"], ["a"], rows, np.zeros(2), [-10, 0], [10, 20])
+    assert points[:, 1].min() > 0 and 1.0 == pytest.approx(points[:, 1][1], rel=1e-6)
+
+
+def test_ranking_puts_the_best_fitting_significant_candidate_first():
+    """Significant candidates are ordered by the chi²/dof their confirmation reached, not by the score:
+    'steep' (largest z²) fits worse than 'true' and comes second; a non-significant candidate comes after
+    both even though its fitted chi²/dof is lowest (the test did not find it)."""
+    from calibrate.diagnose import rank
+
+    entries = [
+        {"effect": "steep", "statistic": 114.0, "p_value": 1e-26, "fitted_chi2_dof": 5.0},
+        {"effect": "true", "statistic": 71.0, "p_value": 1e-17, "fitted_chi2_dof": 1.3},
+        {"effect": "noise", "statistic": 2.0, "p_value": 0.16, "fitted_chi2_dof": 1.0},
+        {"effect": "flat", "statistic": 0.1, "p_value": 0.75, "fitted_chi2_dof": 9.0},
+    ]
+    assert [e["effect"] for e in rank(entries, 0.05 / 4)] == ["true", "steep", "noise", "flat"]
