@@ -89,6 +89,35 @@ def test_the_whole_workflow_runs_on_a_tiny_design(tmp_path):
         assert (tmp_path / "calibrate" / name).exists(), name
 
 
+def test_diagnose_command_with_a_free_parameter(tmp_path, capsys):
+    """`jaxdem diagnose` on a tiny synthetic study with a model that has a calibrated parameter:
+    the present fit, the score test, the confirmation runs along the linearised fit (present parameter
+    moved with the strength) and the gradient refit from their best point all run; the confirmed
+    chi²/dof is the best of the points tried or lower (the refit can only improve on it)."""
+    from jaxdem.cli import main
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(PIPELINE.split('[[experiment]]\nid = "h60"')[0])  # one experiment is enough here
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    model = tmp_path / "model.toml"
+    model.write_text("[calibrate]\nstatic_friction = [0.3, 0.8]\n")
+    argv = ["diagnose", str(tmp_path / "study"), "--model", str(model), "--out", str(tmp_path / "diag")]
+    argv += ["--candidates", "air_drag", "--seeds", "1", "--iterations", "2", "--windows", "1"]
+    argv += ["--window-steps", "30", "--no-progress"]
+    assert main(argv) == 0
+    assert "verdict:" in capsys.readouterr().out
+    d = json.loads((tmp_path / "diag" / "diagnosis.json").read_text())
+    assert list(d["present_parameters"]) == ["static_friction"]
+    (entry,) = d["ranking"]
+    assert 1 <= len(entry["refit_points"]) <= 3
+    assert all(0.0 < t["strength"] <= 20.0 for t in entry["refit_points"])
+    assert entry["refit_chi2_dof"] <= min(t["chi2_dof"] for t in entry["refit_points"]) + 1e-12
+    assert d["cost"]["fit"] > 0 and d["cost"]["refit"] > 0
+    assert d["verdict"] in ("air_drag", "none")
+    assert (tmp_path / "diag" / "diagnosis.md").read_text().startswith("The fitted model has chi2/dof")
+
+
 @pytest.fixture(scope="module")
 def proofs(tmp_path_factory):
     import dataclasses
