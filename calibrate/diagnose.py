@@ -165,7 +165,8 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
     where the bounds forbid falls back to 5 % of its range in the score's direction (the other way if
     the bounds forbid that too: a one-sided effect whose score points below zero). Every point is
     clipped into the bounds; duplicates after clipping are dropped. ``J`` [n_obs, p + K] has the
-    columns present + candidates. Returns (points [N, P], owners: the candidate index of each row)."""
+    columns present + candidates. Returns (points [N, P], owners: the candidate index of each row,
+    multiples: the multiple of the linearised step each row was made from)."""
     p0 = len(present)
     theta0 = np.asarray(theta0, float)
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
@@ -174,7 +175,7 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
     W = np.diag(1.0 / np.asarray(sigma, float) ** 2)
     info = J.T @ W @ J
     by_name = {r["effect"]: r for r in ranking}
-    points, owners = [], []
+    points, owners, multiples = [], [], []
     for k, name in enumerate(candidates):
         col = p0 + k
         entry = by_name[name]
@@ -204,7 +205,8 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
             seen.append(point)
             points.append(point)
             owners.append(k)
-    return np.array(points), owners
+            multiples.append(m)
+    return np.array(points), owners, multiples
 
 
 def _efficient(J, sigma, residual, p: int):
@@ -386,7 +388,7 @@ def diagnose(
     refit_dof = max(1, n_obs - p0 - 1)
     if traced:
         lo, hi = full.space.arrays()
-        points, owners = line_points(
+        points, owners, multiples = line_points(
             J[good][:, : p0 + len(traced)], sigma[good], present_names, traced, ranking, theta0, lo, hi
         )
         rows, steps = complete_runs(full, points, seeds, progress=progress, desc="diagnose: confirm along the fit")
@@ -397,7 +399,11 @@ def diagnose(
             # chi² with the same sigma as the statistic above (measurement and simulation variance), so that
             # "it lowers chi²/dof" compares like with like
             tried = [
-                {"strength": float(points[i][p0 + k]), "chi2": _chi2(rows[i][0], keys, measured, sigma, good)}
+                {
+                    "multiple": multiples[i],
+                    "strength": float(points[i][p0 + k]),
+                    "chi2": _chi2(rows[i][0], keys, measured, sigma, good),
+                }
                 for i in mine
             ]
             b = int(np.argmin([t["chi2"] for t in tried]))
@@ -572,10 +578,15 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
 
 def _confirmation(entry: dict) -> str:
     if entry.get("refit_points"):
-        tried = ", ".join(f"{t['strength']:.3g} -> {t['chi2_dof']:.2f}" for t in entry["refit_points"])
+        pts = entry["refit_points"]
+        tried = ", ".join(f"{t['strength']:.3g} -> {t['chi2_dof']:.2f}" for t in pts)
+        edge = ""
+        best = min(pts, key=lambda t: t["chi2"])
+        if len(pts) > 1 and best["multiple"] == max(t["multiple"] for t in pts):
+            edge = "; that is the largest step tried, so the best strength may lie further out"
         return (
             f", and complete runs with it reached chi2/dof = {entry['refit_chi2_dof']:.2f} at strength "
-            f"{entry['refit_strength']:.3g} (strength -> chi2/dof: {tried})"
+            f"{entry['refit_strength']:.3g} (strength -> chi2/dof: {tried}{edge})"
         )
     if entry.get("refit_chi2_dof") is not None:
         return (
@@ -621,13 +632,17 @@ def _plot(path, ranking, threshold, chi2_dof):
     ax.set_title("missing-effect ranking (best first)")
     ax.legend(fontsize=8)
     for e in ranking:
-        pts = sorted(e.get("refit_points") or [], key=lambda t: t["strength"])
+        pts = sorted(e.get("refit_points") or [], key=lambda t: t["multiple"])
         if pts:
-            bx.plot([t["strength"] for t in pts], [t["chi2_dof"] for t in pts], "o-", label=e["effect"])
+            best = min(pts, key=lambda t: t["chi2_dof"])
+            label = f"{e['effect']} (best {best['chi2_dof']:.2f} at {best['strength']:.3g})"
+            bx.plot([t["multiple"] for t in pts], [t["chi2_dof"] for t in pts], "o-", label=label)
     bx.axhline(chi2_dof, color="k", ls="--", lw=1, label="without any (fitted model)")
     bx.axhline(1.0, color="0.6", ls=":", lw=1)
-    bx.set_xscale("symlog", linthresh=1e-2)
-    bx.set_xlabel("strength of the added effect (catalog units)")
+    bx.set_xscale("log", base=2)
+    bx.set_yscale("log")
+    bx.set_xticks(list(LINE_MULTIPLES), [f"{m:g}" for m in LINE_MULTIPLES])
+    bx.set_xlabel("strength / linearised fit (one-step estimate)")
     bx.set_ylabel("chi²/dof")
     bx.set_title("confirmation runs along each linearised fit")
     bx.legend(fontsize=8)

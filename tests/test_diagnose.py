@@ -115,7 +115,7 @@ def test_confirmation_points_follow_the_joint_linear_fit():
     rows = score_test(J, residual, sigma, ["present"], ["a", "b"], {})
     theta0 = np.array([a0, 0.0, 0.0])
     lo, hi = np.full(3, -100.0), np.full(3, 100.0)
-    points, owners = line_points(J, sigma, ["present"], ["a", "b"], rows, theta0, lo, hi)
+    points, owners, _ = line_points(J, sigma, ["present"], ["a", "b"], rows, theta0, lo, hi)
     assert owners == [0] * len(LINE_MULTIPLES) + [1] * len(LINE_MULTIPLES)
     for k in range(2):
         A = J[:, [0, 1 + k]]
@@ -128,7 +128,7 @@ def test_confirmation_points_follow_the_joint_linear_fit():
             assert point - theta0 == pytest.approx(m * (one - theta0), rel=1e-9, abs=1e-12)
     # tight bounds: the points are clipped inside, and duplicates after clipping are dropped
     hi_tight = np.array([100.0, 1e-3, 100.0])
-    points, owners = line_points(J, sigma, ["present"], ["a", "b"], rows, theta0, lo, hi_tight)
+    points, owners, _ = line_points(J, sigma, ["present"], ["a", "b"], rows, theta0, lo, hi_tight)
     assert rows[0]["one_step_strength"] > 2e-3  # so that every multiple clips to the bound: one point left
     assert np.all(points[:, 1] <= 1e-3) and owners.count(0) == 1
 
@@ -141,7 +141,7 @@ def test_a_one_sided_candidate_pointing_below_zero_is_still_confirmed_inside_its
     J, sigma, _, residual = _linear_problem(seed=5, n=30, hidden=-2.0)
     rows = score_test(J[:, [0, 1]], residual, sigma, ["present"], ["a"], {"a": True})
     assert rows[0]["one_step_strength"] < 0
-    points, _ = line_points(J[:, [0, 1]], sigma, ["present"], ["a"], rows, np.zeros(2), [-10, 0], [10, 20])
+    points, _, _ = line_points(J[:, [0, 1]], sigma, ["present"], ["a"], rows, np.zeros(2), [-10, 0], [10, 20])
     assert points[:, 1].min() > 0 and 1.0 == pytest.approx(points[:, 1][1], rel=1e-6)
 
 
