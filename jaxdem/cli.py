@@ -11,11 +11,12 @@ and it adds no dependency or start-up time.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 import tomllib
 from pathlib import Path
+
+from . import interrupts
 
 PARAM_KEYS = {  # user key (unit in the name) -> (SI key, factor)
     "poisson": ("poisson", 1.0),
@@ -305,10 +306,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _terminate_like_ctrl_c(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -318,10 +315,11 @@ def main(argv=None) -> int:
     # SIGTERM (kill, a batch scheduler's time limit) ends a run the way Ctrl-C does: results so far
     # written as incomplete, the checkpoint kept. A job started in the background by a script ignores
     # SIGINT (the shell's doing), so SIGTERM is the way to stop it cleanly. Python runs the handler
-    # between two compiled chunks, not inside one.
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)
+    # between two compiled chunks, not inside one; jaxdem/interrupts.py keeps the request alive where
+    # the KeyboardInterrupt it raises is swallowed.
+    handlers = threading.current_thread() is threading.main_thread()
+    if handlers:
+        interrupts.install()
     try:
         return args.func(args)
     except InputError as e:
@@ -331,8 +329,8 @@ def main(argv=None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        if handlers:
+            interrupts.uninstall()
 
 
 if __name__ == "__main__":

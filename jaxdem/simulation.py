@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import distributed, neighbors, wall_lists
+from . import distributed, interrupts, neighbors, wall_lists
 from . import forces as forces_mod
 from .contact.geometry import ContactHistory
 from .contact.jkr import attraction_reach
@@ -576,6 +576,7 @@ class Simulation:
 
         done, reallocations = 0, 0
         while done < n_steps:
+            interrupts.raise_if_requested()  # a stop request whose KeyboardInterrupt was swallowed
             n = min(chunk, n_steps - done)
             new = advance(params, state, n)
             code = int(np.bitwise_or.reduce(distributed.gather(new.error)))

@@ -251,3 +251,28 @@ def test_huge_domain_is_refused_with_the_reason():
         Simulation(model, [R], [0])
     # left to choose (cell_list=None), one particle in that box takes the all-pairs list: nothing to refuse
     assert not Simulation(model.replace(cell_list=None), [R], [0]).spec.cell_list
+
+
+def test_a_stop_request_whose_keyboard_interrupt_was_swallowed_still_stops_the_run():
+    """SIGTERM's handler raises KeyboardInterrupt in whatever Python frame is current; inside a callback
+    that C code called (JAX's gc callback) Python prints and drops it. The request stays pending and the
+    next chunk of Simulation.run raises it again, before any work (the state the caller holds stays
+    the last completed one); clear() lets runs go on."""
+    import signal
+
+    from jaxdem import interrupts
+
+    walls = (PlaneWall("floor", (0.0, 0.0, -0.01), (0.0, 0.0, 1.0)),)
+    sim = Simulation(_model(walls=walls), [R], [0])
+    st = sim.init(_params(), np.zeros((1, 3)))
+    try:
+        try:  # what "Exception ignored in: <function _xla_gc_callback ...>" does to the handler's exception
+            interrupts._handler(signal.SIGTERM, None)
+        except KeyboardInterrupt:
+            pass
+        assert interrupts.requested() == signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt, match="signal 15"):
+            sim.run(_params(), st, 10, chunk=5)
+    finally:
+        interrupts.clear()
+    assert int(np.asarray(sim.run(_params(), st, 10, chunk=5).step)[0]) == 10

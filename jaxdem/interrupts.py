@@ -1,0 +1,64 @@
+"""A stop request (SIGTERM, Ctrl-C) that is not lost when its KeyboardInterrupt is swallowed.
+
+Contract: :func:`install` (called by the command line, main thread only) makes
+SIGTERM, and SIGINT where Python's own handler is in place, call
+:func:`request` and raise ``KeyboardInterrupt``; :func:`uninstall` puts the
+previous handlers back and clears the request. Long loops call
+:func:`raise_if_requested` between compiled chunks
+(:meth:`jaxdem.simulation.Simulation.run` does after every chunk), which
+raises ``KeyboardInterrupt`` again while a request is pending.
+
+Why: Python runs a signal handler in whatever Python frame is current, and an
+exception raised there while Python is inside a callback that C code called
+(a garbage-collector callback such as JAX's ``_xla_gc_callback``, a weakref
+finaliser) is printed as "Exception ignored" and dropped. The run then went on
+to its end and exited 0 as if never stopped (seen once in CI, session 10).
+"""
+
+from __future__ import annotations
+
+import signal
+
+_requested: int | None = None
+_previous: dict = {}
+
+
+def request(signum: int) -> None:
+    global _requested
+    _requested = signum
+
+
+def requested() -> int | None:
+    """The signal number of a pending stop request, or None."""
+    return _requested
+
+
+def clear() -> None:
+    global _requested
+    _requested = None
+
+
+def raise_if_requested() -> None:
+    if _requested is not None:
+        raise KeyboardInterrupt(f"signal {_requested}")
+
+
+def _handler(signum, frame):
+    request(signum)
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def install() -> None:
+    """SIGTERM (kill, a batch scheduler's time limit) and SIGINT end a run the way Ctrl-C does. SIGINT is
+    left alone where it is ignored (a script's background job: the shell's doing, kept on purpose)."""
+    clear()
+    _previous[signal.SIGTERM] = signal.signal(signal.SIGTERM, _handler)
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        _previous[signal.SIGINT] = signal.signal(signal.SIGINT, _handler)
+
+
+def uninstall() -> None:
+    for signum, handler in _previous.items():
+        signal.signal(signum, handler)
+    _previous.clear()
+    clear()
