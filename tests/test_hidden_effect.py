@@ -135,12 +135,6 @@ def proofs(tmp_path_factory):
 
 
 HIDDEN = {"small_rolling_friction": "rolling_friction", "small_air_drag": "air_drag"}
-KNOWN_MISS = (
-    "measured in session 3 (runs/proof-fd): with complete-run sensitivities rolling_friction (z 8.2) and "
-    "cohesion (z 6.7) outrank air_drag (z 5.0) on this 4-experiment design: all three raise the mass kept"
-    " on the pad, and the refits (2 iterations) do not lower chi2/dof, so the verdict is none"
-)
-AIR_DRAG_MISS = pytest.param("small_air_drag", marks=pytest.mark.xfail(strict=True, reason=KNOWN_MISS))
 ROLLING_FIT_MISS = (
     "measured in session 6 (runs/proof-rf6): the score test's one-step estimate was 0.158 (truth 0.15) and the "
     "calibration started there, but the fit's two seeds prefer 0.188 (loss 21.7 against 33.1 at 0.158; the "
@@ -159,24 +153,28 @@ def test_compare_flags_the_hidden_effect(proofs, design):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", ["small_rolling_friction", AIR_DRAG_MISS])
+@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag"])
 def test_diagnose_ranks_the_hidden_effect_first(proofs, design):
+    # session 10 (runs/proof-ad10, diag-rf10): confirmed chi2/dof air drag 0.86 at C_d 8.41 (cohesion 4.19,
+    # though its score was larger); rolling friction 2.32 at 0.158 (cohesion 3.69)
     row = proofs[design]
     assert row["ranking"][0]["effect"] == HIDDEN[design], row["ranking"]
     assert row["verdict"] == HIDDEN[design]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", ["small_rolling_friction", AIR_DRAG_MISS])
+@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag"])
 def test_adding_it_brings_chi2_below_1_5(proofs, design):
-    # small_rolling_friction, session 6: 0.40 over the fresh seeds 2000-2002 (compare gave 8.97 over 0-2)
+    # small_rolling_friction, session 6: 0.40 over the fresh seeds 2000-2002 (compare gave 8.97 over 0-2);
+    # small_air_drag, session 10 (runs/proof-ad10): 0.83 (compare gave 10.6)
     row = proofs[design]
     assert row["chi2_dof_after"] < 1.5, row
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", [ROLLING_FIT, AIR_DRAG_MISS])
+@pytest.mark.parametrize("design", [ROLLING_FIT, "small_air_drag"])
 def test_adding_it_recovers_the_strength_within_2_sigma(proofs, design):
+    # small_air_drag, session 10: C_d 8.20 +- 0.35 against the truth's 8 (0.6 sigma)
     row = proofs[design]
     assert row["checks"]["strength_within_2_sigma"], (row["recovered"], row["recovered_std"], row["truth"])
 
