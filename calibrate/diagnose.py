@@ -172,8 +172,7 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     width = hi - lo
     inner_lo, inner_hi = lo + 1e-6 * width, hi - 1e-6 * width
-    W = np.diag(1.0 / np.asarray(sigma, float) ** 2)
-    info = J.T @ W @ J
+    _, _, A = _efficient(J, sigma, np.zeros(J.shape[0]), p0)
     by_name = {r["effect"]: r for r in ranking}
     points, owners, multiples = [], [], []
     for k, name in enumerate(candidates):
@@ -189,10 +188,7 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
             # 5 % of the range in the score's direction, or the other way where the bounds forbid it
             s = (1.0 if entry["z"] >= 0 else -1.0) * 0.05 * width[col]
             s = s if moves(s) else -s
-        per_unit = np.zeros(p0)  # shift of the present optimum per unit of strength
-        if p0:
-            Ipp = info[:p0, :p0] + 1e-12 * np.trace(info[:p0, :p0]) * np.eye(p0)
-            per_unit = -np.linalg.solve(Ipp, info[:p0, col])
+        per_unit = -A[:, k]  # shift of the present optimum per unit of strength
         seen = []
         for m in LINE_MULTIPLES:
             point = theta0.copy()
@@ -212,22 +208,24 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
 def _efficient(J, sigma, residual, p: int):
     """Efficient scores ``U*`` [K] and information ``I*`` [K, K] of the candidates (columns p: of J),
     the p present parameters projected out: ``U* = U_c - I_cp I_pp⁻¹ U_p``,
-    ``I* = I_cc - I_cp I_pp⁻¹ I_pc`` (``W = diag(1/σ²)``, ``U = Jᵀ W r``, ``I = Jᵀ W J``)."""
+    ``I* = I_cc - I_cp I_pp⁻¹ I_pc`` (``W = diag(1/σ²)``, ``U = Jᵀ W r``, ``I = Jᵀ W J``); and
+    ``A = I_pp⁻¹ I_pc`` [p, K], whose column k is how far the present optimum moves back per unit of
+    candidate k's strength (``-A[:, k]``)."""
     W = np.diag(1.0 / np.asarray(sigma, float) ** 2)
     U = J.T @ W @ np.asarray(residual, float)
     info = J.T @ W @ J
     if not p:
-        return U, info
+        return U, info, np.zeros((0, info.shape[0]))
     Ipp = info[:p, :p] + 1e-12 * np.trace(info[:p, :p]) * np.eye(p)
     A = np.linalg.solve(Ipp, info[:p, p:])
-    return U[p:] - A.T @ U[:p], info[p:, p:] - info[p:, :p] @ A
+    return U[p:] - A.T @ U[:p], info[p:, p:] - info[p:, :p] @ A, A
 
 
 def score_test(J, residual, sigma, present: list, candidates: list, one_sided: dict) -> list:
     """Rao score statistics (module docstring). ``J`` [n_obs, P] with columns present + candidates."""
     from scipy.stats import norm
 
-    u, info = _efficient(J, sigma, residual, len(present))
+    u, info, _ = _efficient(J, sigma, residual, len(present))
     out = []
     for k, name in enumerate(candidates):
         u_eff, v_eff = u[k], info[k, k]
@@ -283,7 +281,7 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: flo
     Only candidates whose own test says something (one-sided ones in their possible direction) count."""
     if not ranking:
         return []
-    _, eff = _efficient(J, sigma, np.zeros(J.shape[0]), len(present))
+    _, eff, _ = _efficient(J, sigma, np.zeros(J.shape[0]), len(present))
     top = ranking[0]
     t = candidates.index(top["effect"])
     out = []
@@ -386,6 +384,8 @@ def diagnose(
     # 3. confirm with complete runs along each traced candidate's linearised fit (one batch for all)
     p0 = len(present_names)
     refit_dof = max(1, n_obs - p0 - 1)
+    by_name = {r["effect"]: r for r in ranking}
+    best_theta = {}  # each traced candidate's best confirmation point, where the gradient refit starts
     if traced:
         lo, hi = full.space.arrays()
         points, owners, multiples = line_points(
@@ -394,7 +394,7 @@ def diagnose(
         rows, steps = complete_runs(full, points, seeds, progress=progress, desc="diagnose: confirm along the fit")
         cost["refit"] += steps
         for k, name in enumerate(traced):
-            entry = next(r for r in ranking if r["effect"] == name)
+            entry = by_name[name]
             mine = [i for i in range(len(points)) if owners[i] == k]
             # chi² with the same sigma as the statistic above (measurement and simulation variance), so that
             # "it lowers chi²/dof" compares like with like
@@ -411,7 +411,7 @@ def diagnose(
             entry["refit_chi2"] = tried[b]["chi2"]
             entry["refit_chi2_dof"] = tried[b]["chi2"] / refit_dof
             entry["refit_strength"] = tried[b]["strength"]
-            entry["refit_theta"] = points[mine[b]].tolist()
+            best_theta[name] = points[mine[b]]
 
     # 3b. with free present parameters, polish each candidate's best point with a short gradient refit
     # (all candidates in one batch: start k frees candidate k only)
@@ -421,7 +421,7 @@ def diagnose(
         refit_opt = dataclasses.replace(optimizer, starts=len(traced), iterations=refit_iterations)
         refit = from_study(study, model, refit_opt, confirm, extra_effects=extra)
         P = refit.space.size
-        start = np.array([next(r for r in ranking if r["effect"] == name)["refit_theta"] for name in traced])
+        start = np.array([best_theta[name] for name in traced])
         fixed = np.full((len(traced), P), np.nan)
         for k in range(len(traced)):
             for j in range(len(traced)):
@@ -441,7 +441,7 @@ def diagnose(
             bar.close()
         cost["refit"] += meta["cost"]["particle_steps"]
         for k, name in enumerate(traced):
-            entry = next(r for r in ranking if r["effect"] == name)
+            entry = by_name[name]
             for h in meta["history"]:
                 if h["start"] != k:
                     continue
@@ -460,7 +460,6 @@ def diagnose(
     chi2_dof = chi2 / dof
     threshold = ALPHA / max(1, len(ranking))
     for entry in ranking:
-        entry.pop("refit_theta", None)
         entry.setdefault("refit_chi2", None)
         entry.setdefault("refit_points", [])
         # what adding the effect does to chi2/dof: the confirmation runs where there are any, else the
