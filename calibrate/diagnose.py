@@ -29,7 +29,10 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
    linearised single-effect fit (strength ``U*/V``, the present parameters
    moved by ``-I_pp⁻¹ I_pk U*/V``) at 0.5, 1 and 2 times its step
    (:func:`line_points`); the best point gives ``refit_chi2_dof`` and
-   ``refit_strength`` (all of them: ``refit_points``). With free present
+   ``refit_strength`` (all of them: ``refit_points``). While the leading
+   significant candidate's best point is its largest step and its chi²/dof is
+   above 1.5, its line goes on at 4x, then 8x (:func:`extension_multiple`:
+   one more complete run per experiment each, only when needed). With free present
    parameters a short gradient refit from that point follows (``refit_iterations``);
 5. ranks the significant candidates (p < ``alpha / K``, Bonferroni over the K
    candidates, alpha = 0.05) by the chi²/dof that adding each reaches
@@ -107,6 +110,10 @@ def evaluate(problem, theta, seeds, *, gradients=True, progress=False, desc="eva
 
 FD_STEP = 0.1  # forward-difference step, fraction of each parameter's bounds
 LINE_MULTIPLES = (0.5, 1.0, 2.0)  # confirmation runs at these multiples of the linearised fit (line_points)
+# the leading candidate's line is extended (x2 per round, at most this many rounds) while its best point is
+# the largest step tried and its chi²/dof is still above GOOD_FIT_CHI2_DOF (extension_multiple)
+MAX_LINE_EXTENSIONS = 2
+GOOD_FIT_CHI2_DOF = 1.5
 
 
 def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> dict:
@@ -153,9 +160,11 @@ def complete_runs(problem, points, seeds, *, progress=False, desc="complete runs
     return summarize(problem, per_task, len(points), len(seeds)), cost
 
 
-def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0, lo, hi):
-    """The points of the confirmation runs: for each candidate k, the linearised single-effect fit
-    scaled by each of ``LINE_MULTIPLES``.
+def line_points(
+    J, sigma, present: list, candidates: list, ranking: list, theta0, lo, hi, multiples=None, only=None
+):
+    """The points of the confirmation runs: for each candidate k (those named in ``only``, default all),
+    the linearised single-effect fit scaled by each of ``multiples`` (default ``LINE_MULTIPLES``).
 
     The linearised fit sets strength k to its one-step estimate ``s = U*/V`` and moves the present
     parameters by ``-I_pp⁻¹ I_pk s`` (how their optimum shifts when k is added; the fit before it is
@@ -174,8 +183,10 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
     inner_lo, inner_hi = lo + 1e-6 * width, hi - 1e-6 * width
     _, _, A = _efficient(J, sigma, np.zeros(J.shape[0]), p0)
     by_name = {r["effect"]: r for r in ranking}
-    points, owners, multiples = [], [], []
+    factors, points, owners, multiples = tuple(LINE_MULTIPLES if multiples is None else multiples), [], [], []
     for k, name in enumerate(candidates):
+        if only is not None and name not in only:
+            continue
         col = p0 + k
         entry = by_name[name]
         s = entry.get("one_step_strength")
@@ -190,7 +201,7 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
             s = s if moves(s) else -s
         per_unit = -A[:, k]  # shift of the present optimum per unit of strength
         seen = []
-        for m in LINE_MULTIPLES:
+        for m in factors:
             point = theta0.copy()
             point[col] = np.clip(theta0[col] + m * s, inner_lo[col], inner_hi[col])
             # the present parameters follow the strength actually run (clipped or not)
@@ -203,6 +214,30 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
             owners.append(k)
             multiples.append(m)
     return np.array(points), owners, multiples
+
+
+def extension_multiple(tried: list, p_value: float, threshold: float, dof: int, bounds=None):
+    """The next multiple to run on a candidate's line, or None: twice the largest one tried, when the
+    candidate is significant, its best point is that largest multiple, chi² fell on the way there, and
+    chi²/dof (``dof`` degrees of freedom) is still above ``GOOD_FIT_CHI2_DOF``; not when the largest
+    point already sits at a bound of the strength (``bounds`` (lo, hi); a longer step would clip onto it).
+
+    Why: the linearised step under-reads effects that act nonlinearly (session 10: drag at 4.2 against
+    the truth's 8 on small_air_drag, where the 2x point happened to land near it); a truth further out
+    than 2x would otherwise leave the hidden effect fitting worse than a rival and lose the ranking."""
+    if p_value >= threshold or len(tried) < 2:
+        return None
+    by_multiple = sorted(tried, key=lambda t: t["multiple"])
+    last, before = by_multiple[-1], by_multiple[-2]
+    best = min(tried, key=lambda t: t["chi2"])
+    if best is not last or not last["chi2"] < before["chi2"] or last["chi2"] / dof <= GOOD_FIT_CHI2_DOF:
+        return None
+    if bounds is not None:
+        lo, hi = bounds
+        width = hi - lo
+        if min(abs(last["strength"] - lo), abs(hi - last["strength"])) <= 1e-5 * width:
+            return None
+    return 2.0 * last["multiple"]
 
 
 def _efficient(J, sigma, residual, p: int):
@@ -412,6 +447,41 @@ def diagnose(
             entry["refit_chi2_dof"] = tried[b]["chi2"] / refit_dof
             entry["refit_strength"] = tried[b]["strength"]
             best_theta[name] = points[mine[b]]
+        # 3a. extend the leading significant candidate's line while its best point is the largest step
+        threshold = ALPHA / max(1, len(ranking))
+        significant = [by_name[n] for n in traced if by_name[n]["p_value"] < threshold]
+        for _ in range(MAX_LINE_EXTENSIONS if significant else 0):
+            lead = min(significant, key=lambda e: e["refit_chi2"])
+            k = traced.index(lead["effect"])
+            col = p0 + k
+            m = extension_multiple(lead["refit_points"], lead["p_value"], threshold, refit_dof, (lo[col], hi[col]))
+            if m is None:
+                break
+            ext, _, ext_multiples = line_points(
+                J[good][:, : p0 + len(traced)],
+                sigma[good],
+                present_names,
+                traced,
+                ranking,
+                theta0,
+                lo,
+                hi,
+                multiples=(m,),
+                only=[lead["effect"]],
+            )
+            if not len(ext) or any(np.array_equal(ext[0], q) for q in points):
+                break
+            rows, steps = complete_runs(
+                full, ext, seeds, progress=progress, desc=f"diagnose: extend {lead['effect']} to {m:g}x"
+            )
+            cost["refit"] += steps
+            chi2_m = _chi2(rows[0][0], keys, measured, sigma, good)
+            point = {"multiple": ext_multiples[0], "strength": float(ext[0][col]), "chi2": chi2_m}
+            lead["refit_points"].append({**point, "chi2_dof": chi2_m / refit_dof})
+            points = np.vstack([points, ext[:1]])
+            if chi2_m < lead["refit_chi2"]:
+                lead.update(refit_chi2=chi2_m, refit_chi2_dof=chi2_m / refit_dof, refit_strength=point["strength"])
+                best_theta[lead["effect"]] = ext[0]
 
     # 3b. with free present parameters, polish each candidate's best point with a short gradient refit
     # (all candidates in one batch: start k frees candidate k only)
@@ -640,7 +710,8 @@ def _plot(path, ranking, threshold, chi2_dof):
     bx.axhline(1.0, color="0.6", ls=":", lw=1)
     bx.set_xscale("log", base=2)
     bx.set_yscale("log")
-    bx.set_xticks(list(LINE_MULTIPLES), [f"{m:g}" for m in LINE_MULTIPLES])
+    ticks = sorted({t["multiple"] for e in ranking for t in e.get("refit_points") or []} | set(LINE_MULTIPLES))
+    bx.set_xticks(ticks, [f"{m:g}" for m in ticks])
     bx.set_xlabel("strength / linearised fit (one-step estimate)")
     bx.set_ylabel("chi²/dof")
     bx.set_title("confirmation runs along each linearised fit")

@@ -158,3 +158,41 @@ def test_ranking_puts_the_best_fitting_significant_candidate_first():
         {"effect": "flat", "statistic": 0.1, "p_value": 0.75, "fitted_chi2_dof": 9.0},
     ]
     assert [e["effect"] for e in rank(entries, 0.05 / 4)] == ["true", "steep", "noise", "flat"]
+
+
+def test_line_points_at_other_multiples_stay_on_the_same_line():
+    """``multiples``/``only``: the 4x point of one candidate is 4x its 1x step from the start (1e-9
+    relative: the same linear algebra), and the other candidate gets no point."""
+    from calibrate.diagnose import line_points
+
+    J, sigma, data, residual = _linear_problem(seed=2, n=40, hidden=0.8)
+    rows = score_test(J, residual, sigma, ["present"], ["a", "b"], {})
+    theta0 = np.array([0.3, 0.0, 0.0])
+    lo, hi = np.full(3, -100.0), np.full(3, 100.0)
+    one, _, _ = line_points(J, sigma, ["present"], ["a", "b"], rows, theta0, lo, hi, multiples=(1.0,), only=["b"])
+    four, owners, multiples = line_points(
+        J, sigma, ["present"], ["a", "b"], rows, theta0, lo, hi, multiples=(4.0,), only=["b"]
+    )
+    assert owners == [1] and multiples == [4.0] and len(one) == 1
+    assert four[0] - theta0 == pytest.approx(4.0 * (one[0] - theta0), rel=1e-9, abs=1e-12)
+    assert four[0][1] == 0.0
+
+
+def test_line_is_extended_only_while_the_largest_step_is_best_and_the_fit_still_poor():
+    """The next multiple is 2x the largest tried only if that point is the best, chi² fell to it, the
+    fit is still above chi²/dof 1.5, the candidate is significant and the point is not on a bound."""
+    from calibrate.diagnose import extension_multiple
+
+    def pts(*chi2, strengths=(1.0, 2.0, 4.0)):
+        return [
+            {"multiple": m, "strength": s, "chi2": c} for m, s, c in zip((0.5, 1.0, 2.0), strengths, chi2, strict=True)
+        ]
+
+    dof = 10
+    assert extension_multiple(pts(60.0, 40.0, 30.0), 1e-6, 0.0125, dof) == 4.0  # still 3.0 per dof, falling
+    assert extension_multiple(pts(60.0, 40.0, 12.0), 1e-6, 0.0125, dof) is None  # 1.2 per dof: good enough
+    assert extension_multiple(pts(60.0, 20.0, 30.0), 1e-6, 0.0125, dof) is None  # the best is inside the line
+    assert extension_multiple(pts(60.0, 40.0, 30.0), 0.02, 0.0125, dof) is None  # not significant
+    assert extension_multiple(pts(60.0, 40.0, 30.0), 1e-6, 0.0125, dof, bounds=(0.0, 4.0)) is None  # on the bound
+    extended = pts(60.0, 40.0, 30.0) + [{"multiple": 4.0, "strength": 8.0, "chi2": 20.0}]
+    assert extension_multiple(extended, 1e-6, 0.0125, dof, bounds=(0.0, 20.0)) == 8.0

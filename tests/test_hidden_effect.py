@@ -89,12 +89,22 @@ def test_the_whole_workflow_runs_on_a_tiny_design(tmp_path):
         assert (tmp_path / "calibrate" / name).exists(), name
 
 
-def test_diagnose_command_with_a_free_parameter(tmp_path, capsys):
+def test_diagnose_command_with_a_free_parameter(tmp_path, capsys, monkeypatch):
     """`jaxdem diagnose` on a tiny synthetic study with a model that has a calibrated parameter:
     the present fit, the score test, the confirmation runs along the linearised fit (present parameter
     moved with the strength) and the gradient refit from their best point all run; the confirmed
-    chi²/dof is the best of the points tried or lower (the refit can only improve on it)."""
+    chi²/dof is the best of the points tried or lower (the refit can only improve on it).
+
+    The line is started short (0.25x and 0.5x of the step, strengths 0.25 and 0.5 against the hidden drag
+    of 3) with the good-fit bar at 0 and every candidate counted significant (alpha = 1: one experiment
+    of 20 particles gives no significant score), so chi² falls to the last point and the line must be
+    extended: each extra point twice the last multiple, until one is worse or two were added."""
+    from calibrate import diagnose as diagnose_mod
     from jaxdem.cli import main
+
+    monkeypatch.setattr(diagnose_mod, "GOOD_FIT_CHI2_DOF", 0.0)
+    monkeypatch.setattr(diagnose_mod, "LINE_MULTIPLES", (0.25, 0.5))
+    monkeypatch.setattr(diagnose_mod, "ALPHA", 1.0)
     from jaxdem.study.synthetic import synthesize
 
     design = tmp_path / "design.toml"
@@ -110,7 +120,15 @@ def test_diagnose_command_with_a_free_parameter(tmp_path, capsys):
     d = json.loads((tmp_path / "diag" / "diagnosis.json").read_text())
     assert list(d["present_parameters"]) == ["static_friction"]
     (entry,) = d["ranking"]
-    assert 1 <= len(entry["refit_points"]) <= 3
+    pts = sorted(entry["refit_points"], key=lambda t: t["multiple"])
+    print("line:", [(t["multiple"], round(t["strength"], 4), round(t["chi2_dof"], 3)) for t in pts])
+    assert entry["p_value"] < d["threshold_p"] and pts[1]["chi2"] < pts[0]["chi2"]  # the premise
+    assert 3 <= len(pts) <= 2 + diagnose_mod.MAX_LINE_EXTENSIONS
+    assert [t["multiple"] for t in pts] == [0.25, 0.5, 1.0, 2.0][: len(pts)]
+    for t in pts:  # every point on the same line: strength proportional to the multiple
+        assert t["strength"] / t["multiple"] == pytest.approx(pts[0]["strength"] / pts[0]["multiple"], rel=1e-9)
+    for before, after in zip(pts[1:], pts[2:-1], strict=False):  # each extension followed an improvement
+        assert after["chi2"] < before["chi2"]
     assert all(0.0 < t["strength"] <= 20.0 for t in entry["refit_points"])
     assert entry["refit_chi2_dof"] <= min(t["chi2_dof"] for t in entry["refit_points"]) + 1e-12
     assert d["cost"]["fit"] > 0 and d["cost"]["refit"] > 0
