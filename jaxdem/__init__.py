@@ -10,8 +10,15 @@ is available for gradient checks; forward runs choose their dtype explicitly
 
 On the CPU, XLA 0.10's YNNPACK reduction fusions were measured 3-8x slower than
 plain loop fusion for the short per-particle reductions of a DEM step, so they
-are switched off here (``JAXDEM_KEEP_XLA_FLAGS=1`` leaves XLA_FLAGS untouched).
-This only works if jaxdem is imported before JAX runs its first computation.
+are switched off here; so are XLA 0.10's new CPU fusion emitters, whose code for
+the pair laws' ~60 loop fusions ran slower, compiled slower and held more memory
+than the older elemental emitter (2-core machine, pile of 2000 spheres,
+alternating runs: 2.5-3.2e6 -> 2.7-3.7e6 particle-steps/s for one member,
+2.5-3.4e6 -> 4.2e6 for a batch of 8, compile 4.1 -> 2.8 s, peak RSS 800 -> 480 MB;
+``jaxdem verify --quick`` without cache 122 -> 99 s, identical pass/fail, values
+equal to the last bits). ``JAXDEM_KEEP_XLA_FLAGS=1`` leaves XLA_FLAGS untouched;
+a flag already present in XLA_FLAGS is not overridden. This only works if jaxdem
+is imported before JAX runs its first computation.
 
 The ``jaxdem`` commands keep XLA's persistent compilation cache
 (:mod:`jaxdem.compile_cache`); library code gets it when
@@ -20,16 +27,19 @@ The ``jaxdem`` commands keep XLA's persistent compilation cache
 
 import os
 
-_YNN_OFF = "--xla_cpu_experimental_ynn_fusion_type="
-if not os.environ.get("JAXDEM_KEEP_XLA_FLAGS") and "ynn_fusion_type" not in os.environ.get("XLA_FLAGS", ""):
+# (flag name, setting): CPU code-generation choices measured faster for DEM steps (see above)
+_CPU_FLAGS = (("xla_cpu_experimental_ynn_fusion_type", ""), ("xla_cpu_use_fusion_emitters", "false"))
+if not os.environ.get("JAXDEM_KEEP_XLA_FLAGS"):
     from importlib.metadata import PackageNotFoundError, version
 
     try:
         _jaxlib = version("jaxlib")
     except PackageNotFoundError:  # pragma: no cover
         _jaxlib = ""
-    if _jaxlib.startswith("0.10."):  # the flag is experimental: only set it where it is known to exist
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _YNN_OFF).strip()
+    if _jaxlib.startswith("0.10."):  # XLA refuses unknown flags: only set them where they are known to exist
+        _flags = os.environ.get("XLA_FLAGS", "")
+        _add = [f"--{name}={value}" for name, value in _CPU_FLAGS if name not in _flags]
+        os.environ["XLA_FLAGS"] = " ".join([_flags, *_add]).strip()
 
 import jax  # noqa: E402
 
