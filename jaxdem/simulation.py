@@ -525,6 +525,22 @@ class Simulation:
         )
         return ws.replace(rows=rows, history=hist)
 
+    def _wall_list_counts(self, k: int, state: State, ws: WallState):
+        wall, aux = self.model.walls[k], self.wall_aux[k]
+        reach = self.skin + self.model.attraction_margin
+        return jax.vmap(lambda w, x, r: wall_lists.count(wall, w, aux, x, r, reach))(
+            ws, jax.lax.stop_gradient(state.position), state.radius
+        )
+
+    def _refill_wall_list(self, k: int, state: State, ws: WallState, capacity: int) -> WallState:
+        """``ws`` with its list rebuilt at ``capacity`` slots for the current positions (history carried)."""
+        wall, aux = self.model.walls[k], self.wall_aux[k]
+        reach = self.skin + self.model.attraction_margin
+        rows, hist, _ = jax.vmap(lambda w, x, r: wall_lists.rebuild(wall, w, aux, x, r, reach, w.candidates, capacity))(
+            ws, jax.lax.stop_gradient(state.position), state.radius
+        )
+        return ws.replace(rows=rows, history=hist)
+
     def check(self, state: State) -> None:
         """Raise SimulationError if any member has an error bit set."""
         error = distributed.gather(state.error)
@@ -627,12 +643,27 @@ class Simulation:
 
     # --------------------------------------------------------- wall controls
     def set_wall(self, state: State, name: str, *, enabled: bool | None = None, velocity=None, offset=None) -> State:
-        """Remove/restore (``enabled``), move (``velocity`` m/s) or displace (``offset`` m) a wall."""
+        """Remove/restore (``enabled``), move (``velocity`` m/s) or displace (``offset`` m) a wall.
+
+        Removing a wall empties its list of nearby particles (one slot in scenes above
+        ``wall_lists.SMALL_SCENE``: a removed plug no longer costs wall-law evaluations);
+        restoring it sizes the list and fills it for the current positions at once, so
+        that no contact waits for the next rebuild."""
         k = self.model.wall_index(name)
         ws = state.walls[k]
         B = ws.enabled.shape[0]
         if enabled is not None:
             ws = ws.replace(enabled=jnp.full((B,), 1.0 if enabled else 0.0, ws.enabled.dtype))
+            if enabled:
+                now = np.asarray(self._wall_list_counts(k, state, ws))
+                capacity = max(
+                    ws.rows.shape[-1],
+                    wall_lists.floor_capacity(self.n_particles),
+                    int(math.ceil(self.spec.capacity_multiplier * int(now.max(initial=0)))) + 1,
+                )
+            else:
+                capacity = wall_lists.disabled_capacity(self.n_particles, ws.rows.shape[-1])
+            ws = self._refill_wall_list(k, state, ws, min(capacity, self.n_particles))
         if velocity is not None:
             ws = ws.replace(velocity=jnp.broadcast_to(jnp.asarray(velocity, ws.velocity.dtype), (B, 3)))
         if offset is not None:

@@ -15,6 +15,10 @@ list to list. More particles near a wall than W is the overflow flag
 Why (funnel, N = 1946, CPU): the funnel cone, plug and pad evaluated on all
 N x 3 slots took 0.4 ms of a 1.3 ms step, though a few hundred particles touch
 a wall; a mesh funnel with 16 candidate slots per particle made it N x 16.
+
+A disabled wall's list holds no particle; in scenes above ``SMALL_SCENE``
+particles ``Simulation.set_wall`` shrinks it to one slot when the wall is
+removed and sizes and fills it again when it is restored (one recompile each).
 """
 
 from __future__ import annotations
@@ -45,11 +49,12 @@ def floor_capacity(n_particles: int) -> int:
 
 
 def near(wall, ws, aux, position, radius, reach, candidates):
-    """[N] bool: the particles that belong to the wall's list at a rebuild."""
+    """[N] bool: the particles that belong to the wall's list at a rebuild (none while it is disabled)."""
+    on = ws.enabled > 0.5
     if is_mesh(wall):
-        return jnp.any(candidates < wall.n_faces, axis=-1)
+        return jnp.any(candidates < wall.n_faces, axis=-1) & on
     c = wall.contacts(jax.lax.stop_gradient(position), radius, ws.offset, reach, aux, candidates)
-    return jnp.any(c.valid, axis=-1)
+    return jnp.any(c.valid, axis=-1) & on
 
 
 def carry(wall, ws, rows, candidates):
@@ -72,6 +77,13 @@ def rebuild(wall, ws, aux, position, radius, reach, candidates, capacity: int):
     (rows,) = jnp.nonzero(mask, size=capacity, fill_value=N)
     rows = rows.astype(jnp.int32)
     return rows, carry(wall, ws, rows, candidates), jnp.sum(mask) > capacity
+
+
+def disabled_capacity(n_particles: int, current: int) -> int:
+    """List capacity of a wall while it is disabled: 1 slot in scenes above ``SMALL_SCENE``, where a
+    removed wall (the funnel's plug after release) evaluated on its full list cost 537 of the 1685 wall
+    slots of every step (funnel N = 1946) for nothing; small scenes keep theirs (no recompile)."""
+    return current if n_particles <= SMALL_SCENE else 1
 
 
 def count(wall, ws, aux, position, radius, reach) -> jax.Array:

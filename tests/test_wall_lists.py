@@ -136,3 +136,38 @@ def test_wall_list_overflow_is_reallocated():
     assert int(out.error[0]) == 0
     # round-off: the wall sums in another order after the reallocation (float64)
     np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
+
+
+def test_a_removed_wall_costs_one_slot_and_is_refilled_when_restored():
+    """set_wall(enabled=False) shrinks the wall's list to one empty slot; the run that follows equals
+    one where the wall was only switched off (float64 round-off: the wall sums run in another order);
+    restoring the wall sizes its list for the particles near it and fills it at once, so the run that
+    follows equals one that rebuilt all lists right after switching the wall back on."""
+    sim, params, state = _scene("layer")
+    state = sim.run(params, state, 400)
+    k = sim.model.wall_index("floor")
+    N = sim.n_particles
+
+    def switched(s, on):
+        ws = s.walls[k].replace(enabled=jnp.full_like(s.walls[k].enabled, on))
+        return s.replace(walls=s.walls[:k] + (ws,) + s.walls[k + 1 :])
+
+    off = sim.set_wall(state, "floor", enabled=False)
+    assert off.walls[k].rows.shape[-1] == 1 and int(jnp.sum(off.walls[k].rows < N)) == 0
+    out = sim.run(params, off, 300, chunk=300)
+    ref = sim.run(params, switched(state, 0.0), 300, chunk=300)
+    assert int(out.error[0]) == 0 and int(out.n_rebuilds[0]) > int(state.n_rebuilds[0])  # rebuilt while off
+    assert out.walls[k].rows.shape[-1] == 1  # a disabled wall never overflows its one slot
+    np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
+    # the layer fell through where the floor was: some particles are near it when it comes back
+    on = sim.set_wall(out, "floor", enabled=True)
+    near = int(jnp.sum(on.walls[k].rows < N))
+    assert near > 0 and on.walls[k].rows.shape[-1] >= max(near, wall_lists.floor_capacity(N))
+    ref_on = sim._jit_rebuild(switched(ref, 1.0))
+    np.testing.assert_array_equal(
+        np.sort(on.walls[k].rows[0][on.walls[k].rows[0] < N]),
+        np.sort(ref_on.walls[k].rows[0][ref_on.walls[k].rows[0] < N]),
+    )
+    a = sim.run(params, on, 200, chunk=200)
+    b = sim.run(params, ref_on, 200, chunk=200)
+    np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
