@@ -507,23 +507,12 @@ class Simulation:
         )
 
     def _grow_wall_list(self, k: int, state: State, grow: float, seen: State | None) -> WallState:
-        wall, ws, aux = self.model.walls[k], state.walls[k], self.wall_aux[k]
-        reach = self.skin + self.model.attraction_margin
-        pos = jax.lax.stop_gradient(state.position)
-
-        def counts(s):
-            return jax.vmap(lambda w, x, r: wall_lists.count(wall, w, aux, x, r, reach))(
-                s.walls[k], jax.lax.stop_gradient(s.position), s.radius
-            )
-
-        now = np.asarray(counts(state))
+        ws = state.walls[k]
+        now = np.asarray(self._wall_list_counts(k, state, ws))
         if seen is not None:  # sized on the particles near the wall where the overflow was seen; grows >= 1.1x
-            now, grow = np.maximum(now, np.asarray(counts(seen))), 1.1
+            now, grow = np.maximum(now, np.asarray(self._wall_list_counts(k, seen, seen.walls[k]))), 1.1
         W = wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier)
-        rows, hist, _ = jax.vmap(lambda w, x, r: wall_lists.rebuild(wall, w, aux, x, r, reach, w.candidates, W))(
-            ws, pos, state.radius
-        )
-        return ws.replace(rows=rows, history=hist)
+        return self._refill_wall_list(k, state, ws, W)
 
     def _wall_list_counts(self, k: int, state: State, ws: WallState):
         wall, aux = self.model.walls[k], self.wall_aux[k]
