@@ -157,7 +157,7 @@ ROLLING_FIT_MISS = (
     "measured in session 6 (runs/proof-rf6): the score test's one-step estimate was 0.158 (truth 0.15) and the "
     "calibration started there, but the fit's two seeds prefer 0.188 (loss 21.7 against 33.1 at 0.158; the "
     "steps to 0.194-0.211 left 11-37 % of a sample in a funnel), and its Laplace std with the simulation noise is "
-    "0.010: 3.7 sigma"
+    "0.010: 3.7 sigma (0.014 and 2.7 sigma with the session-11 slope-noise correction of the Fisher information)"
 )
 ROLLING_FIT = pytest.param("small_rolling_friction", marks=pytest.mark.xfail(strict=True, reason=ROLLING_FIT_MISS))
 

@@ -53,3 +53,40 @@ def test_simulation_std_pools_variances_and_skips_missing():
     # equal weights at the same point: sqrt((4 + 16) / 2); the NaN entry (one seed) is left out
     assert simulation_std(history, ["aor"], [0.5], [0.0], [1.0])[0] == pytest.approx(math.sqrt(10.0))
     assert math.isnan(simulation_std(_history(1.0, float("nan"), [0.5]), ["aor"], [0.5], [0.0], [1.0])[0])
+
+
+def test_noisy_slopes_do_not_inflate_the_fisher_information():
+    """Slopes fitted to noisy runs: E[ĉ²] = c² + Var ĉ, so the plain Fisher term over-reads the truth;
+    ĉ² minus the fit's own slope variance is unbiased. Monte Carlo, 4000 fits of 6 points (slope 2,
+    noise 1): the corrected mean is within 0.4 of c² = 4 (about 5 standard errors of the mean), the
+    plain one near 4 + 1/0.7 = 5.43. A slope that is pure noise gets zero information after the
+    positive semi-definite projection, not a negative one."""
+    from calibrate.identify import corrected_fisher, weighted_slopes
+
+    rng = np.random.default_rng(11)
+    theta = np.linspace(-0.5, 0.5, 6)
+    A = np.stack([np.ones_like(theta), theta], axis=1)
+    plain, corrected = [], []
+    for _ in range(4000):
+        y = 3.0 + 2.0 * theta + rng.normal(size=theta.size)
+        coef, cov = weighted_slopes(A, y, np.ones_like(theta))
+        plain.append(coef[1] ** 2)
+        corrected.append(coef[1] ** 2 - cov[1, 1])
+    assert np.mean(corrected) == pytest.approx(4.0, abs=0.4)
+    assert np.mean(plain) == pytest.approx(4.0 + 1.0 / np.sum(theta**2), abs=0.4)
+    # exact data: no correction
+    coef, cov = weighted_slopes(A, 3.0 + 2.0 * theta, np.ones_like(theta))
+    assert np.allclose(cov, 0.0, atol=1e-20) and coef[1] == pytest.approx(2.0, rel=1e-12)
+    assert corrected_fisher(np.array([[0.1]]), np.array([[[0.5]]]), np.array([1.0]))[0, 0] == 0.0
+
+
+def test_identifiability_reports_slope_errors_and_the_wider_std():
+    rng = np.random.default_rng(3)
+    history = _history(40.0, 3.0, np.linspace(0.4, 0.6, 7))
+    for h in history:
+        h["observables"]["aor"] += rng.normal(scale=2.0)
+    out = identifiability(history, ["mu"], [Target("aor", 30.0, 0.9)], [0.5], [0.2], [0.8])
+    assert out["jacobian_std"][0][0] > 0
+    assert out["fisher"][0][0] < out["fisher_uncorrected"][0][0]
+    plain = 1.0 / math.sqrt(out["fisher_uncorrected"][0][0] + 12.0 / 0.6**2)
+    assert out["param_std"]["mu"] > plain
