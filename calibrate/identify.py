@@ -43,11 +43,6 @@ import numpy as np
 
 def local_jacobian(history: list, names: list, targets, theta0, lower, upper, width: float = 0.25, keys=None):
     """(J [n_targets, P], slope covariances [n_targets, P, P], source); see the module docstring."""
-    J, cov, source = _local_fit(history, names, targets, theta0, lower, upper, width, keys)
-    return J, source
-
-
-def _local_fit(history: list, names: list, targets, theta0, lower, upper, width: float = 0.25, keys=None):
     keys = [t.name for t in targets] if keys is None else keys
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     X = np.array([h["theta"] for h in history], float)
@@ -116,7 +111,7 @@ def identifiability(history: list, names: list, targets, theta0, lower, upper, k
     """See the module docstring; ``keys``: the history's observable key of each target (default its name);
     ``n_seeds``: the fills each evaluation averaged (None: measurement std only)."""
     keys = [t.name for t in targets] if keys is None else list(keys)
-    J, slope_cov, source = _local_fit(history, names, targets, theta0, lower, upper, keys=keys)
+    J, slope_cov, source = local_jacobian(history, names, targets, theta0, lower, upper, keys=keys)
     measured_std = np.array([t.std for t in targets], float)
     sim_std = np.full(len(keys), np.nan)
     std = measured_std
