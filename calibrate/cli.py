@@ -86,12 +86,15 @@ def _diagnose(args) -> int:
             optimizer=_optimizer(args),
             progress=not args.no_progress,
             jacobian=args.jacobian,
+            **({} if args.budget_calibrations is None else {"budget_calibrations": args.budget_calibrations}),
         )
     except (ParameterError, KeyError) as e:
         print(f"jaxdem diagnose: error: {e}", file=sys.stderr)
         return 2
     print(result["explanation"])
-    print(f"verdict: {result['verdict']}   cost {result['cost']['particle_steps']:.3g} particle-steps")
+    cost = result["cost"]
+    per = f" = {cost['calibrations']:.2f} calibrations" if cost.get("calibrations") else ""
+    print(f"verdict: {result['verdict']}   cost {cost['particle_steps']:.3g} particle-steps{per}")
     print(f"-> {args.out}/diagnosis.json")
     return 0
 
@@ -207,6 +210,13 @@ def add_commands(sub) -> None:
         default="complete-runs",
         help="sensitivities of the score test: finite differences of complete runs over paired fills (default) "
         "or the calibration's windowed autodiff surrogate (cheaper; under-reads effects acting along the fall)",
+    )
+    d.add_argument(
+        "--budget-calibrations",
+        type=float,
+        dest="budget_calibrations",
+        help="most particle-steps the optional line extensions may take the diagnosis to, in calibrations of "
+        "the study with the same optimiser (default 3, calibrate.diagnose.BUDGET_CALIBRATIONS; 0: no cap)",
     )
     _optimizer_arguments(d)
     d.set_defaults(func=_diagnose)

@@ -32,7 +32,9 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
    ``refit_strength`` (all of them: ``refit_points``). While the leading
    significant candidate's best point is its largest step and its chi²/dof is
    above 1.5, its line goes on at 4x, then 8x (:func:`extension_multiple`:
-   one more complete run per experiment each, only when needed). With free present
+   one more complete run per experiment each, only when needed, and only while the diagnosis stays
+   within ``budget_calibrations`` calibrations' worth of particle-steps: :func:`calibration_reference`,
+   reported in ``cost``). With free present
    parameters a short gradient refit from that point follows (``refit_iterations``);
 5. ranks the significant candidates (p < ``alpha / K``, Bonferroni over the K
    candidates, alpha = 0.05) by the chi²/dof that adding each reaches
@@ -73,6 +75,9 @@ DEFAULT_BOUNDS = {
     "wall_friction": (-0.5, 0.4),
 }
 SIZE_SPREAD_STEP = 0.1
+# what a diagnosis may spend, in calibrations of the study with the same optimiser (issue #5's target);
+# only the optional line extensions are cut to fit it (see calibration_reference, affordable)
+BUDGET_CALIBRATIONS = 3.0
 RIVAL_MARGIN = 4.0  # chi² gap below which another candidate fits the misfit as well as the top one
 
 
@@ -160,9 +165,7 @@ def complete_runs(problem, points, seeds, *, progress=False, desc="complete runs
     return summarize(problem, per_task, len(points), len(seeds)), cost
 
 
-def line_points(
-    J, sigma, present: list, candidates: list, ranking: list, theta0, lo, hi, multiples=None, only=None
-):
+def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0, lo, hi, multiples=None, only=None):
     """The points of the confirmation runs: for each candidate k (those named in ``only``, default all),
     the linearised single-effect fit scaled by each of ``multiples`` (default ``LINE_MULTIPLES``).
 
@@ -238,6 +241,28 @@ def extension_multiple(tried: list, p_value: float, threshold: float, dof: int, 
         if min(abs(last["strength"] - lo), abs(hi - last["strength"])) <= 1e-5 * width:
             return None
     return 2.0 * last["multiple"]
+
+
+def calibration_reference(per_point: float, n_seeds: int, optimizer, *, fit_cost=None, confirm_seeds=3) -> float:
+    """The particle-steps of one calibration of the study (``jaxdem calibrate --study``) with ``optimizer``:
+    its optimisation plus the before/after compare over ``confirm_seeds`` fresh fills.
+
+    ``per_point``: the measured cost of one point's complete runs over the diagnosis's ``n_seeds`` fills
+    and every experiment. The optimisation is ``fit_cost`` where the diagnosis re-fitted the model (that
+    fit is the same optimiser on the same study), else ``iterations x starts`` such points (a lower
+    bound: a calibration's gradient windows come on top). ``jaxdem calibrate --study`` reports its
+    optimisation in ``cost``; its two compare runs are the ``2 x confirm_seeds`` fills added here."""
+    per_fill = per_point / max(1, n_seeds)
+    optimisation = fit_cost if fit_cost else optimizer.iterations * optimizer.starts * per_fill * optimizer.seeds
+    return float(optimisation + 2 * confirm_seeds * per_fill)
+
+
+def affordable(spent: float, extra: float, reserved: float, reference: float, budget=BUDGET_CALIBRATIONS) -> bool:
+    """Whether ``extra`` particle-steps more (with ``reserved`` still to come) keep the diagnosis within
+    ``budget`` calibrations of ``reference`` each; no budget (None or <= 0) affords everything."""
+    if budget is None or budget <= 0 or not reference:
+        return True
+    return spent + extra + reserved <= budget * reference
 
 
 def _efficient(J, sigma, residual, p: int):
@@ -345,6 +370,7 @@ def diagnose(
     seeds=None,
     progress=True,
     jacobian="complete-runs",
+    budget_calibrations=BUDGET_CALIBRATIONS,
 ) -> dict:
     from jaxdem.study.catalog import get_entry
 
@@ -361,6 +387,7 @@ def diagnose(
     # (a model with nothing free, such as the bare presets, is tested as it stands)
     present_names = list(model.free_parameters())
     theta_present = np.zeros(0)
+    fit_evaluations = 0
     if present_names:
         present = from_study(study, model, optimizer, confirm)
         present_names = list(present.space.names)
@@ -374,6 +401,7 @@ def diagnose(
         best = min(meta["history"], key=lambda h: h["loss"])
         theta_present = np.asarray(best["theta"], float)
         cost["fit"] = meta["cost"]["particle_steps"]
+        fit_evaluations = len(meta["history"])
 
     # 2. residuals and Jacobian at the fitted point, every candidate at 0
     traced = [c for c in candidates if get_entry(c).traced]
@@ -419,6 +447,13 @@ def diagnose(
     # 3. confirm with complete runs along each traced candidate's linearised fit (one batch for all)
     p0 = len(present_names)
     refit_dof = max(1, n_obs - p0 - 1)
+    # one calibration's particle-steps, the yardstick of the budget (from the line runs below; without
+    # traced candidates, from the score test's complete runs, one point per parameter plus the base)
+    reference = None
+    if jacobian == "complete-runs" and not traced:
+        reference = calibration_reference(
+            at["particle_steps"] / (1 + theta0.size), len(seeds), optimizer, fit_cost=cost["fit"]
+        )
     by_name = {r["effect"]: r for r in ranking}
     best_theta = {}  # each traced candidate's best confirmation point, where the gradient refit starts
     if traced:
@@ -428,6 +463,8 @@ def diagnose(
         )
         rows, steps = complete_runs(full, points, seeds, progress=progress, desc="diagnose: confirm along the fit")
         cost["refit"] += steps
+        per_point = steps / len(points)
+        reference = calibration_reference(per_point, len(seeds), optimizer, fit_cost=cost["fit"])
         for k, name in enumerate(traced):
             entry = by_name[name]
             mine = [i for i in range(len(points)) if owners[i] == k]
@@ -450,6 +487,13 @@ def diagnose(
         # 3a. extend the leading significant candidate's line while its best point is the largest step
         threshold = ALPHA / max(1, len(ranking))
         significant = [by_name[n] for n in traced if by_name[n]["p_value"] < threshold]
+        # the gradient refit of 3b still to come: as many evaluations per candidate as it has iterations,
+        # each costing what one evaluation of the fit did
+        reserved = (
+            _refit_iterations(refit_iterations, optimizer, present_names) * len(traced) * cost["fit"] / fit_evaluations
+            if fit_evaluations
+            else 0.0
+        )
         for _ in range(MAX_LINE_EXTENSIONS if significant else 0):
             lead = min(significant, key=lambda e: e["refit_chi2"])
             k = traced.index(lead["effect"])
@@ -471,6 +515,12 @@ def diagnose(
             )
             if not len(ext) or any(np.array_equal(ext[0], q) for q in points):
                 break
+            if not affordable(sum(cost.values()), per_point, reserved, reference, budget_calibrations):
+                lead["extension_skipped"] = (
+                    f"a run at {m:g}x would take the diagnosis past {budget_calibrations:g} calibrations' worth "
+                    f"of particle-steps ({budget_calibrations * reference:.3g})"
+                )
+                break
             rows, steps = complete_runs(
                 full, ext, seeds, progress=progress, desc=f"diagnose: extend {lead['effect']} to {m:g}x"
             )
@@ -485,8 +535,7 @@ def diagnose(
 
     # 3b. with free present parameters, polish each candidate's best point with a short gradient refit
     # (all candidates in one batch: start k frees candidate k only)
-    if refit_iterations is None:
-        refit_iterations = max(2, optimizer.iterations // 3) if present_names else 0
+    refit_iterations = _refit_iterations(refit_iterations, optimizer, present_names)
     if traced and refit_iterations > 0:
         refit_opt = dataclasses.replace(optimizer, starts=len(traced), iterations=refit_iterations)
         refit = from_study(study, model, refit_opt, confirm, extra_effects=extra)
@@ -565,7 +614,7 @@ def diagnose(
         },
         "jacobian": {"rows": keys, "columns": names_all, "values": J.tolist()},
         "jacobian_method": jacobian,
-        "cost": {**cost, "particle_steps": int(sum(cost.values()))},
+        "cost": _cost_summary(cost, reference, budget_calibrations),
         "seeds": list(seeds),
         "explanation": explain(ranking, verdict, chi2_dof, threshold, close),
         **provenance(),
@@ -574,6 +623,23 @@ def diagnose(
     _plot(out / "diagnosis.png", ranking, threshold, chi2_dof)
     (out / "diagnosis.md").write_text(result["explanation"] + "\n")
     return result
+
+
+def _refit_iterations(refit_iterations, optimizer, present_names) -> int:
+    if refit_iterations is None:
+        return max(2, optimizer.iterations // 3) if present_names else 0
+    return int(refit_iterations)
+
+
+def _cost_summary(cost: dict, reference, budget) -> dict:
+    total = int(sum(cost.values()))
+    return {
+        **cost,
+        "particle_steps": total,
+        "calibration_particle_steps": reference,
+        "calibrations": total / reference if reference else None,
+        "budget_calibrations": budget,
+    }
 
 
 def _chi2(observables: dict, keys, measured, sigma, good) -> float:
@@ -653,6 +719,8 @@ def _confirmation(entry: dict) -> str:
         best = min(pts, key=lambda t: t["chi2"])
         if len(pts) > 1 and best["multiple"] == max(t["multiple"] for t in pts):
             edge = "; that is the largest step tried, so the best strength may lie further out"
+            if entry.get("extension_skipped"):
+                edge += f" (not run further: {entry['extension_skipped']})"
         return (
             f", and complete runs with it reached chi2/dof = {entry['refit_chi2_dof']:.2f} at strength "
             f"{entry['refit_strength']:.3g} (strength -> chi2/dof: {tried}{edge})"

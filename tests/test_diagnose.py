@@ -196,3 +196,27 @@ def test_line_is_extended_only_while_the_largest_step_is_best_and_the_fit_still_
     assert extension_multiple(pts(60.0, 40.0, 30.0), 1e-6, 0.0125, dof, bounds=(0.0, 4.0)) is None  # on the bound
     extended = pts(60.0, 40.0, 30.0) + [{"multiple": 4.0, "strength": 8.0, "chi2": 20.0}]
     assert extension_multiple(extended, 1e-6, 0.0125, dof, bounds=(0.0, 20.0)) == 8.0
+
+
+def test_calibration_yardstick_counts_the_optimisation_and_both_compare_runs():
+    """One calibration = its optimisation + the before/after compare over 3 fresh fills each. With a
+    re-fit, the optimisation is the fit's measured cost; without one, iterations x starts points of
+    optimizer.seeds fills. Exact arithmetic: no tolerance."""
+    from calibrate.config import OptimizerConfig
+    from calibrate.diagnose import calibration_reference
+
+    opt = OptimizerConfig(starts=2, seeds=2, iterations=6)
+    # per point over 2 fills: 10 -> 5 per fill
+    assert calibration_reference(10.0, 2, opt, fit_cost=100.0) == 100.0 + 2 * 3 * 5.0
+    assert calibration_reference(10.0, 2, opt) == 6 * 2 * 2 * 5.0 + 2 * 3 * 5.0
+    assert calibration_reference(10.0, 2, opt, fit_cost=0) == calibration_reference(10.0, 2, opt)
+
+
+def test_budget_admits_an_extension_only_with_the_reserved_refit_inside_it():
+    from calibrate.diagnose import affordable
+
+    assert affordable(200.0, 50.0, 50.0, 100.0, 3.0)  # 300 <= 300
+    assert not affordable(200.0, 50.0, 51.0, 100.0, 3.0)  # the reserved refit would pass the budget
+    assert not affordable(260.0, 50.0, 0.0, 100.0, 3.0)
+    assert affordable(1e9, 1.0, 0.0, 100.0, 0)  # 0: no cap
+    assert affordable(1e9, 1.0, 0.0, 100.0, None)

@@ -23,6 +23,7 @@ xfails with the measured reason: they turn red when fixed.
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
@@ -132,8 +133,26 @@ def test_diagnose_command_with_a_free_parameter(tmp_path, capsys, monkeypatch):
     assert all(0.0 < t["strength"] <= 20.0 for t in entry["refit_points"])
     assert entry["refit_chi2_dof"] <= min(t["chi2_dof"] for t in entry["refit_points"]) + 1e-12
     assert d["cost"]["fit"] > 0 and d["cost"]["refit"] > 0
+    # the yardstick: the fit (this study's calibration optimisation) plus two compares of 3 fills
+    assert d["cost"]["calibration_particle_steps"] > d["cost"]["fit"]
+    assert d["cost"]["calibrations"] == pytest.approx(
+        d["cost"]["particle_steps"] / d["cost"]["calibration_particle_steps"], rel=1e-12
+    )
+    assert d["cost"]["calibrations"] <= d["cost"]["budget_calibrations"] == 3.0
     assert d["verdict"] in ("air_drag", "none")
     assert (tmp_path / "diag" / "diagnosis.md").read_text().startswith("The fitted model has chi2/dof")
+
+    # with a budget of one calibration the same diagnosis has no room for an extension (the fit, the
+    # score test and the line alone come near one calibration): the line keeps its two points and says why
+    # (the finished fit is copied over: the optimiser resumes it instead of running it again)
+    shutil.copytree(tmp_path / "diag" / "fit", tmp_path / "diag-cut" / "fit")
+    argv_cut = argv[:5] + [str(tmp_path / "diag-cut")] + argv[6:] + ["--budget-calibrations", "1"]
+    assert main(argv_cut) == 0
+    cut = json.loads((tmp_path / "diag-cut" / "diagnosis.json").read_text())
+    (entry_cut,) = cut["ranking"]
+    assert len(entry_cut["refit_points"]) == 2
+    assert "1 calibrations' worth" in entry_cut["extension_skipped"]
+    assert cut["cost"]["budget_calibrations"] == 1.0
 
 
 @pytest.fixture(scope="module")
