@@ -128,6 +128,13 @@ def _calibrate(args) -> int:
             f"  {name:<26} {c['mean']:8.2f} ± {c['std']:.2f} (n={c['n_seeds']})  target {t['value']:g} ± {t['std']:g}"
             f"  {'within std' if result['within_std'][name] else 'OUTSIDE std'}"
         )
+    if result["undischarged_seeds"]:
+        left = result["confirm"]["fraction_left_in_funnel"]["mean"]
+        print(
+            f"  warning: the funnel did not empty in confirmation fill(s) {result['undischarged_seeds']} "
+            f"({100 * left:.0f} % of the sample left in it on average): an arch at the outlet or a slow "
+            "discharge, which pulls the angles down"
+        )
     cost = result["cost"]
     print(
         f"  cost: {cost['particle_steps']:.3g} particle-steps, {cost['wall_time_s']:.0f} s, "

@@ -41,7 +41,7 @@ physical range or inverted, a budget that cannot confirm anything), raising
     start = "best-fit"                   # start 0 at the paper's set (outside bounds: midpoint); "latin-hypercube"
 
     [confirm]
-    top = 1                              # best candidates confirmed
+    top = 2                              # best candidates confirmed (one per start; default min(2, starts))
     seeds = 3                            # fresh fills per candidate (seeds 1000, 1001, ...)
     full = false                         # true: confirm on the paper's scene (N, geometry, 6 s)
 
@@ -157,7 +157,10 @@ class OptimizerConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ConfirmConfig:
-    top: int = 1
+    # two by default: on the proxy the best start's candidate can sit at the outlet's arching threshold
+    # and half-block in a fresh fill (session 11's default job: 41 % left in the funnel), and the
+    # other start's candidate is then the better calibration; a third start's adds little
+    top: int = 2
     seeds: int = 3
     full: bool = False
 
@@ -319,11 +322,22 @@ def _parse(data: dict, where: str) -> CalibrationConfig:
             f"{where} [optimizer]",
             OptimizerConfig,
         ),
-        confirm=_typed(data.get("confirm") or {}, CONFIRM_KEYS, f"{where} [confirm]", ConfirmConfig),
+        confirm=_typed(_confirm_section(data), CONFIRM_KEYS, f"{where} [confirm]", ConfirmConfig),
         source=where,
     )
     _check_numbers(cfg, where)
     return cfg
+
+
+def _confirm_section(data: dict) -> dict:
+    """The [confirm] table, ``top`` defaulting to the default top or the number of starts if fewer (a
+    ``top`` the file names is checked against the starts as it stands)."""
+    section = dict(data.get("confirm") or {})
+    if "top" not in section:
+        starts = (data.get("optimizer") or {}).get("starts", OptimizerConfig.starts)
+        if isinstance(starts, int) and not isinstance(starts, bool) and starts > 0:
+            section["top"] = min(ConfirmConfig.top, starts)
+    return section
 
 
 def load_config(path) -> CalibrationConfig:

@@ -7,7 +7,8 @@ holds the usual ``result.json``, heap images and trajectory, and resumes from
 its checkpoint when rerun) on the optimised scene, or on the paper's full scene
 (its particle count and geometry, 6 s) when ``full`` is set. It returns, per
 candidate, every observable's mean, std and number of seeds, the relative
-error against each target and the particle-steps spent.
+error against each target, the fills that did not empty the funnel (``undischarged_seeds``: more
+than 1 % of the sample left in it at the end) and the particle-steps spent.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxdem.funnel.experiment import AorConfig, run_aor
+from jaxdem.funnel.experiment import DISCHARGED_FRACTION, AorConfig, run_aor
 
 CONFIRM_SEED0 = 1000
 
@@ -83,6 +84,11 @@ def confirm(problem, candidates: list, out: Path, *, full: bool, progress: bool 
             for t in problem.tasks[0].targets
         }
         within = {t.name: abs(stats[t.name]["mean"] - t.value) <= t.std for t in problem.tasks[0].targets}
+        # fills that ended with their funnel not emptied (the discharge time's 99 %): an arch at the outlet,
+        # or a discharge slower than the run; both pull the heap's angles down
+        undischarged = [
+            CONFIRM_SEED0 + j for j, r in enumerate(rows) if r["fraction_left_in_funnel"] > DISCHARGED_FRACTION
+        ]
         per_candidate.append(
             {
                 "params": values,
@@ -90,6 +96,7 @@ def confirm(problem, candidates: list, out: Path, *, full: bool, progress: bool 
                 "rel_error": rel,
                 "within_std": within,
                 "seeds": [CONFIRM_SEED0 + j for j in range(n)],
+                "undischarged_seeds": undischarged,
             }
         )
     n_particles = result["members"][0]["n_particles"]

@@ -142,6 +142,7 @@ def _run_calibration(config, out, full, overwrite, progress):
         "confirm_seeds": best["seeds"],
         "rel_error": best["rel_error"],
         "within_std": best["within_std"],
+        "undischarged_seeds": best["undischarged_seeds"],
         "candidates": confirmed["candidates"],
         "cost": cost,
         "identifiability": ident,

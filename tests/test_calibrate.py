@@ -89,6 +89,19 @@ def test_default_config_uses_the_papers_ranges_and_measurements():
     assert targets["aor_image_deg"].value == 41.72 and targets["aor_image_deg"].std == 1.704
 
 
+def test_confirmation_takes_two_candidates_unless_there_are_fewer_starts(tmp_path):
+    """Without a [confirm] top the best candidate of each of the first two starts is confirmed (one
+    start: one candidate); a top the file names stays as written and is checked against the starts."""
+    from calibrate.config import default_config, load_config
+
+    assert default_config("sawdust").confirm.top == 2
+    no_top = TINY.replace("top = 1\n", "")
+    assert load_config(write(tmp_path, no_top)).confirm.top == 2
+    one_start = no_top.replace("starts = 2", "starts = 1")
+    assert load_config(write(tmp_path, one_start, "one.toml")).confirm.top == 1
+    assert load_config(write(tmp_path, TINY, "top1.toml")).confirm.top == 1
+
+
 def test_transform_round_trip_and_jacobian():
     space = ParameterSpace(("static_friction", "restitution"), (0.1, 0.05), (0.9, 0.8))
     theta = np.array([[0.3, 0.5], [0.89, 0.06]])
@@ -180,6 +193,9 @@ def test_tiny_calibration_writes_results_and_a_rerun_resumes(tmp_path):
     for key in ("particle_steps", "wall_time_s", "n_full_runs", "n_gradient_evals"):
         assert result["cost"][key] > 0
     assert result["confirm"]["aor_formula_deg"]["n_seeds"] == 2
+    # the fills that left more than 1 % of the sample in the funnel, named by seed
+    left = [m["fraction_left_in_funnel"] for m in json.loads((full / "confirm/result.json").read_text())["members"]]
+    assert result["undischarged_seeds"] == [1000 + j for j, f in enumerate(left[:2]) if f > 0.01]
     for name in ("loss.png", "parameters.png", "tradeoff.png", "log.h5", "confirm/result.json"):
         assert (full / name).exists(), name
     import h5py
