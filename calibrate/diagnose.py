@@ -536,6 +536,15 @@ def diagnose(
     # 3b. with free present parameters, polish each candidate's best point with a short gradient refit
     # (all candidates in one batch: start k frees candidate k only)
     refit_iterations = _refit_iterations(refit_iterations, optimizer, present_names)
+    refit_cut = None
+    if traced and refit_iterations > 0 and fit_evaluations:
+        # as many iterations as the budget leaves room for (each one evaluation per candidate, costed
+        # like one of the fit); the extensions above already kept the requested refit inside it
+        per_iteration = len(traced) * cost["fit"] / fit_evaluations
+        room = budget_calibrations * reference - sum(cost.values()) if budget_calibrations and reference else None
+        if room is not None and room < refit_iterations * per_iteration:
+            refit_cut = {"requested": refit_iterations, "run": max(0, int(room // per_iteration))}
+            refit_iterations = refit_cut["run"]
     if traced and refit_iterations > 0:
         refit_opt = dataclasses.replace(optimizer, starts=len(traced), iterations=refit_iterations)
         refit = from_study(study, model, refit_opt, confirm, extra_effects=extra)
@@ -594,6 +603,7 @@ def diagnose(
     verdict = "none"
     if top is not None and top["p_value"] < threshold and top["fitted_chi2_dof"] < chi2_dof:
         verdict = top["effect"]
+    summary = {**_cost_summary(cost, reference, budget_calibrations), "refit_iterations_cut": refit_cut}
     result = {
         "study": str(study.path),
         "model": str(model.path) if model.path else None,
@@ -614,9 +624,9 @@ def diagnose(
         },
         "jacobian": {"rows": keys, "columns": names_all, "values": J.tolist()},
         "jacobian_method": jacobian,
-        "cost": _cost_summary(cost, reference, budget_calibrations),
+        "cost": summary,
         "seeds": list(seeds),
-        "explanation": explain(ranking, verdict, chi2_dof, threshold, close),
+        "explanation": explain(ranking, verdict, chi2_dof, threshold, close) + "\n\n" + _cost_words(summary),
         **provenance(),
     }
     write_json(out / "diagnosis.json", result)
@@ -640,6 +650,20 @@ def _cost_summary(cost: dict, reference, budget) -> dict:
         "calibrations": total / reference if reference else None,
         "budget_calibrations": budget,
     }
+
+
+def _cost_words(cost: dict) -> str:
+    words = f"Cost: {cost['particle_steps']:.3g} particle-steps"
+    if cost.get("calibrations") is not None:
+        words += (
+            f", {cost['calibrations']:.2f} calibrations of this study with the same optimiser "
+            f"({cost['calibration_particle_steps']:.3g} each; "
+            + (f"budget {cost['budget_calibrations']:g})" if cost.get("budget_calibrations") else "no budget)")
+        )
+    cut = cost.get("refit_iterations_cut")
+    if cut:
+        words += f"; the budget cut the gradient refit from {cut['requested']} to {cut['run']} iterations"
+    return words + "."
 
 
 def _chi2(observables: dict, keys, measured, sigma, good) -> float:

@@ -153,6 +153,9 @@ def test_diagnose_command_with_a_free_parameter(tmp_path, capsys, monkeypatch):
     assert len(entry_cut["refit_points"]) == 2
     assert "1 calibrations' worth" in entry_cut["extension_skipped"]
     assert cut["cost"]["budget_calibrations"] == 1.0
+    # nor for the whole gradient refit: it runs the iterations the budget leaves (here fewer than asked)
+    assert cut["cost"]["refit_iterations_cut"]["run"] < cut["cost"]["refit_iterations_cut"]["requested"] == 2
+    assert "the budget cut the gradient refit" in (tmp_path / "diag-cut" / "diagnosis.md").read_text()
 
 
 @pytest.fixture(scope="module")
