@@ -76,7 +76,8 @@ DEFAULT_BOUNDS = {
 }
 SIZE_SPREAD_STEP = 0.1
 # what a diagnosis may spend, in calibrations of the study with the same optimiser (issue #5's target);
-# only the optional line extensions are cut to fit it (see calibration_reference, affordable)
+# only the optional parts (line extensions, the gradient refit's iterations) are cut to fit it
+# (see calibration_reference, affordable)
 BUDGET_CALIBRATIONS = 3.0
 RIVAL_MARGIN = 4.0  # chi² gap below which another candidate fits the misfit as well as the top one
 
