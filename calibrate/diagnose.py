@@ -334,11 +334,14 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: flo
     of the confirmation runs) where both have one; otherwise that of the linearised model, where
     fitting candidate k alone (present parameters re-fitted) lowers chi2 by exactly its statistic z_k²
     (tests/test_diagnose.py), so the gap is z_top² - z_k². Below ``margin`` (4: the data prefer the
-    top one by less than "2 sigma") the data do not tell them apart. ``pattern_correlation``: the
+    top one by less than "2 sigma") the data do not tell them apart; nor when the gap of confirmed chi²
+    is below twice its simulation noise (``gap_noise``, from each point's ``refit_chi2_se``,
+    :func:`chi2_se`: session 12's small_rolling_friction had cohesion at 16.2 against air drag's 23.0
+    and the truth's rolling friction at 32.4, each a mean over two fills). ``pattern_correlation``: the
     correlation of the two candidates' predicted changes (efficient Jacobian columns, present
     parameters projected out, weighted by 1/sigma²): near ±1 means they move the measured values the
     same way, and only experiments that separate them can decide. Returns [{effect, statistic_gap,
-    pattern_correlation}], closest first.
+    gap_noise, pattern_correlation}], closest first.
     Only candidates whose own test says something (one-sided ones in their possible direction) count."""
     if not ranking:
         return []
@@ -347,16 +350,25 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: flo
     t = candidates.index(top["effect"])
     out = []
     for entry in ranking[1:]:
+        noise = 0.0
         if top.get("refit_chi2") is not None and entry.get("refit_chi2") is not None:
             gap = entry["refit_chi2"] - top["refit_chi2"]
+            noise = 2.0 * math.hypot(top.get("refit_chi2_se") or 0.0, entry.get("refit_chi2_se") or 0.0)
         else:
             gap = top["statistic"] - entry["statistic"]
-        if gap >= margin or entry["p_value"] >= 0.5:
+        if gap >= max(margin, noise) or entry["p_value"] >= 0.5:
             continue
         k = candidates.index(entry["effect"])
         denom = math.sqrt(max(eff[t, t], 0.0) * max(eff[k, k], 0.0))
         corr = float(eff[t, k] / denom) if denom > 0 else None
-        out.append({"effect": entry["effect"], "statistic_gap": float(gap), "pattern_correlation": corr})
+        out.append(
+            {
+                "effect": entry["effect"],
+                "statistic_gap": float(gap),
+                "gap_noise": float(noise),
+                "pattern_correlation": corr,
+            }
+        )
     return sorted(out, key=lambda r: r["statistic_gap"])
 
 
@@ -476,6 +488,7 @@ def diagnose(
                     "multiple": multiples[i],
                     "strength": float(points[i][p0 + k]),
                     "chi2": _chi2(rows[i][0], keys, measured, sigma, good),
+                    "chi2_se": chi2_se(rows[i][0], rows[i][1], keys, measured, sigma, good, len(seeds)),
                 }
                 for i in mine
             ]
@@ -484,6 +497,7 @@ def diagnose(
             entry["refit_chi2"] = tried[b]["chi2"]
             entry["refit_chi2_dof"] = tried[b]["chi2"] / refit_dof
             entry["refit_strength"] = tried[b]["strength"]
+            entry["refit_chi2_se"] = tried[b]["chi2_se"]
             best_theta[name] = points[mine[b]]
         # 3a. extend the leading significant candidate's line while its best point is the largest step
         threshold = ALPHA / max(1, len(ranking))
@@ -527,11 +541,17 @@ def diagnose(
             )
             cost["refit"] += steps
             chi2_m = _chi2(rows[0][0], keys, measured, sigma, good)
-            point = {"multiple": ext_multiples[0], "strength": float(ext[0][col]), "chi2": chi2_m}
+            se_m = chi2_se(rows[0][0], rows[0][1], keys, measured, sigma, good, len(seeds))
+            point = {"multiple": ext_multiples[0], "strength": float(ext[0][col]), "chi2": chi2_m, "chi2_se": se_m}
             lead["refit_points"].append({**point, "chi2_dof": chi2_m / refit_dof})
             points = np.vstack([points, ext[:1]])
             if chi2_m < lead["refit_chi2"]:
-                lead.update(refit_chi2=chi2_m, refit_chi2_dof=chi2_m / refit_dof, refit_strength=point["strength"])
+                lead.update(
+                    refit_chi2=chi2_m,
+                    refit_chi2_dof=chi2_m / refit_dof,
+                    refit_strength=point["strength"],
+                    refit_chi2_se=se_m,
+                )
                 best_theta[lead["effect"]] = ext[0]
 
     # 3b. with free present parameters, polish each candidate's best point with a short gradient refit
@@ -576,8 +596,12 @@ def diagnose(
                     continue
                 chi2_h = _chi2(h["observables"], keys, measured, sigma, good)
                 if chi2_h < entry["refit_chi2"]:
+                    se_h = chi2_se(h["observables"], h["observables_std"], keys, measured, sigma, good, len(seeds))
                     entry.update(
-                        refit_chi2=chi2_h, refit_chi2_dof=chi2_h / refit_dof, refit_strength=h["theta"][p0 + k]
+                        refit_chi2=chi2_h,
+                        refit_chi2_dof=chi2_h / refit_dof,
+                        refit_strength=h["theta"][p0 + k],
+                        refit_chi2_se=se_h,
                     )
     for entry in ranking:
         entry.setdefault("refit_chi2_dof", None)
@@ -667,6 +691,25 @@ def _cost_words(cost: dict) -> str:
     return words + "."
 
 
+def chi2_se(observables: dict, std: dict, keys, measured, sigma, good, n_seeds: int) -> float:
+    """Standard error of a point's chi² from the simulation noise of its mean over ``n_seeds`` fills.
+
+    chi² = sum r_i² / sigma_i² with r_i = measured - simulated mean; the mean carries the variance
+    v_i = std_i² / n (std over the point's own fills). For a Gaussian mean, Var(r²) = 4 r² v + 2 v²
+    (r the true residual; the observed one is used, which over-reads it by v: conservative). Other fills
+    give another chi² by about this much, so two candidates' chi² closer than twice the combined error
+    are not told apart by the runs (:func:`rivals`). 0 where no observable has a std (one fill)."""
+    simulated = np.array([observables.get(k, math.nan) for k in keys], float)
+    spread = np.array([(std or {}).get(k, math.nan) for k in keys], float)
+    r = measured - simulated
+    v = spread**2 / max(1, n_seeds)
+    use = good & np.isfinite(r) & np.isfinite(v)
+    if not use.any():
+        return 0.0
+    var = (4.0 * r[use] ** 2 * v[use] + 2.0 * v[use] ** 2) / sigma[use] ** 4
+    return float(math.sqrt(var.sum()))
+
+
 def _chi2(observables: dict, keys, measured, sigma, good) -> float:
     simulated = np.array([observables.get(k, math.nan) for k in keys], float)
     r = (measured - simulated) / sigma
@@ -712,14 +755,16 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
         lines += ["", "```toml", f"[effects.{verdict}]", f"strength = {guess:.4g}", f"bounds = [{lo:g}, {hi:g}]", "```"]
         if close:
             names = ", ".join(
-                f"'{r['effect']}' (chi2 gap {r['statistic_gap']:.2g}, "
-                f"pattern correlation {_g(r['pattern_correlation'])})"
+                f"'{r['effect']}' (chi2 gap {r['statistic_gap']:.2g}"
+                + (f", twice its simulation noise {r['gap_noise']:.2g}" if r.get("gap_noise") else "")
+                + f", pattern correlation {_g(r['pattern_correlation'])})"
                 for r in close
             )
             lines += [
                 "",
                 f"**Not decisive:** {names} would explain the misfit about as well (a fit with either leaves "
-                f"chi2 within {RIVAL_MARGIN:g} of the other). Before trusting "
+                f"chi2 within {RIVAL_MARGIN:g}, or within twice the simulation noise of the two chi² values, "
+                "of the other). Before trusting "
                 f"'{verdict}', add experiments whose conditions move these effects differently (fall "
                 "height, particle size, outlet), or calibrate each and compare on fresh seeds.",
             ]

@@ -220,3 +220,46 @@ def test_budget_admits_an_extension_only_with_the_reserved_refit_inside_it():
     assert not affordable(260.0, 50.0, 0.0, 100.0, 3.0)
     assert affordable(1e9, 1.0, 0.0, 100.0, 0)  # 0: no cap
     assert affordable(1e9, 1.0, 0.0, 100.0, None)
+
+
+def test_chi2_standard_error_matches_the_spread_of_chi2_over_fills():
+    """chi2_se against Monte Carlo: draw the simulated mean of n fills around a fixed truth, recompute
+    chi² each time; its std must equal the formula at the true residual (20 000 draws: the std of a std
+    estimate is ~0.5 %; 3 % tolerance)."""
+    from calibrate.diagnose import chi2_se
+
+    rng = np.random.default_rng(3)
+    keys = ["a", "b", "c"]
+    measured = np.array([10.0, 2.0, 35.0])
+    mu = np.array([9.0, 2.5, 33.0])  # the point's expected observables
+    fill_std = np.array([1.5, 0.4, 3.0])
+    sigma = np.array([1.0, 0.5, 2.0])
+    n = 2
+    good = np.ones(3, bool)
+    sims = mu + fill_std / np.sqrt(n) * rng.normal(size=(20_000, 3))
+    chi2 = (((measured - sims) / sigma) ** 2).sum(axis=1)
+    point, spread = dict(zip(keys, mu, strict=True)), dict(zip(keys, fill_std, strict=True))
+    se = chi2_se(point, spread, keys, measured, sigma, good, n)
+    assert se == pytest.approx(chi2.std(), rel=0.03)
+    # one fill: no std, no noise term
+    assert chi2_se(dict(zip(keys, mu, strict=True)), {}, keys, measured, sigma, good, 1) == 0.0
+
+
+def test_a_gap_inside_the_simulation_noise_makes_a_rival():
+    """A confirmed chi² gap of 6.8 (above the fixed margin 4) is a rival when twice the combined noise
+    of the two chi² values exceeds it, and not when the runs are precise."""
+    from calibrate.diagnose import rivals
+
+    J = np.array([[1.0, 0.2], [0.3, 1.0], [0.5, 0.5]])
+    sigma = np.ones(3)
+
+    def ranking(se):
+        return [
+            {"effect": "a", "statistic": 9.0, "p_value": 1e-3, "refit_chi2": 16.2, "refit_chi2_se": se},
+            {"effect": "b", "statistic": 8.0, "p_value": 2e-3, "refit_chi2": 23.0, "refit_chi2_se": se},
+        ]
+
+    noisy = rivals(J, sigma, [], ranking(3.0), ["a", "b"])
+    assert [r["effect"] for r in noisy] == ["b"]
+    assert noisy[0]["gap_noise"] == pytest.approx(2 * np.hypot(3.0, 3.0))
+    assert rivals(J, sigma, [], ranking(0.5), ["a", "b"]) == []
