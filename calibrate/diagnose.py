@@ -327,7 +327,9 @@ def rank(entries: list, threshold: float) -> list:
     return significant + rest
 
 
-def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: float = RIVAL_MARGIN) -> list:
+def rivals(
+    J, sigma, present: list, ranking: list, candidates: list, margin: float = RIVAL_MARGIN, significance=None
+) -> list:
     """The candidates that explain the misfit about as well as the best-ranked one.
 
     The gap between two single-effect models is the difference of their fitted chi² (``refit_chi2``
@@ -335,7 +337,8 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: flo
     fitting candidate k alone (present parameters re-fitted) lowers chi2 by exactly its statistic z_k²
     (tests/test_diagnose.py), so the gap is z_top² - z_k². Below ``margin`` (4: the data prefer the
     top one by less than "2 sigma") the data do not tell them apart; nor when the gap of confirmed chi²
-    is below twice its simulation noise (``gap_noise``, from each point's ``refit_chi2_se``,
+    is below twice its simulation noise, for a candidate significant by its own test (p below
+    ``significance``, default the verdict's alpha / K) (``gap_noise``, from each point's ``refit_chi2_se``,
     :func:`chi2_se`: session 12's small_rolling_friction had cohesion at 16.2 against air drag's 23.0
     and the truth's rolling friction at 32.4, each a mean over two fills). ``pattern_correlation``: the
     correlation of the two candidates' predicted changes (efficient Jacobian columns, present
@@ -345,6 +348,8 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: flo
     Only candidates whose own test says something (one-sided ones in their possible direction) count."""
     if not ranking:
         return []
+    if significance is None:  # Bonferroni over the candidates, as for the verdict
+        significance = ALPHA / len(ranking)
     _, eff, _ = _efficient(J, sigma, np.zeros(J.shape[0]), len(present))
     top = ranking[0]
     t = candidates.index(top["effect"])
@@ -353,7 +358,10 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin: flo
         noise = 0.0
         if top.get("refit_chi2") is not None and entry.get("refit_chi2") is not None:
             gap = entry["refit_chi2"] - top["refit_chi2"]
-            noise = 2.0 * math.hypot(top.get("refit_chi2_se") or 0.0, entry.get("refit_chi2_se") or 0.0)
+            # the noise widens the margin only for a candidate its own score test finds (one the data do
+            # not ask for is no explanation, however noisy its runs)
+            if entry["p_value"] < significance:
+                noise = 2.0 * math.hypot(top.get("refit_chi2_se") or 0.0, entry.get("refit_chi2_se") or 0.0)
         else:
             gap = top["statistic"] - entry["statistic"]
         if gap >= max(margin, noise) or entry["p_value"] >= 0.5:
@@ -695,10 +703,11 @@ def chi2_se(observables: dict, std: dict, keys, measured, sigma, good, n_seeds: 
     """Standard error of a point's chi² from the simulation noise of its mean over ``n_seeds`` fills.
 
     chi² = sum r_i² / sigma_i² with r_i = measured - simulated mean; the mean carries the variance
-    v_i = std_i² / n (std over the point's own fills). For a Gaussian mean, Var(r²) = 4 r² v + 2 v²
-    (r the true residual; the observed one is used, which over-reads it by v: conservative). Other fills
-    give another chi² by about this much, so two candidates' chi² closer than twice the combined error
-    are not told apart by the runs (:func:`rivals`). 0 where no observable has a std (one fill)."""
+    v_i = std_i² / n (std over the point's own fills). For a Gaussian mean, Var(r²) = 4 ρ² v + 2 v²
+    with ρ the true residual; ρ² is estimated by r² - v from the observed r, since E[r²] = ρ² + v
+    (the observed r² alone over-reads the noise), and the sum is floored at its value for ρ = 0. Other
+    fills give another chi² by about this much, so two candidates' chi² closer than twice the combined
+    error are not told apart by the runs (:func:`rivals`). 0 where no observable has a std (one fill)."""
     simulated = np.array([observables.get(k, math.nan) for k in keys], float)
     spread = np.array([(std or {}).get(k, math.nan) for k in keys], float)
     r = measured - simulated
@@ -706,8 +715,9 @@ def chi2_se(observables: dict, std: dict, keys, measured, sigma, good, n_seeds: 
     use = good & np.isfinite(r) & np.isfinite(v)
     if not use.any():
         return 0.0
-    var = (4.0 * r[use] ** 2 * v[use] + 2.0 * v[use] ** 2) / sigma[use] ** 4
-    return float(math.sqrt(var.sum()))
+    floor = float(np.sum(2.0 * v[use] ** 2 / sigma[use] ** 4))  # the variance at zero residual
+    var = float(np.sum((4.0 * (r[use] ** 2 - v[use]) * v[use] + 2.0 * v[use] ** 2) / sigma[use] ** 4))
+    return math.sqrt(max(var, floor))
 
 
 def _chi2(observables: dict, keys, measured, sigma, good) -> float:

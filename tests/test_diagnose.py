@@ -224,8 +224,10 @@ def test_budget_admits_an_extension_only_with_the_reserved_refit_inside_it():
 
 def test_chi2_standard_error_matches_the_spread_of_chi2_over_fills():
     """chi2_se against Monte Carlo: draw the simulated mean of n fills around a fixed truth, recompute
-    chi² each time; its std must equal the formula at the true residual (20 000 draws: the std of a std
-    estimate is ~0.5 %; 3 % tolerance)."""
+    chi² each time. The estimate made from each draw's own (observed) residual is unbiased in the
+    variance but for its floor (the variance at zero residual), which can only raise it: here, with
+    residuals about as large as the noise, the mean of se² over the draws lies between the variance
+    of chi² and 15 % above it (20 000 draws: ~1 % sampling error; measured 10 % above)."""
     from calibrate.diagnose import chi2_se
 
     rng = np.random.default_rng(3)
@@ -238,9 +240,9 @@ def test_chi2_standard_error_matches_the_spread_of_chi2_over_fills():
     good = np.ones(3, bool)
     sims = mu + fill_std / np.sqrt(n) * rng.normal(size=(20_000, 3))
     chi2 = (((measured - sims) / sigma) ** 2).sum(axis=1)
-    point, spread = dict(zip(keys, mu, strict=True)), dict(zip(keys, fill_std, strict=True))
-    se = chi2_se(point, spread, keys, measured, sigma, good, n)
-    assert se == pytest.approx(chi2.std(), rel=0.03)
+    spread = dict(zip(keys, fill_std, strict=True))
+    se2 = [chi2_se(dict(zip(keys, row, strict=True)), spread, keys, measured, sigma, good, n) ** 2 for row in sims]
+    assert 0.97 * chi2.var() <= np.mean(se2) <= 1.15 * chi2.var()
     # one fill: no std, no noise term
     assert chi2_se(dict(zip(keys, mu, strict=True)), {}, keys, measured, sigma, good, 1) == 0.0
 
@@ -253,13 +255,15 @@ def test_a_gap_inside_the_simulation_noise_makes_a_rival():
     J = np.array([[1.0, 0.2], [0.3, 1.0], [0.5, 0.5]])
     sigma = np.ones(3)
 
-    def ranking(se):
+    def ranking(se, p_b=2e-3):
         return [
             {"effect": "a", "statistic": 9.0, "p_value": 1e-3, "refit_chi2": 16.2, "refit_chi2_se": se},
-            {"effect": "b", "statistic": 8.0, "p_value": 2e-3, "refit_chi2": 23.0, "refit_chi2_se": se},
+            {"effect": "b", "statistic": 8.0, "p_value": p_b, "refit_chi2": 23.0, "refit_chi2_se": se},
         ]
 
     noisy = rivals(J, sigma, [], ranking(3.0), ["a", "b"])
     assert [r["effect"] for r in noisy] == ["b"]
     assert noisy[0]["gap_noise"] == pytest.approx(2 * np.hypot(3.0, 3.0))
     assert rivals(J, sigma, [], ranking(0.5), ["a", "b"]) == []
+    # a candidate its own test does not find (p = 0.08 > 0.05 / 2) gets no noise allowance
+    assert rivals(J, sigma, [], ranking(3.0, p_b=0.08), ["a", "b"]) == []
