@@ -222,7 +222,8 @@ def add_commands(sub) -> None:
         "--budget-calibrations",
         type=float,
         dest="budget_calibrations",
-        help="most particle-steps the optional line extensions may take the diagnosis to, in calibrations of "
+        help="most particle-steps the optional parts (line extensions, refit iterations) may take the diagnosis to, "
+        "in calibrations of "
         "the study with the same optimiser (default 3, calibrate.diagnose.BUDGET_CALIBRATIONS; 0: no cap)",
     )
     _optimizer_arguments(d)
