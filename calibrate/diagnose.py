@@ -512,10 +512,8 @@ def diagnose(
         significant = [by_name[n] for n in traced if by_name[n]["p_value"] < threshold]
         # the gradient refit of 3b still to come: as many evaluations per candidate as it has iterations,
         # each costing what one evaluation of the fit did
-        reserved = (
-            _refit_iterations(refit_iterations, optimizer, present_names) * len(traced) * cost["fit"] / fit_evaluations
-            if fit_evaluations
-            else 0.0
+        reserved = _refit_iterations(refit_iterations, optimizer, present_names) * _refit_iteration_cost(
+            cost["fit"], fit_evaluations, len(traced)
         )
         for _ in range(MAX_LINE_EXTENSIONS if significant else 0):
             lead = min(significant, key=lambda e: e["refit_chi2"])
@@ -569,7 +567,7 @@ def diagnose(
     if traced and refit_iterations > 0 and fit_evaluations:
         # as many iterations as the budget leaves room for (each one evaluation per candidate, costed
         # like one of the fit); the extensions above already kept the requested refit inside it
-        per_iteration = len(traced) * cost["fit"] / fit_evaluations
+        per_iteration = _refit_iteration_cost(cost["fit"], fit_evaluations, len(traced))
         room = budget_calibrations * reference - sum(cost.values()) if budget_calibrations and reference else None
         if room is not None and room < refit_iterations * per_iteration:
             refit_cut = {"requested": refit_iterations, "run": max(0, int(room // per_iteration))}
@@ -666,6 +664,12 @@ def diagnose(
     _plot(out / "diagnosis.png", ranking, threshold, chi2_dof)
     (out / "diagnosis.md").write_text(result["explanation"] + "\n")
     return result
+
+
+def _refit_iteration_cost(fit_cost, fit_evaluations: int, n_candidates: int) -> float:
+    """Particle-steps of one gradient-refit iteration: one evaluation per candidate, each costed like one
+    of the fit's (0 without a fit: no refit runs)."""
+    return n_candidates * fit_cost / fit_evaluations if fit_evaluations else 0.0
 
 
 def _refit_iterations(refit_iterations, optimizer, present_names) -> int:
