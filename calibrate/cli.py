@@ -87,6 +87,7 @@ def _diagnose(args) -> int:
             progress=not args.no_progress,
             jacobian=args.jacobian,
             **({} if args.budget_calibrations is None else {"budget_calibrations": args.budget_calibrations}),
+            **({} if args.tie_break_fills is None else {"tie_break_fills": args.tie_break_fills}),
         )
     except (ParameterError, KeyError) as e:
         print(f"jaxdem diagnose: error: {e}", file=sys.stderr)
@@ -225,6 +226,13 @@ def add_commands(sub) -> None:
         help="most particle-steps the optional parts (line extensions, refit iterations) may take the diagnosis to, "
         "in calibrations of "
         "the study with the same optimiser (default 3, calibrate.diagnose.BUDGET_CALIBRATIONS; 0: no cap)",
+    )
+    d.add_argument(
+        "--tie-break-fills",
+        type=int,
+        dest="tie_break_fills",
+        help="when other candidates fit within the noise of the top one, run their best points again over this "
+        "many fills, the line's included, inside the budget (default 6, calibrate.diagnose.TIE_BREAK_FILLS; 0: never)",
     )
     _optimizer_arguments(d)
     d.set_defaults(func=_diagnose)

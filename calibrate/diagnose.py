@@ -42,7 +42,12 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
    linearised fit), the others after them by p (:func:`rank`), and says
    ``verdict``: the first if it is significant and lowers χ²/dof, else ``none``.
    Why the confirmation decides the order: the score is a slope at zero, and on
-   small_air_drag a steeper but worse-fitting effect outscored the hidden one.
+   small_air_drag a steeper but worse-fitting effect outscored the hidden one;
+6. when other candidates remain within the noise of the top one (:func:`rivals`),
+   runs the best points of the top one and of those rivals again over
+   ``tie_break_fills`` fills (the line's fills and fresh ones, one batch per
+   experiment, as many as the budget leaves room for), replaces their chi² by
+   these better-averaged ones and ranks again (:func:`tie_break`).
 
 Costs are counted in simulated particle-steps like every job.
 """
@@ -80,6 +85,9 @@ SIZE_SPREAD_STEP = 0.1
 # (see calibration_reference, affordable)
 BUDGET_CALIBRATIONS = 3.0
 RIVAL_MARGIN = 4.0  # chi² gap below which another candidate fits the misfit as well as the top one
+# when rivals remain, the top candidate's and theirs best points are run again over this many fills (the
+# line's fills included), inside the budget (tie_break); 0: never
+TIE_BREAK_FILLS = 6
 
 
 def default_candidates(model) -> list:
@@ -327,17 +335,15 @@ def rank(entries: list, threshold: float) -> list:
     return significant + rest
 
 
-def rivals(
-    J, sigma, present: list, ranking: list, candidates: list, margin: float = RIVAL_MARGIN, significance=None
-) -> list:
+def rivals(J, sigma, present: list, ranking: list, candidates: list, margin=None, significance=None) -> list:
     """The candidates that explain the misfit about as well as the best-ranked one.
 
     The gap between two single-effect models is the difference of their fitted chi² (``refit_chi2``
     of the confirmation runs) where both have one; otherwise that of the linearised model, where
     fitting candidate k alone (present parameters re-fitted) lowers chi2 by exactly its statistic z_k²
-    (tests/test_diagnose.py), so the gap is z_top² - z_k². Below ``margin`` (4: the data prefer the
-    top one by less than "2 sigma") the data do not tell them apart; nor when the gap of confirmed chi²
-    is below twice its simulation noise, for a candidate significant by its own test (p below
+    (tests/test_diagnose.py), so the gap is z_top² - z_k². Below ``margin`` (default ``RIVAL_MARGIN``,
+    4: the data prefer the top one by less than "2 sigma") the data do not tell them apart; nor when
+    the gap of confirmed chi² is below twice its simulation noise, for a candidate significant by its own test (p below
     ``significance``, default the verdict's alpha / K) (``gap_noise``, from each point's ``refit_chi2_se``,
     :func:`chi2_se`: session 12's small_rolling_friction had cohesion at 16.2 against air drag's 23.0
     and the truth's rolling friction at 32.4, each a mean over two fills). ``pattern_correlation``: the
@@ -348,6 +354,7 @@ def rivals(
     Only candidates whose own test says something (one-sided ones in their possible direction) count."""
     if not ranking:
         return []
+    margin = RIVAL_MARGIN if margin is None else margin
     if significance is None:  # Bonferroni over the candidates, as for the verdict
         significance = ALPHA / len(ranking)
     _, eff, _ = _efficient(J, sigma, np.zeros(J.shape[0]), len(present))
@@ -392,11 +399,14 @@ def diagnose(
     progress=True,
     jacobian="complete-runs",
     budget_calibrations=BUDGET_CALIBRATIONS,
+    tie_break_fills=TIE_BREAK_FILLS,
 ) -> dict:
     from jaxdem.study.catalog import get_entry
 
     from .config import ConfirmConfig
 
+    if tie_break_fills < 0:
+        raise ParameterError(f"tie_break_fills must be 0 (never) or a number of fills, got {tie_break_fills}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     candidates = list(candidates or default_candidates(model))
@@ -609,6 +619,7 @@ def diagnose(
                         refit_strength=h["theta"][p0 + k],
                         refit_chi2_se=se_h,
                     )
+                    best_theta[name] = np.asarray(h["theta"], float)
     for entry in ranking:
         entry.setdefault("refit_chi2_dof", None)
         entry.setdefault("refit_strength", None)
@@ -630,6 +641,26 @@ def diagnose(
         )
     ranking[:] = rank(ranking, threshold)
     close = rivals(J[good], sigma[good], present_names, ranking, traced + static)
+    tie = None
+    if close and tie_break_fills and ranking[0]["p_value"] < threshold:
+        room = budget_calibrations * reference - sum(cost.values()) if budget_calibrations and reference else None
+        tie = tie_break(
+            full,
+            ranking,
+            close,
+            best_theta,
+            seeds,
+            tie_break_fills,
+            (keys, measured, sigma, good),
+            refit_dof,
+            per_fill=per_point / len(seeds) if traced else 0.0,
+            room=room,
+            progress=progress,
+        )
+        if "particle_steps" in tie:
+            cost["tie_break"] = tie["particle_steps"]
+            ranking[:] = rank(ranking, threshold)
+            close = rivals(J[good], sigma[good], present_names, ranking, traced + static)
     top = ranking[0] if ranking else None
     verdict = "none"
     if top is not None and top["p_value"] < threshold and top["fitted_chi2_dof"] < chi2_dof:
@@ -647,6 +678,8 @@ def diagnose(
         "verdict": verdict,
         # other candidates the data cannot tell from the top one (see rivals); [] when it stands alone
         "rivals": close if verdict != "none" else [],
+        # the contenders run again over more fills when rivals remained (None: there were none)
+        "tie_break": tie,
         "alpha": ALPHA,
         "threshold_p": threshold,
         "residuals": {
@@ -657,13 +690,62 @@ def diagnose(
         "jacobian_method": jacobian,
         "cost": summary,
         "seeds": list(seeds),
-        "explanation": explain(ranking, verdict, chi2_dof, threshold, close) + "\n\n" + _cost_words(summary),
+        "explanation": explain(ranking, verdict, chi2_dof, threshold, close, tie) + "\n\n" + _cost_words(summary),
         **provenance(),
     }
     write_json(out / "diagnosis.json", result)
     _plot(out / "diagnosis.png", ranking, threshold, chi2_dof)
     (out / "diagnosis.md").write_text(result["explanation"] + "\n")
     return result
+
+
+def tie_break(
+    full, ranking, close, best_theta, seeds, n_fills, chi2_args, refit_dof, *, per_fill, room, progress=False
+) -> dict:
+    """Run the best points of the top candidate and of its rivals again over ``n_fills`` fills.
+
+    The line's chi² of each contender is a mean over the line's few fills (two by default), and rivals
+    are candidates whose gap to the top one is within that noise (:func:`rivals`); more fills of the
+    same points shrink the noise by sqrt(fills), so the data can decide where the line could not. The
+    fills are the line's seeds followed by fresh ones; all contenders in one batch per experiment.
+    ``per_fill``: the particle-steps of one point over one fill in the line's batch (the cost estimate);
+    ``room``: the particle-steps the budget has left (None: no cap): fewer fills are run where it asks
+    for it, none when that would add no fill to the line's. Updates the contenders' ``refit_chi2``,
+    ``refit_chi2_dof``, ``refit_chi2_se``, ``fitted_chi2_dof`` (the line's value kept in
+    ``tie_break``) and returns what ran: {candidates, seeds, fills, particle_steps}, or {candidates,
+    skipped} with the reason."""
+    keys, measured, sigma, good = chi2_args
+    names = [e for e in [ranking[0]["effect"]] + [r["effect"] for r in close] if e in best_theta]
+    if len(names) < 2:
+        return {"candidates": names, "skipped": "fewer than two contenders have complete runs to repeat"}
+    n = n_fills
+    if room is not None and per_fill > 0:
+        n = min(n, int(max(room, 0.0) // (len(names) * per_fill)))
+    if n <= len(seeds):
+        return {
+            "candidates": names,
+            "skipped": f"the budget leaves room for {max(n, 0)} fills per contender, no more than the "
+            f"line's {len(seeds)}",
+        }
+    seeds_tb = tuple(seeds) + tuple(range(max(seeds) + 1, max(seeds) + 1 + n - len(seeds)))
+    points = np.array([best_theta[e] for e in names])
+    rows, steps = complete_runs(full, points, seeds_tb, progress=progress, desc=f"diagnose: tie-break over {n} fills")
+    by_name = {e["effect"]: e for e in ranking}
+    for i, name in enumerate(names):
+        entry = by_name[name]
+        chi2 = _chi2(rows[i][0], keys, measured, sigma, good)
+        se = chi2_se(rows[i][0], rows[i][1], keys, measured, sigma, good, n)
+        entry["tie_break"] = {
+            "fills": n,
+            "line_chi2_dof": entry["refit_chi2_dof"],
+            "line_chi2_se": entry.get("refit_chi2_se"),
+            "chi2_dof": chi2 / refit_dof,
+            "chi2_se": se,
+        }
+        entry.update(
+            refit_chi2=chi2, refit_chi2_dof=chi2 / refit_dof, refit_chi2_se=se, fitted_chi2_dof=chi2 / refit_dof
+        )
+    return {"candidates": names, "seeds": list(seeds_tb), "fills": n, "particle_steps": int(steps)}
 
 
 def _refit_iteration_cost(fit_cost, fit_evaluations: int, n_candidates: int) -> float:
@@ -742,8 +824,21 @@ def _static_shift(study, model, optimizer, confirm, name, extra, theta0, seeds, 
     return evaluate(problem, theta0, seeds, gradients=False, progress=progress, desc=f"diagnose: {name} step")
 
 
-def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, close: list = ()) -> str:
+def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, close: list = (), tie=None) -> str:
     lines = [f"The fitted model has chi2/dof = {chi2_dof:.2f}."]
+    if tie and "particle_steps" in tie:
+        by_name = {e["effect"]: e for e in ranking}
+        moved = ", ".join(
+            f"'{n}' {by_name[n]['tie_break']['line_chi2_dof']:.2f} -> {by_name[n]['tie_break']['chi2_dof']:.2f}"
+            for n in tie["candidates"]
+        )
+        lines.append(
+            f"The line's runs left {len(tie['candidates']) - 1} rival(s) within the simulation noise of the top "
+            f"candidate, so their best points were run again over {tie['fills']} fills (chi2/dof over "
+            f"the line's fills -> over {tie['fills']}): {moved}; the ranking below uses the latter."
+        )
+    elif tie:
+        lines.append(f"Rivals remained, but they were not run again over more fills: {tie['skipped']}.")
     if verdict == "none":
         lines.append(
             f"No missing effect stands out: no candidate's score test reaches p < {threshold:.3g} "
@@ -805,9 +900,10 @@ def _confirmation(entry: dict) -> str:
             edge = "; that is the largest step tried, so the best strength may lie further out"
             if entry.get("extension_skipped"):
                 edge += f" (not run further: {entry['extension_skipped']})"
+        fills = f" over {entry['tie_break']['fills']} fills" if entry.get("tie_break") else ""
         return (
-            f", and complete runs with it reached chi2/dof = {entry['refit_chi2_dof']:.2f} at strength "
-            f"{entry['refit_strength']:.3g} (strength -> chi2/dof: {tried}{edge})"
+            f", and complete runs with it reached chi2/dof = {entry['refit_chi2_dof']:.2f}{fills} at strength "
+            f"{entry['refit_strength']:.3g} (strength -> chi2/dof over the line's fills: {tried}{edge})"
         )
     if entry.get("refit_chi2_dof") is not None:
         return (

@@ -267,3 +267,29 @@ def test_a_gap_inside_the_simulation_noise_makes_a_rival():
     assert rivals(J, sigma, [], ranking(0.5), ["a", "b"]) == []
     # a candidate its own test does not find (p = 0.08 > 0.05 / 2) gets no noise allowance
     assert rivals(J, sigma, [], ranking(3.0, p_b=0.08), ["a", "b"]) == []
+
+
+def _contenders():
+    top = {"effect": "cohesion", "refit_chi2_dof": 1.1, "refit_chi2": 16.0, "p_value": 1e-6}
+    rival = {"effect": "air_drag", "refit_chi2_dof": 1.5, "refit_chi2": 23.0, "p_value": 1e-5}
+    close = [{"effect": "air_drag", "statistic_gap": 7.0, "gap_noise": 9.5, "pattern_correlation": 0.9}]
+    best = {"cohesion": np.array([0.0, 0.06]), "air_drag": np.array([8.4, 0.0])}
+    return [top, rival], close, best
+
+
+def test_tie_break_runs_only_the_fills_the_budget_can_pay_for():
+    """The tie-break's fills are capped by the budget's room: room for 2 contenders x 2 fills is no
+    more than the line's 2 fills, so nothing runs (the problem is never touched: None) and the reason
+    says how many fills were affordable; with one contender there is nothing to decide."""
+    from calibrate.diagnose import tie_break
+
+    ranking, close, best = _contenders()
+    args = (["a"], np.zeros(1), np.ones(1), np.ones(1, bool))
+    out = tie_break(None, ranking, close, best, (0, 1), 6, args, 15, per_fill=10.0, room=45.0)
+    assert out["candidates"] == ["cohesion", "air_drag"]
+    assert "room for 2 fills per contender, no more than the line's 2" in out["skipped"]
+    assert "particle_steps" not in out and "tie_break" not in ranking[0]  # nothing changed
+    out = tie_break(None, ranking, [], best, (0, 1), 6, args, 15, per_fill=10.0, room=None)
+    assert "fewer than two contenders" in out["skipped"]
+    best.pop("air_drag")  # a rival without complete runs (a static effect) cannot be repeated
+    assert "skipped" in tie_break(None, ranking, close, best, (0, 1), 6, args, 15, per_fill=10.0, room=None)

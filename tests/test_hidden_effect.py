@@ -232,3 +232,41 @@ def test_no_false_alarm_on_the_control(proofs):
     row = proofs["small_control"]
     assert row["hidden"] == {}
     assert row["verdict"] == "none", row["ranking"]
+
+
+def test_diagnose_breaks_a_tie_with_more_fills(tmp_path, capsys, monkeypatch):
+    """`jaxdem diagnose --tie-break-fills 3` on a one-experiment tiny study with two candidates: with the
+    rival margin opened wide (every other candidate is a rival) the top candidate's and the rival's best
+    points are run again over 3 fills (the line's one and two fresh ones), their chi² replaced by those
+    runs' and the ranking redone by them; the cost is counted and stays inside the budget, and
+    diagnosis.md says what happened. (Whether the tie-break decides well is a statistical question for
+    the slow proofs; this checks that it runs the right points and keeps its books.)"""
+    from calibrate import diagnose as diagnose_mod
+    from jaxdem.cli import main
+    from jaxdem.study.synthetic import synthesize
+
+    monkeypatch.setattr(diagnose_mod, "RIVAL_MARGIN", 1e9)
+    monkeypatch.setattr(diagnose_mod, "ALPHA", 1.0)
+    design = tmp_path / "design.toml"
+    design.write_text(PIPELINE.split('[[experiment]]\nid = "h60"')[0])
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    argv = ["diagnose", str(tmp_path / "study"), "--out", str(tmp_path / "diag"), "--no-progress"]
+    argv += ["--candidates", "air_drag,rolling_friction", "--seeds", "1", "--tie-break-fills", "3"]
+    assert main(argv) == 0
+    d = json.loads((tmp_path / "diag" / "diagnosis.json").read_text())
+    tie = d["tie_break"]
+    assert tie is not None and "skipped" not in tie, tie
+    assert tie["fills"] == 3 and tie["seeds"] == [0, 1, 2] and d["seeds"] == [0]
+    assert sorted(tie["candidates"]) == ["air_drag", "rolling_friction"]
+    for entry in d["ranking"]:
+        tb = entry["tie_break"]
+        line_best = min(entry["refit_points"], key=lambda t: t["chi2"])
+        assert tb["line_chi2_dof"] == pytest.approx(line_best["chi2_dof"], rel=1e-12)  # the point re-run
+        assert entry["refit_chi2_dof"] == entry["fitted_chi2_dof"] == tb["chi2_dof"]
+        assert entry["refit_strength"] == line_best["strength"]
+    significant = [e for e in d["ranking"] if e["p_value"] < d["threshold_p"]]
+    assert [e["fitted_chi2_dof"] for e in significant] == sorted(e["fitted_chi2_dof"] for e in significant)
+    assert d["cost"]["tie_break"] > 0
+    assert d["cost"]["particle_steps"] == sum(d["cost"][k] for k in ("fit", "score", "refit", "tie_break"))
+    assert d["cost"]["calibrations"] <= 3.0
+    assert "run again over 3 fills" in (tmp_path / "diag" / "diagnosis.md").read_text()
