@@ -1,9 +1,10 @@
 """The hidden-effect proof at small scale, end to end with the engine (the proof itself is slow: ``-m slow``).
 
 Three shipped designs of four experiments of 100-180 particles and 0.6 s
-(``small_rolling_friction``: tree-leaf fragments with rolling friction +0.15
-hidden; ``small_air_drag``: air drag C_d = 8 hidden; ``small_control``: the
-same experiments, no hidden effect) go through the user's workflow
+(``small_rolling_friction``: tree-leaf fragments with rolling friction +0.25
+hidden, outlets of 40 and 48 mm; ``small_air_drag``: air drag C_d = 8 hidden,
+outlets of 32 and 36 mm; ``small_control``: small_air_drag's experiments, no
+hidden effect) go through the user's workflow
 (:func:`calibrate.proof.prove_design`: synthesize, compare, diagnose, add the
 verdict, calibrate) and are scored against the answer key only at the end.
 The checks are the issue's targets:
