@@ -268,15 +268,23 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
     return meta
 
 
+START_MARGIN = 0.05  # fraction of a parameter's range that start 0 keeps from each bound
+
+
 def starting_points(problem) -> np.ndarray:
     """[starts, P]: the optimiser's first iterates (``optimizer.start``, see :class:`calibrate.config.OptimizerConfig`).
 
     "best-fit": start 0 is the first task's base value of each calibrated parameter (a material job: the
     paper's best-fit set; a study: its model as written) and, for a calibrated effect, its strength in the
     model as written (``Problem.initial``, else 0), replaced by the bounds' midpoint where
-    it lies outside them, or within 5 % of the range from a bound (the unconstrained transform is flat
-    there); the other starts are the Latin hypercube of ``optimizer.seed``. Same points for the gradient
-    job and the baseline.
+    it lies outside them, and moved to 5 % of the range inside where it lies on or nearer to a bound
+    (the unconstrained transform is flat there); the other starts are the Latin hypercube of
+    ``optimizer.seed``. Same points for the gradient job and the baseline.
+
+    Why inside and not the midpoint for a value within the bounds: it is a value the user (or
+    ``diagnosis.md``, whose best confirmed strength can be the bound itself) asked to start from; until
+    session 13 it was reset to the midpoint, and a proof calibration recommended at rolling friction 0.3
+    on bounds [-0.1, 0.3] started at 0.1, three times further from the truth (0.25) than its advice.
     """
     o, space = problem.optimizer, problem.space
     if o.start != "best-fit":
@@ -292,9 +300,9 @@ def starting_points(problem) -> np.ndarray:
             v = strengths.get(name[len("effects.") :], 0.0)
         else:
             v = base.get(name)
-        margin = 0.05 * (hi[k] - lo[k])
-        inside = v is not None and np.isfinite(v) and lo[k] + margin <= v <= hi[k] - margin
-        first.append(float(v) if inside else 0.5 * (lo[k] + hi[k]))
+        margin = START_MARGIN * (hi[k] - lo[k])
+        inside = v is not None and np.isfinite(v) and lo[k] <= v <= hi[k]
+        first.append(float(np.clip(v, lo[k] + margin, hi[k] - margin)) if inside else 0.5 * (lo[k] + hi[k]))
     rest = space.sample(o.starts - 1, o.seed) if o.starts > 1 else np.zeros((0, space.size))
     return np.concatenate([np.asarray(first)[None, :], rest], axis=0)
 

@@ -4,7 +4,8 @@ Contract: :func:`calibrate_study` fits the model's free parameters (its
 ``[calibrate]`` entries and effects with ``bounds``) to every measurement of
 the study with :func:`calibrate.optimize.optimize` (one task per experiment;
 start 0 is the model as written -- its parameter values and effect strengths,
-the bounds' midpoint where a value lies outside them or within 5 % of one --,
+the bounds' midpoint where a value lies outside them, 5 % of the range inside
+where it lies on or next to a bound --,
 the other starts a Latin hypercube),
 then runs ``jaxdem compare`` twice -- the model as written (``before/``) and
 the calibrated model (``after/``) -- over fresh seeds, and writes into the

@@ -245,7 +245,9 @@ def test_material_job_starts_from_the_papers_set_inside_its_bounds():
     """Start 0 of a material job is the paper's best fit where it lies inside the bounds (F5's friction
     0.76 and rolling friction 0.12), the bounds' midpoint where it does not (F5's surface energy 0.12
     above the default job's cap of 0.05; its restitution 0.02 below Table 1's 0.1); the other starts
-    are the seeded Latin hypercube, as with start = "latin-hypercube"."""
+    are the seeded Latin hypercube, as with start = "latin-hypercube". A value on a bound (A7's
+    rolling friction 0.07 and restitution 0.002 are the ends of Table 1's leaf ranges) starts 5 % of
+    the range inside it, not at the midpoint: it is still the value asked for."""
     from calibrate.config import DEFAULT_MAX_SURFACE_ENERGY
     from calibrate.optimize import starting_points
     from calibrate.problem import from_config
@@ -255,6 +257,8 @@ def test_material_job_starts_from_the_papers_set_inside_its_bounds():
     assert cfg.space.upper[cfg.space.names.index("surface_energy")] == DEFAULT_MAX_SURFACE_ENERGY
     points = starting_points(from_config(cfg))
     np.testing.assert_allclose(points[0], [0.76, 0.12, 0.025, 0.45], rtol=1e-12)
+    leaves = starting_points(from_config(default_config("tree_leaves")))[0]
+    np.testing.assert_allclose(leaves, [0.6, 0.07 - 0.05 * 0.05, 0.025, 0.002 + 0.05 * 0.003], rtol=1e-12)
     lhs = default_config("sawdust", optimizer={"start": "latin-hypercube"})
     np.testing.assert_allclose(points[1:], cfg.space.sample(cfg.optimizer.starts - 1, cfg.optimizer.seed))
     np.testing.assert_allclose(starting_points(from_config(lhs)), lhs.space.sample(lhs.optimizer.starts, 0))
