@@ -13,6 +13,11 @@ opens the answer key (``truth.json``) to score it:
    it on the study: chi²/dof before and after, the recovered strength and its
    Laplace std.
 
+With ``resume=True`` a compare or diagnosis already finished in ``out`` on the same
+study (and, for the diagnosis, the same candidates and fill seeds) is read back instead
+of run again, and the calibration resumes from its checkpoint: a proof killed during
+its calibration goes on where it stopped.
+
 It returns one JSON-serialisable row; :func:`score_row` states the targets of
 the proof (hidden effect ranked first, chi²/dof from above 5 to below 1.5,
 strength within 2 sigma, no verdict on a control) and which of them hold.
@@ -36,7 +41,18 @@ RECOVERY_SIGMAS = 2.0
 RANKING_KEYS = ("effect", "z", "statistic", "p_value", "refit_chi2_dof", "refit_strength", "one_step_strength")
 
 
-def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=True) -> dict:
+def _finished(path: Path, study_dir: Path, **same):
+    """The JSON result at ``path`` if it exists and was made on ``study_dir`` with the values ``same``
+    (key -> value, read from the result), else None."""
+    if not path.exists():
+        return None
+    result = json.loads(path.read_text())
+    if Path(result.get("study", "")).resolve() != study_dir.resolve():
+        return None
+    return result if all(result.get(k) == v for k, v in same.items()) else None
+
+
+def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=True, resume=False) -> dict:
     """Run the workflow of the module docstring on ``design`` (a shipped name or a design file)."""
     from jaxdem.study import load_model, load_study
     from jaxdem.study.compare import compare
@@ -51,8 +67,18 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
         synthesize(design, study_dir, progress=progress, overwrite=True)
     study = load_study(study_dir)
     model = load_model(None)
-    cmp = compare(study, model, out / "compare", progress=progress, overwrite=True)
-    diag = diagnose(study, model, out / "diagnose", candidates=list(candidates), optimizer=optimizer, progress=progress)
+    cmp = _finished(out / "compare" / "compare.json", study_dir, model=None) if resume else None
+    if cmp is None:
+        cmp = compare(study, model, out / "compare", progress=progress, overwrite=True)
+    diag = None
+    if resume:
+        diag = _finished(out / "diagnose" / "diagnosis.json", study_dir, model=None, seeds=list(range(optimizer.seeds)))
+        if diag is not None and sorted(r["effect"] for r in diag["ranking"]) != sorted(candidates):
+            diag = None
+    if diag is None:
+        diag = diagnose(
+            study, model, out / "diagnose", candidates=list(candidates), optimizer=optimizer, progress=progress
+        )
     row = {
         "design": str(design),
         "compare_chi2_dof": cmp["chi2"]["chi2_per_dof"],

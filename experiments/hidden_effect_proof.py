@@ -41,6 +41,12 @@ def main(argv=None) -> int:
     ap.add_argument("--iterations", type=int, default=6)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="read back a compare or diagnosis already finished in --out on the same study, candidates and seeds "
+        "(the calibration resumes from its checkpoint either way)",
+    )
     args = ap.parse_args(argv)
 
     from calibrate.config import OptimizerConfig
@@ -55,7 +61,12 @@ def main(argv=None) -> int:
         candidates = [c.strip() for c in args.candidates.split(",")]
         rows.append(
             prove_design(
-                d, out / Path(d).stem, optimizer=optimizer, candidates=candidates, progress=not args.no_progress
+                d,
+                out / Path(d).stem,
+                optimizer=optimizer,
+                candidates=candidates,
+                progress=not args.no_progress,
+                resume=args.resume,
             )
         )
     print(f"{'design':<22} {'chi2/dof':>9} {'verdict':>16} {'after':>7} {'recovered':>18} {'truth':>8}  checks")

@@ -271,3 +271,18 @@ def test_diagnose_breaks_a_tie_with_more_fills(tmp_path, capsys, monkeypatch):
     assert d["cost"]["particle_steps"] == sum(d["cost"][k] for k in ("fit", "score", "refit", "tie_break"))
     assert d["cost"]["calibrations"] <= 3.0
     assert "run again over 3 fills" in (tmp_path / "diag" / "diagnosis.md").read_text()
+
+
+def test_a_resumed_proof_reads_back_only_results_of_the_same_study_and_settings(tmp_path):
+    """prove_design(resume=True) reuses a finished compare/diagnosis only when it was made on the same
+    study folder with the same settings (here: the same fill seeds); anything else is run again."""
+    from calibrate.proof import _finished
+
+    study = tmp_path / "study"
+    study.mkdir()
+    path = tmp_path / "diagnosis.json"
+    assert _finished(path, study) is None  # nothing there yet
+    path.write_text(json.dumps({"study": str(study), "model": None, "seeds": [0, 1]}))
+    assert _finished(path, study, model=None, seeds=[0, 1])["seeds"] == [0, 1]
+    assert _finished(path, study, seeds=[0, 1, 2]) is None  # other seeds
+    assert _finished(path, tmp_path / "other", seeds=[0, 1]) is None  # another study
