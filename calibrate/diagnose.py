@@ -64,6 +64,7 @@ from jaxdem.errors import ParameterError
 from jaxdem.io.results import provenance, write_json
 
 from .config import OptimizerConfig
+from .fd_jacobian import FD_STEP, fd_steps  # noqa: F401 (FD_STEP: the step fd_evaluate takes)
 from .optimize import optimize, summarize
 from .problem import from_study
 from .progress import Progress
@@ -122,7 +123,6 @@ def evaluate(problem, theta, seeds, *, gradients=True, progress=False, desc="eva
     return {"mean": mean, "std": std, "loss": loss, "d": d_obs, "particle_steps": cost}
 
 
-FD_STEP = 0.1  # forward-difference step, fraction of each parameter's bounds
 LINE_MULTIPLES = (0.5, 1.0, 2.0)  # confirmation runs at these multiples of the linearised fit (line_points)
 # the leading candidate's line is extended (x2 per round, at most this many rounds) while its best point is
 # the largest step tried and its chi²/dof is still above GOOD_FIT_CHI2_DOF (extension_multiple)
@@ -143,8 +143,7 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
     theta = np.asarray(theta, float)
     lo, hi = (np.asarray(x, float) for x in problem.space.arrays())
     P = theta.size
-    steps = FD_STEP * (hi - lo)
-    steps = np.where(theta + steps <= hi, steps, -steps)  # stay inside the bounds
+    steps = fd_steps(theta, lo, hi)  # FD_STEP of each range, towards the inside of the bounds
     points = np.tile(theta, (P + 1, 1))
     points[1:] += np.diag(steps)
     rows, cost = complete_runs(problem, points, seeds, progress=progress, desc=desc)

@@ -107,11 +107,18 @@ def simulation_std(history: list, keys, theta0, lower, upper) -> np.ndarray:
     return np.array(out)
 
 
-def identifiability(history: list, names: list, targets, theta0, lower, upper, keys=None, n_seeds=None) -> dict:
+def identifiability(
+    history: list, names: list, targets, theta0, lower, upper, keys=None, n_seeds=None, jacobian=None
+) -> dict:
     """See the module docstring; ``keys``: the history's observable key of each target (default its name);
-    ``n_seeds``: the fills each evaluation averaged (None: measurement std only)."""
+    ``n_seeds``: the fills each evaluation averaged (None: measurement std only); ``jacobian``: (J, slope
+    covariance, source) measured elsewhere (e.g. :func:`calibrate.fd_jacobian.paired_jacobian`) instead of
+    the local fit of the history (which still gives the simulation std)."""
     keys = [t.name for t in targets] if keys is None else list(keys)
-    J, slope_cov, source = local_jacobian(history, names, targets, theta0, lower, upper, keys=keys)
+    if jacobian is None:
+        J, slope_cov, source = local_jacobian(history, names, targets, theta0, lower, upper, keys=keys)
+    else:
+        J, slope_cov, source = (np.asarray(jacobian[0], float), np.asarray(jacobian[1], float), jacobian[2])
     measured_std = np.array([t.std for t in targets], float)
     sim_std = np.full(len(keys), np.nan)
     std = measured_std

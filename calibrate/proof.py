@@ -20,7 +20,8 @@ its calibration goes on where it stopped.
 
 It returns one JSON-serialisable row; :func:`score_row` states the targets of
 the proof (hidden effect ranked first, chi²/dof from above 5 to below 1.5,
-strength within 2 sigma, no verdict on a control) and which of them hold.
+strength within 2 sigma -- of a std the data made at most half the prior's --, no verdict
+on a control) and which of them hold.
 Used by ``experiments/hidden_effect_proof.py``, the slow test
 ``tests/test_hidden_effect.py`` and the missing-effect notebook.
 """
@@ -38,6 +39,11 @@ CANDIDATES = ("air_drag", "wall_friction", "rolling_friction", "cohesion")
 FLAG_CHI2_DOF = 5.0
 FITTED_CHI2_DOF = 1.5
 RECOVERY_SIGMAS = 2.0
+# "within its reported uncertainty" means something only where the data fix the strength: the posterior
+# std at most this fraction of the prior's (the uniform distribution over the bounds) -- session 13's
+# small_rolling_friction calibration reported the prior's own std (0.115 on [-0.1, 0.3]), its six
+# evaluated strengths 0.262-0.280 too close together for their slopes to rise above the fill noise
+MAX_STD_OF_PRIOR = 0.5
 RANKING_KEYS = ("effect", "z", "statistic", "p_value", "refit_chi2_dof", "refit_strength", "one_step_strength")
 
 
@@ -100,6 +106,7 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
             chi2_dof_after=cal["chi2_dof_after"],
             recovered=cal["params"][f"effects.{name}"],
             recovered_std=cal["param_std"][f"effects.{name}"],
+            recovered_prior_std=cal["identifiability"]["prior_std"][f"effects.{name}"],
             calibrate_particle_steps=cal["cost"]["particle_steps"],
         )
     # the answer key, read only now, to score what the workflow found
@@ -126,7 +133,10 @@ def score_row(row: dict) -> dict:
             sigmas = (row["recovered"] - truth) / std if truth is not None and std and std > 0 else None
             row["recovered_sigmas"] = sigmas
             row["truth"] = truth
-            checks["strength_within_2_sigma"] = sigmas is not None and abs(sigmas) <= RECOVERY_SIGMAS
+            prior = row.get("recovered_prior_std")
+            constrained = prior is None or (std is not None and std <= MAX_STD_OF_PRIOR * prior)
+            row["strength_constrained"] = constrained
+            checks["strength_within_2_sigma"] = sigmas is not None and abs(sigmas) <= RECOVERY_SIGMAS and constrained
     row["checks"] = checks
     return row
 

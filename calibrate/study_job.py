@@ -27,6 +27,7 @@ from jaxdem.errors import ParameterError
 from jaxdem.io.results import provenance, write_json
 
 from .config import ConfirmConfig, OptimizerConfig
+from .fd_jacobian import paired_jacobian
 from .identify import identifiability
 from .optimize import optimize
 from .plots import plot_loss, plot_parameters
@@ -34,6 +35,9 @@ from .problem import from_study
 from .progress import Progress
 
 CONFIRM_SEED0 = 2000  # disjoint from the seeds 0... of the fit and 1000... of synthetic studies
+# below this (1 - posterior std / prior std) for any parameter, the history's local Jacobian is replaced by
+# paired finite differences at the calibrated point (the fit's points may be too close to resolve a slope)
+MIN_CONSTRAINED = 0.5
 
 
 def calibrated_model(model, names, theta):
@@ -83,16 +87,19 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
     chi2_after = after["chi2"]["total"]
     dof_after = max(1, after["chi2"]["n_compared"] - n_free)
     chi2_dof_after = chi2_after / dof_after
-    ident = identifiability(
-        history,
-        list(problem.space.names),
-        [t for _, t in problem.targets()],
-        theta,
-        problem.space.lower,
-        problem.space.upper,
-        keys=[k for k, _ in problem.targets()],
-        n_seeds=optimizer.seeds,
-    )
+    ident_args = (history, list(problem.space.names), [t for _, t in problem.targets()], theta)
+    ident_args += (problem.space.lower, problem.space.upper)
+    keys = [k for k, _ in problem.targets()]
+    ident = identifiability(*ident_args, keys=keys, n_seeds=optimizer.seeds)
+    fd_cost = 0
+    if len(seeds) >= 2 and min(ident["constrained"].values()) < MIN_CONSTRAINED:  # 2 fills: a slope error
+        # the history's points too close together for their slopes to rise above the fill noise: measure
+        # the slopes with paired fills at a step set by the range instead (calibrate/fd_jacobian.py)
+        J, cov, fd_cost = paired_jacobian(problem, theta, seeds, progress=progress, desc="identifiability: slopes")
+        source = f"paired finite differences of complete runs over {len(seeds)} fills"
+        local = ident
+        ident = identifiability(*ident_args, keys=keys, n_seeds=optimizer.seeds, jacobian=(J, cov, source))
+        ident["local_fit"] = {k: local[k] for k in ("jacobian", "jacobian_std", "fisher", "param_std", "constrained")}
     title = f"study {study.path}: {len(history)} evaluations"
     plot_loss(out / "loss.png", history, title)
     plot_parameters(
@@ -111,7 +118,12 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
         "dof_after": dof_after,
         "fit_loss": best["loss"],
         "stopped": meta.get("stopped"),
-        "cost": {**meta["cost"], "confirmation": "two compare runs, see before/ and after/"},
+        "cost": {
+            **meta["cost"],
+            "particle_steps": meta["cost"]["particle_steps"] + fd_cost,
+            "identifiability_particle_steps": fd_cost,
+            "confirmation": "two compare runs, see before/ and after/",
+        },
         "identifiability": ident,
         "confirm_seeds": list(seeds),
         "fitted_model": {

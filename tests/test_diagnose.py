@@ -293,3 +293,33 @@ def test_tie_break_runs_only_the_fills_the_budget_can_pay_for():
     assert "fewer than two contenders" in out["skipped"]
     best.pop("air_drag")  # a rival without complete runs (a static effect) cannot be repeated
     assert "skipped" in tie_break(None, ranking, close, best, (0, 1), 6, args, 15, per_fill=10.0, room=None)
+
+
+def test_paired_slopes_cancel_the_fill_noise_and_report_their_own_error():
+    """Per-fill paired differences: a fill-to-fill scatter common to both points (std 10) cancels, so the
+    slope (2.0 and -1.0 over steps 0.1 and 0.2) is found to the independent noise's level (std 0.01 per
+    value: slope error about 0.01 * sqrt(2) / step / sqrt(fills), tolerance 5 of those); the covariance is
+    the covariance of the per-fill slopes over the fills / n; a fill with a missing value is left out; with
+    fewer than two fills there is no slope and no claimed precision."""
+    from calibrate.fd_jacobian import fd_steps, paired_slopes
+
+    rng = np.random.default_rng(3)
+    fills = 400
+    common = 10.0 * rng.normal(size=fills)
+    steps = np.array([0.1, 0.2])
+    base = 5.0 + common + 0.01 * rng.normal(size=fills)
+    shifted = np.stack([5.0 + common + s * k for s, k in zip((2.0, -1.0), steps, strict=True)])
+    shifted += 0.01 * rng.normal(size=shifted.shape)
+    slope, cov = paired_slopes(base, shifted, steps)
+    err = 0.01 * np.sqrt(2) / steps / np.sqrt(fills)
+    assert np.all(np.abs(slope - [2.0, -1.0]) < 5 * err)
+    per_fill = (shifted - base) / steps[:, None]
+    np.testing.assert_allclose(cov, np.cov(per_fill, ddof=1) / fills, rtol=1e-12)
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), err, rtol=0.2)  # the reported error is the real one
+    base[0] = np.nan
+    slope_nan, _ = paired_slopes(base, shifted, steps)
+    np.testing.assert_allclose(slope_nan, per_fill[:, 1:].mean(axis=1), rtol=1e-12)
+    zero, zero_cov = paired_slopes(base[:2], shifted[:, :2], steps)  # one finite fill left
+    assert not zero.any() and not zero_cov.any()
+    # the step: a tenth of the range, turned inwards at the upper bound
+    np.testing.assert_allclose(fd_steps([0.5, 0.95], [0.0, 0.0], [1.0, 1.0]), [0.1, -0.1])

@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 # A design small enough for the default suite: it checks that every step of the workflow runs and
@@ -286,3 +287,46 @@ def test_a_resumed_proof_reads_back_only_results_of_the_same_study_and_settings(
     assert _finished(path, study, model=None, seeds=[0, 1])["seeds"] == [0, 1]
     assert _finished(path, study, seeds=[0, 1, 2]) is None  # other seeds
     assert _finished(path, tmp_path / "other", seeds=[0, 1]) is None  # another study
+
+
+def test_recovery_counts_only_where_the_data_constrain_the_strength():
+    """score_row: a strength 0.15 sigma from the truth passes the recovery check only when its std is at most
+    half the prior's (the data must have said something); with the prior's own std it fails, and the row says
+    the strength was not constrained."""
+    from calibrate.proof import score_row
+
+    base = {"hidden": {"rolling_friction": 0.25}, "ranking": [{"effect": "rolling_friction"}], "compare_chi2_dof": 7.5}
+    base.update(verdict="rolling_friction", chi2_dof_after=1.05, recovered=0.268, recovered_prior_std=0.1155)
+    unconstrained = score_row({**base, "recovered_std": 0.1155})
+    assert not unconstrained["checks"]["strength_within_2_sigma"] and unconstrained["strength_constrained"] is False
+    constrained = score_row({**base, "recovered_std": 0.02})
+    assert constrained["checks"]["strength_within_2_sigma"] and constrained["recovered_sigmas"] == pytest.approx(0.9)
+    assert not score_row({**base, "recovered_std": 0.005})["checks"]["strength_within_2_sigma"]  # 3.6 sigma
+
+
+def test_paired_jacobian_equals_the_diagnosis_finite_differences(tmp_path):
+    """calibrate.fd_jacobian.paired_jacobian on a one-experiment tiny study, 2 fills: with every value finite
+    the mean of the per-fill paired slopes is the difference of the two points' means, so its Jacobian equals
+    the diagnosis's forward differences of the same batch (fd_evaluate) to round-off (1e-9 relative); the
+    slope errors are finite and non-negative and the cost is counted."""
+    from calibrate.config import ConfirmConfig, OptimizerConfig
+    from calibrate.diagnose import fd_evaluate
+    from calibrate.fd_jacobian import paired_jacobian
+    from calibrate.problem import from_study
+    from jaxdem.study import load_model, load_study
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(PIPELINE.split('[[experiment]]\nid = "h60"')[0])
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    model = load_model(None).with_effect("air_drag", 1.0, (0.0, 10.0))
+    optimizer = OptimizerConfig(starts=1, seeds=2, iterations=1, windows=1, window_steps=30)
+    problem = from_study(load_study(tmp_path / "study"), model, optimizer, ConfirmConfig(top=1, seeds=2))
+    J, cov, cost = paired_jacobian(problem, [1.0], (0, 1))
+    fd = fd_evaluate(problem, [1.0], (0, 1))
+    keys = [k for k, _ in problem.targets()]
+    for i, key in enumerate(keys):
+        if np.isfinite(fd["mean"][key]):
+            assert J[i, 0] == pytest.approx(fd["d"][key][0], rel=1e-9, abs=1e-12), key
+    assert np.all(np.isfinite(cov)) and np.all(cov[:, 0, 0] >= 0.0)
+    assert cost == fd["particle_steps"] > 0
