@@ -178,24 +178,18 @@ def proofs(tmp_path_factory):
 
 HIDDEN = {"small_rolling_friction": "rolling_friction", "small_air_drag": "air_drag"}
 ROLLING_FIT_MISS = (
-    "measured in session 6 (runs/proof-rf6): the score test's one-step estimate was 0.158 (truth 0.15) and the "
-    "calibration started there, but the fit's two seeds prefer 0.188 (loss 21.7 against 33.1 at 0.158; the "
-    "steps to 0.194-0.211 left 11-37 % of a sample in a funnel), and its Laplace std with the simulation noise is "
-    "0.010: 3.7 sigma (0.014 and 2.7 sigma with the session-11 slope-noise correction of the Fisher information)"
+    "measured in session 13 (runs/s13/proof-rf13, the redesigned small_rolling_friction: outlets 40/48 mm, truth "
+    "+0.25): calibrated from the diagnosis's 0.3 (started at 0.28, 5 % inside the bound), recovered 0.268 against "
+    "0.25, but the data leave the strength unconstrained: the six evaluated strengths (0.262-0.280) and then paired "
+    "finite differences at a step of 0.04 over 3 fills both give slopes inside their fill noise, so the corrected "
+    "Fisher information is 0 and the std is the prior's (0.115 on [-0.1, 0.3]); a recovery 'within 2 sigma' of the "
+    "prior is no recovery (calibrate/proof.py: MAX_STD_OF_PRIOR)"
 )
 ROLLING_FIT = pytest.param("small_rolling_friction", marks=pytest.mark.xfail(strict=True, reason=ROLLING_FIT_MISS))
-ROLLING_RANK_MISS = (
-    "measured in session 12 (runs/proof-rf12, the study synthesized with XLA's older CPU emitter of session 11): "
-    "compare chi2/dof 4.68 (not above 5), and the confirmation runs fit cohesion best (chi2/dof 1.08 at 0.058) "
-    "ahead of air drag (1.53) and the truth's rolling friction (2.16 at 0.157, the truth being +0.15): four "
-    "experiments of ~130 particles over two fills do not tell these effects apart; session 10's code and "
-    "rounding ranked rolling friction first"
-)
-ROLLING_RANK = pytest.param("small_rolling_friction", marks=pytest.mark.xfail(strict=True, reason=ROLLING_RANK_MISS))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", [ROLLING_RANK, "small_air_drag"])
+@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag"])
 def test_compare_flags_the_hidden_effect(proofs, design):
     row = proofs[design]
     assert row["compare_chi2_dof"] > 5.0, row["compare_chi2_dof"]
@@ -203,10 +197,10 @@ def test_compare_flags_the_hidden_effect(proofs, design):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", [ROLLING_RANK, "small_air_drag"])
+@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag"])
 def test_diagnose_ranks_the_hidden_effect_first(proofs, design):
-    # session 10 (runs/proof-ad10, diag-rf10): confirmed chi2/dof air drag 0.86 at C_d 8.41 (cohesion 4.19,
-    # though its score was larger); rolling friction 2.32 at 0.158 (cohesion 3.69)
+    # session 10 (runs/proof-ad10): confirmed chi2/dof air drag 0.86 at C_d 8.41 (cohesion 4.19, though its score
+    # was larger); session 13 (runs/s13/proof-rf13): rolling friction 2.07 at 0.3 (cohesion 6.42, air drag 4.81)
     row = proofs[design]
     assert row["ranking"][0]["effect"] == HIDDEN[design], row["ranking"]
     assert row["verdict"] == HIDDEN[design]
@@ -215,7 +209,7 @@ def test_diagnose_ranks_the_hidden_effect_first(proofs, design):
 @pytest.mark.slow
 @pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag"])
 def test_adding_it_brings_chi2_below_1_5(proofs, design):
-    # small_rolling_friction, session 6: 0.40 over the fresh seeds 2000-2002 (compare gave 8.97 over 0-2);
+    # small_rolling_friction, session 13: 1.05 over the fresh seeds 2000-2002 (compare gave 7.49 over 0-2);
     # small_air_drag, session 10 (runs/proof-ad10): 0.83 (compare gave 10.6)
     row = proofs[design]
     assert row["chi2_dof_after"] < 1.5, row
