@@ -86,8 +86,8 @@ SIZE_SPREAD_STEP = 0.1
 # (see calibration_reference, affordable)
 BUDGET_CALIBRATIONS = 3.0
 RIVAL_MARGIN = 4.0  # chi² gap below which another candidate fits the misfit as well as the top one
-# when rivals remain, the top candidate's and theirs best points are run again over this many fills (the
-# line's fills included), inside the budget (tie_break); 0: never
+# when rivals remain, the best points of the top candidate and of its rivals are run again over this many
+# fills (the line's fills included), inside the budget (tie_break); 0: never
 TIE_BREAK_FILLS = 6
 
 
