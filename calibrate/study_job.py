@@ -147,11 +147,14 @@ def _report(result, before, after) -> str:
         "",
         chi2_summary(result),
         "",
-        "| parameter | calibrated | ± std (Laplace) |",
-        "|---|---|---|",
+        "| parameter | calibrated | ± std (Laplace) | constrained (1 - std / prior std) |",
+        "|---|---|---|---|",
     ]
+    constrained = result.get("identifiability", {}).get("constrained", {})
     for k, v in result["params"].items():
-        lines.append(f"| {k} | {v:.4g} | {result['param_std'][k]:.2g} |")
+        c = constrained.get(k)
+        words = "-" if c is None else f"{c:.2f}" + (" (the data leave it at its prior)" if c < MIN_CONSTRAINED else "")
+        lines.append(f"| {k} | {v:.4g} | {result['param_std'][k]:.2g} | {words} |")
     lines += ["", "| experiment | observable | measured | before | after |", "|---|---|---|---|---|"]
     for eid, e in after["experiments"].items():
         for name, row in e["observables"].items():
