@@ -64,11 +64,11 @@ from jaxdem.errors import ParameterError
 from jaxdem.io.results import provenance, write_json
 
 from .config import OptimizerConfig
-from .fd_jacobian import FD_STEP, fd_steps  # noqa: F401 (FD_STEP: the step fd_evaluate takes)
+from .fd_jacobian import FD_STEP, fd_points  # noqa: F401 (FD_STEP: the step fd_evaluate takes)
 from .optimize import optimize, summarize
 from .problem import from_study
 from .progress import Progress
-from .rollout import WindowGradient, forward, observable_sensitivities, window_starts
+from .rollout import WindowGradient, forward, observable_sensitivities, run_points, window_starts
 from .scene import build_scene, member_theta
 
 ALPHA = 0.05
@@ -140,12 +140,8 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
     surrogate's few short windows see a small part of it: on the small air-drag study the surrogate
     gave d(mass on pad)/d(C_d) = 0.0011-0.0023 g where the truth runs show about 0.03-0.07 g.
     """
-    theta = np.asarray(theta, float)
-    lo, hi = (np.asarray(x, float) for x in problem.space.arrays())
-    P = theta.size
-    steps = fd_steps(theta, lo, hi)  # FD_STEP of each range, towards the inside of the bounds
-    points = np.tile(theta, (P + 1, 1))
-    points[1:] += np.diag(steps)
+    points, steps = fd_points(theta, *problem.space.arrays())  # FD_STEP of each range, towards the inside
+    P = len(steps)
     rows, cost = complete_runs(problem, points, seeds, progress=progress, desc=desc)
     mean, std = rows[0][0], rows[0][1]
     # a value missing at the base or a shifted point gives a zero slope (the observable is left out)
@@ -159,18 +155,9 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
 def complete_runs(problem, points, seeds, *, progress=False, desc="complete runs"):
     """Complete runs of every point (rows of ``points`` [N, P]) over the same fill seeds, one batch per
     experiment; returns (:func:`calibrate.optimize.summarize` rows, one per point; particle-steps)."""
-    from tqdm import tqdm
-
     points = np.atleast_2d(np.asarray(points, float))
-    per_task, cost = [], 0
-    bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
-    for task in bar:
-        bar.set_postfix_str(task.id)
-        scene = build_scene(problem, task, len(points), seeds)
-        fwd = forward(scene, member_theta(points, len(seeds)), ())
-        cost += fwd.particle_steps
-        per_task.append((fwd.observables, None))
-    return summarize(problem, per_task, len(points), len(seeds)), cost
+    per_task, cost = run_points(problem, points, seeds, progress=progress, desc=desc)
+    return summarize(problem, [(obs, None) for obs in per_task], len(points), len(seeds)), cost
 
 
 def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0, lo, hi, multiples=None, only=None):
@@ -577,7 +564,7 @@ def diagnose(
         # as many iterations as the budget leaves room for (each one evaluation per candidate, costed
         # like one of the fit); the extensions above already kept the requested refit inside it
         per_iteration = _refit_iteration_cost(cost["fit"], fit_evaluations, len(traced))
-        room = budget_calibrations * reference - sum(cost.values()) if budget_calibrations and reference else None
+        room = _budget_room(cost, reference, budget_calibrations)
         if room is not None and room < refit_iterations * per_iteration:
             refit_cut = {"requested": refit_iterations, "run": max(0, int(room // per_iteration))}
             refit_iterations = refit_cut["run"]
@@ -642,7 +629,6 @@ def diagnose(
     close = rivals(J[good], sigma[good], present_names, ranking, traced + static)
     tie = None
     if close and tie_break_fills and ranking[0]["p_value"] < threshold:
-        room = budget_calibrations * reference - sum(cost.values()) if budget_calibrations and reference else None
         tie = tie_break(
             full,
             ranking,
@@ -653,7 +639,7 @@ def diagnose(
             (keys, measured, sigma, good),
             refit_dof,
             per_fill=per_point / len(seeds) if traced else 0.0,
-            room=room,
+            room=_budget_room(cost, reference, budget_calibrations),
             progress=progress,
         )
         if "particle_steps" in tie:
@@ -745,6 +731,11 @@ def tie_break(
             refit_chi2=chi2, refit_chi2_dof=chi2 / refit_dof, refit_chi2_se=se, fitted_chi2_dof=chi2 / refit_dof
         )
     return {"candidates": names, "seeds": list(seeds_tb), "fills": n, "particle_steps": int(steps)}
+
+
+def _budget_room(cost: dict, reference, budget):
+    """Particle-steps the budget has left after what ``cost`` has spent (None: no budget or no yardstick)."""
+    return budget * reference - sum(cost.values()) if budget and reference else None
 
 
 def _refit_iteration_cost(fit_cost, fit_evaluations: int, n_candidates: int) -> float:

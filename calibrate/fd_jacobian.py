@@ -26,8 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rollout import forward
-from .scene import build_scene, member_theta
+from .rollout import run_points
 
 FD_STEP = 0.1  # fraction of each parameter's range
 
@@ -37,6 +36,15 @@ def fd_steps(theta, lower, upper, fraction: float = FD_STEP) -> np.ndarray:
     theta, lo, hi = (np.asarray(x, float) for x in (theta, lower, upper))
     steps = fraction * (hi - lo)
     return np.where(theta + steps <= hi, steps, -steps)
+
+
+def fd_points(theta, lower, upper) -> tuple[np.ndarray, np.ndarray]:
+    """([P + 1, P] points: ``theta`` then ``theta`` moved by each parameter's step, the steps [P])."""
+    theta = np.asarray(theta, float)
+    steps = fd_steps(theta, lower, upper)
+    points = np.tile(theta, (theta.size + 1, 1))
+    points[1:] += np.diag(steps)
+    return points, steps
 
 
 def paired_slopes(base: np.ndarray, shifted: np.ndarray, steps: np.ndarray):
@@ -54,24 +62,14 @@ def paired_slopes(base: np.ndarray, shifted: np.ndarray, steps: np.ndarray):
 
 def paired_jacobian(problem, theta, seeds, *, progress=False, desc="paired finite differences"):
     """See the module docstring."""
-    from tqdm import tqdm
-
-    lo, hi = (np.asarray(x, float) for x in problem.space.arrays())
-    theta = np.asarray(theta, float)
-    steps = fd_steps(theta, lo, hi)
-    P, n = theta.size, len(seeds)
-    points = np.tile(theta, (P + 1, 1))
-    points[1:] += np.diag(steps)
-    values, cost = {}, 0
-    bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
-    for task in bar:
-        bar.set_postfix_str(task.id)
-        scene = build_scene(problem, task, P + 1, seeds)
-        fwd = forward(scene, member_theta(points, n), ())
-        cost += fwd.particle_steps
+    points, steps = fd_points(theta, *problem.space.arrays())
+    P, n = len(steps), len(seeds)
+    per_task, cost = run_points(problem, points, seeds, progress=progress, desc=desc)
+    values = {}
+    for task, observables in zip(problem.tasks, per_task, strict=True):
         prefix = "" if problem.single else f"{task.id}:"
-        for name in fwd.observables[0]:
-            per_member = np.array([_number(m.get(name)) for m in fwd.observables], float)
+        for name in observables[0]:
+            per_member = np.array([_number(m.get(name)) for m in observables], float)
             values[prefix + name] = per_member.reshape(P + 1, n)  # point-major, as member_theta repeats
     keys = [k for k, _ in problem.targets()]
     J, cov = np.zeros((len(keys), P)), np.zeros((len(keys), P, P))
@@ -85,4 +83,4 @@ def _number(value) -> float:
     return np.nan if value is None else float(value)
 
 
-__all__ = ["FD_STEP", "fd_steps", "paired_jacobian", "paired_slopes"]
+__all__ = ["FD_STEP", "fd_points", "fd_steps", "paired_jacobian", "paired_slopes"]

@@ -36,7 +36,7 @@ from jaxdem.errors import LIST_OVERFLOW, ErrorCode
 from jaxdem.funnel.experiment import _discharge_time, _fraction_in_funnel
 from jaxdem.funnel.measure import heap_metrics
 
-from .scene import Scene
+from .scene import Scene, build_scene, member_theta
 from .surrogate import SOFT_NAMES, batch_soft_observables, observable_rates
 
 CHUNK_S = 0.02  # host checks (errors, overflow) and discharge records every 20 ms simulated
@@ -184,6 +184,24 @@ class WindowGradient:
         """Cost of one call in particle-steps: the primal plus one tangent per parameter."""
         P = self.scene.problem.space.size
         return self.window_steps * self.scene.n_particles * self.scene.batch * (1 + P)
+
+
+def run_points(problem, points, seeds, *, progress=False, desc="complete runs"):
+    """Complete runs of every point (rows of ``points`` [N, P]) over the same fill seeds, one batch per
+    experiment: (per task, the observables of its members, point-major as :func:`member_theta` repeats
+    them; particle-steps)."""
+    from tqdm import tqdm
+
+    points = np.atleast_2d(np.asarray(points, float))
+    per_task, cost = [], 0
+    bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
+    for task in bar:
+        bar.set_postfix_str(task.id)
+        scene = build_scene(problem, task, len(points), seeds)
+        fwd = forward(scene, member_theta(points, len(seeds)), ())
+        cost += fwd.particle_steps
+        per_task.append(fwd.observables)
+    return per_task, cost
 
 
 def observable_sensitivities(scene: Scene, fwd: ForwardResult, d_soft_windows: list, window_steps: int) -> list:

@@ -19,6 +19,7 @@ resumes.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -87,10 +88,18 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
     chi2_after = after["chi2"]["total"]
     dof_after = max(1, after["chi2"]["n_compared"] - n_free)
     chi2_dof_after = chi2_after / dof_after
-    ident_args = (history, list(problem.space.names), [t for _, t in problem.targets()], theta)
-    ident_args += (problem.space.lower, problem.space.upper)
-    keys = [k for k, _ in problem.targets()]
-    ident = identifiability(*ident_args, keys=keys, n_seeds=optimizer.seeds)
+    identify = functools.partial(
+        identifiability,
+        history,
+        list(problem.space.names),
+        [t for _, t in problem.targets()],
+        theta,
+        problem.space.lower,
+        problem.space.upper,
+        keys=[k for k, _ in problem.targets()],
+        n_seeds=optimizer.seeds,
+    )
+    ident = identify()
     fd_cost = 0
     if len(seeds) >= 2 and min(ident["constrained"].values()) < MIN_CONSTRAINED:  # 2 fills: a slope error
         # the history's points too close together for their slopes to rise above the fill noise: measure
@@ -98,7 +107,7 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
         J, cov, fd_cost = paired_jacobian(problem, theta, seeds, progress=progress, desc="identifiability: slopes")
         source = f"paired finite differences of complete runs over {len(seeds)} fills"
         local = ident
-        ident = identifiability(*ident_args, keys=keys, n_seeds=optimizer.seeds, jacobian=(J, cov, source))
+        ident = identify(jacobian=(J, cov, source))
         ident["local_fit"] = {k: local[k] for k in ("jacobian", "jacobian_std", "fisher", "param_std", "constrained")}
     title = f"study {study.path}: {len(history)} evaluations"
     plot_loss(out / "loss.png", history, title)

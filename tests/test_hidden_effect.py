@@ -59,6 +59,8 @@ id = "h60"
 funnel_outlet_height_mm = 60.0
 """
 
+ONE_EXPERIMENT = PIPELINE.split('[[experiment]]\nid = "h60"')[0]  # the first experiment alone
+
 
 def test_the_whole_workflow_runs_on_a_tiny_design(tmp_path):
     """synthesize -> compare -> diagnose (score test, size_spread step, batched refits) -> calibrate,
@@ -111,7 +113,7 @@ def test_diagnose_command_with_a_free_parameter(tmp_path, capsys, monkeypatch):
     from jaxdem.study.synthetic import synthesize
 
     design = tmp_path / "design.toml"
-    design.write_text(PIPELINE.split('[[experiment]]\nid = "h60"')[0])  # one experiment is enough here
+    design.write_text(ONE_EXPERIMENT)  # one experiment is enough here
     synthesize(design, tmp_path / "study", progress=False, overwrite=True)
     model = tmp_path / "model.toml"
     model.write_text("[calibrate]\nstatic_friction = [0.3, 0.8]\n")
@@ -244,7 +246,7 @@ def test_diagnose_breaks_a_tie_with_more_fills(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(diagnose_mod, "RIVAL_MARGIN", 1e9)
     monkeypatch.setattr(diagnose_mod, "ALPHA", 1.0)
     design = tmp_path / "design.toml"
-    design.write_text(PIPELINE.split('[[experiment]]\nid = "h60"')[0])
+    design.write_text(ONE_EXPERIMENT)
     synthesize(design, tmp_path / "study", progress=False, overwrite=True)
     argv = ["diagnose", str(tmp_path / "study"), "--out", str(tmp_path / "diag"), "--no-progress"]
     argv += ["--candidates", "air_drag,rolling_friction", "--seeds", "1", "--tie-break-fills", "3"]
@@ -311,7 +313,7 @@ def test_paired_jacobian_equals_the_diagnosis_finite_differences(tmp_path):
     from jaxdem.study.synthetic import synthesize
 
     design = tmp_path / "design.toml"
-    design.write_text(PIPELINE.split('[[experiment]]\nid = "h60"')[0])
+    design.write_text(ONE_EXPERIMENT)
     synthesize(design, tmp_path / "study", progress=False, overwrite=True)
     model = load_model(None).with_effect("air_drag", 1.0, (0.0, 10.0))
     optimizer = OptimizerConfig(starts=1, seeds=2, iterations=1, windows=1, window_steps=30)
