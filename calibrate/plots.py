@@ -84,3 +84,27 @@ def plot_tradeoff(path, history, names, target, jacobian_row, theta0, lower, upp
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return True
+
+
+def plot_slices(path, slices: dict, lower, upper, names):
+    """chi² (± its simulation standard error) along each scanned parameter's range
+    (:mod:`calibrate.slices`), the allowed values filled, the calibrated value marked."""
+    scanned = list(slices)
+    fig, axes = plt.subplots(1, len(scanned), figsize=(4.2 * len(scanned), 3.4), squeeze=False)
+    for ax, name in zip(axes[0], scanned, strict=True):
+        s = slices[name]
+        k = list(names).index(name)
+        user, factor = user_name(name)
+        v = np.asarray(s["values"], float) / factor
+        chi2, se, allowed = (np.asarray(s[key], float) for key in ("chi2", "chi2_se", "allowed"))
+        ax.errorbar(v, chi2, yerr=se, fmt="-", color="0.5", lw=1, capsize=3)
+        ax.plot(v[allowed > 0], chi2[allowed > 0], "o", color="tab:green", label="allowed (2σ)")
+        ax.plot(v[allowed == 0], chi2[allowed == 0], "x", color="tab:red", ms=8, label="ruled out")
+        ax.axvline(s["theta"] / factor, color="k", ls="--", lw=0.8, label="calibrated")
+        ax.set_xlim(lower[k] / factor, upper[k] / factor)
+        ax.set_xlabel(user)
+        ax.set_ylabel("chi²")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -109,6 +109,9 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
             recovered_prior_std=cal["identifiability"]["prior_std"][f"effects.{name}"],
             calibrate_particle_steps=cal["cost"]["particle_steps"],
         )
+        scan = (cal["identifiability"].get("slices") or {}).get(f"effects.{name}")
+        if scan is not None:  # what a chi² scan along the range allows, where the slopes said nothing
+            row["recovered_interval"] = {k: scan[k] for k in ("interval", "closed_below", "closed_above")}
     # the answer key, read only now, to score what the workflow found
     truth = json.loads((study_dir / "truth.json").read_text())
     row["hidden"] = {n: truth["truth"]["strengths"][n] for n in truth["truth"]["hidden_effects"]}

@@ -11,9 +11,17 @@ then runs ``jaxdem compare`` twice -- the model as written (``before/``) and
 the calibrated model (``after/``) -- over fresh seeds, and writes into the
 output folder ``calibration.json`` (``params`` with ``param_std`` from the
 Laplace approximation, ``chi2_dof_before``, ``chi2_dof_after``, ``cost``,
-``identifiability``), ``loss.png``, ``parameters.png``, ``log.h5`` and
+``identifiability``, ``bounds``), ``loss.png``, ``parameters.png``, ``log.h5`` and
 ``report.md`` with both versions side by side. Rerun in the same folder, it
 resumes.
+
+Where the fit's own points leave a parameter at its prior (``constrained`` <
+``MIN_CONSTRAINED``) and there are at least two confirmation fills, its slopes
+are measured again with paired finite differences (:mod:`calibrate.fd_jacobian`);
+where that still leaves it at its prior, chi² is scanned along its range
+(:mod:`calibrate.slices`: ``identifiability.slices``, ``slices.png``, a line in
+``report.md``), and a scan closed on both sides gives its ``param_std``
+(``identifiability.param_std_source`` says where each std comes from).
 """
 
 from __future__ import annotations
@@ -31,9 +39,10 @@ from .config import ConfirmConfig, OptimizerConfig
 from .fd_jacobian import paired_jacobian
 from .identify import identifiability
 from .optimize import optimize
-from .plots import plot_loss, plot_parameters
+from .plots import plot_loss, plot_parameters, plot_slices
 from .problem import from_study
 from .progress import Progress
+from .slices import chi2_slices, slice_words
 
 CONFIRM_SEED0 = 2000  # disjoint from the seeds 0... of the fit and 1000... of synthetic studies
 # below this (1 - posterior std / prior std) for any parameter, the history's local Jacobian is replaced by
@@ -54,6 +63,21 @@ def calibrated_model(model, names, theta):
             params[name] = float(value)
             calibrate.pop(name, None)
     return dataclasses.replace(model, parameters=params, calibrate=calibrate, effects=effects)
+
+
+def _use_slices(ident: dict) -> None:
+    """Where a scan closes its interval on both sides, its std replaces the Laplace one (which, for a
+    parameter left at its prior, is the prior's); a one-sided scan leaves the prior's std standing and
+    says so in ``param_std_source``."""
+    source = dict.fromkeys(ident["param_std"], "laplace")
+    for name, s in ident["slices"].items():
+        if s["std"] is not None:
+            ident["param_std"][name] = s["std"]
+            ident["constrained"][name] = 1.0 - s["std"] / ident["prior_std"][name]
+            source[name] = "chi2 slice"
+        else:
+            source[name] = "prior (the chi2 slice is open on one side at least)"
+    ident["param_std_source"] = source
 
 
 def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confirm_seeds=3, progress=True) -> dict:
@@ -109,7 +133,15 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
         local = ident
         ident = identify(jacobian=(J, cov, source))
         ident["local_fit"] = {k: local[k] for k in ("jacobian", "jacobian_std", "fisher", "param_std", "constrained")}
+    slice_cost = 0
+    loose = [k for k, name in enumerate(problem.space.names) if ident["constrained"][name] < MIN_CONSTRAINED]
+    if len(seeds) >= 2 and loose:
+        # no slope even from paired fills (an effect that saturates, session 13): scan chi² along the range
+        ident["slices"], slice_cost = chi2_slices(problem, theta, loose, seeds, progress=progress)
+        _use_slices(ident)
     title = f"study {study.path}: {len(history)} evaluations"
+    if ident.get("slices"):
+        plot_slices(out / "slices.png", ident["slices"], problem.space.lower, problem.space.upper, problem.space.names)
     plot_loss(out / "loss.png", history, title)
     plot_parameters(
         out / "parameters.png", history, list(problem.space.names), problem.space.lower, problem.space.upper, title
@@ -119,6 +151,9 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
         "model": str(model.path),
         "params": problem.space.as_dict(theta),
         "param_std": ident["param_std"],
+        "bounds": {
+            n: [float(a), float(b)] for n, a, b in zip(problem.space.names, *problem.space.arrays(), strict=True)
+        },
         "chi2_dof_before": chi2_before / dof_before,
         "chi2_before": chi2_before,
         "dof_before": dof_before,
@@ -129,8 +164,8 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
         "stopped": meta.get("stopped"),
         "cost": {
             **meta["cost"],
-            "particle_steps": meta["cost"]["particle_steps"] + fd_cost,
-            "identifiability_particle_steps": fd_cost,
+            "particle_steps": meta["cost"]["particle_steps"] + fd_cost + slice_cost,
+            "identifiability_particle_steps": fd_cost + slice_cost,
             "confirmation": "two compare runs, see before/ and after/",
         },
         "identifiability": ident,
@@ -156,7 +191,7 @@ def _report(result, before, after) -> str:
         "",
         chi2_summary(result),
         "",
-        "| parameter | calibrated | ± std (Laplace) | constrained (1 - std / prior std) |",
+        "| parameter | calibrated | ± std (Laplace, or the chi2 slice that closes) | constrained (1 - std / prior) |",
         "|---|---|---|---|",
     ]
     constrained = result.get("identifiability", {}).get("constrained", {})
@@ -164,6 +199,10 @@ def _report(result, before, after) -> str:
         c = constrained.get(k)
         words = "-" if c is None else f"{c:.2f}" + (" (the data leave it at its prior)" if c < MIN_CONSTRAINED else "")
         lines.append(f"| {k} | {v:.4g} | {result['param_std'][k]:.2g} | {words} |")
+    slices = result.get("identifiability", {}).get("slices") or {}
+    if slices:
+        lines += ["", "chi2 along the range of each parameter the slopes leave free ([slices](slices.png)):", ""]
+        lines += [f"* {slice_words(name, s, *result['bounds'][name])}" for name, s in slices.items()]
     lines += ["", "| experiment | observable | measured | before | after |", "|---|---|---|---|---|"]
     for eid, e in after["experiments"].items():
         for name, row in e["observables"].items():

@@ -83,6 +83,13 @@ def main(argv=None) -> int:
             f"    cost: diagnose {r['diagnose_particle_steps']:.3g} particle-steps"
             + (f", calibrate {r['calibrate_particle_steps']:.3g}" if "calibrate_particle_steps" in r else "")
         )
+        if "recovered_interval" in r:
+            scan = r["recovered_interval"]
+            ends = ("closed" if scan["closed_below"] else "open", "closed" if scan["closed_above"] else "open")
+            print(
+                f"    chi2 scan: allowed {scan['interval'][0]:.3g} to {scan['interval'][1]:.3g}"
+                f" ({ends[0]} below, {ends[1]} above)"
+            )
     write_json(out / "proof.json", {"rows": rows, "optimizer": dataclasses.asdict(optimizer), **provenance()})
     print(f"-> {out / 'proof.json'}")
     return 0

@@ -333,3 +333,38 @@ def test_study_summary_names_chi2_and_dof_when_chi2_dof_rises_as_chi2_falls():
     assert "318.4 over 3 dof" in text and "226 over 1 dof" in text and "use up 2 of the 3 dof" in text
     better = chi2_summary({**fell, "chi2_after": 2.0, "dof_after": 1, "chi2_dof_after": 2.0})
     assert "rose" not in better
+
+
+def test_a_calibration_left_at_its_prior_scans_chi2_along_the_range(tmp_path, monkeypatch):
+    """calibrate --study's last resort for a parameter the slopes leave free (forced here by asking for
+    more than any data can give, MIN_CONSTRAINED > 1): paired finite differences, then complete runs at the
+    point and at 10/30/50/70/90 % of the range over the confirmation fills. The scan's values are those,
+    its chi² finite and non-negative, its cost counted, and the report, the plot and the std's source say
+    what it found; on a one-experiment, 20-particle study, one iteration."""
+    from test_hidden_effect import ONE_EXPERIMENT
+
+    import calibrate.study_job as study_job
+    from calibrate.config import OptimizerConfig
+    from jaxdem.study import load_model, load_study
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(ONE_EXPERIMENT)
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    model = load_model(None).with_effect("air_drag", 1.0, (0.0, 10.0))
+    optimizer = OptimizerConfig(starts=1, seeds=1, iterations=1, windows=1, window_steps=30)
+    monkeypatch.setattr(study_job, "MIN_CONSTRAINED", 1.01)
+    out = tmp_path / "cal"
+    cal = study_job.calibrate_study(
+        load_study(tmp_path / "study"), model, out, optimizer=optimizer, confirm_seeds=2, progress=False
+    )
+    scan = cal["identifiability"]["slices"]["effects.air_drag"]
+    theta = cal["params"]["effects.air_drag"]
+    assert scan["values"] == sorted([theta, 1.0, 3.0, 5.0, 7.0, 9.0])
+    assert all(np.isfinite(c) and c >= 0.0 for c in scan["chi2"]) and any(scan["allowed"])
+    assert cal["identifiability"]["param_std_source"]["effects.air_drag"] in (
+        "chi2 slice",
+        "prior (the chi2 slice is open on one side at least)",
+    )
+    assert cal["cost"]["identifiability_particle_steps"] > 0 and cal["bounds"]["effects.air_drag"] == [0.0, 10.0]
+    assert (out / "slices.png").exists() and "effects.air_drag: the data" in (out / "report.md").read_text()

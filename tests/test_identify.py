@@ -90,3 +90,46 @@ def test_identifiability_reports_slope_errors_and_the_wider_std():
     assert out["fisher"][0][0] < out["fisher_uncorrected"][0][0]
     plain = 1.0 / math.sqrt(out["fisher_uncorrected"][0][0] + 12.0 / 0.6**2)
     assert out["param_std"]["mu"] > plain
+
+
+def test_chi2_slice_allows_what_the_noise_cannot_rule_out():
+    """calibrate.slices.slice_summary on hand-made scans (chi² values exact, so the tests are exact):
+    a saturating effect (chi² 120 at the low end, a plateau of 30-46 above) is closed below only and gets
+    no Gaussian std; a valley is closed on both sides and its std is a quarter of the allowed width; a
+    point 10 above the minimum is allowed when the two chi² have errors of 4 (4 + 2*sqrt(32) = 15.3) and
+    ruled out when they are exact; a run without a value is never allowed and closes nothing."""
+    from calibrate.slices import slice_summary
+
+    plateau = slice_summary([0.268, -0.06, 0.02, 0.1, 0.18, 0.26], [30, 120, 118, 46, 46, 31], [0, 0, 0, 0, 0, 0])
+    assert plateau["values"][0] == -0.06 and plateau["best"] == 0.268
+    assert plateau["allowed"] == [False, False, False, False, True, True] and plateau["interval"] == [0.26, 0.268]
+    assert plateau["closed_below"] and not plateau["closed_above"] and plateau["std"] is None
+    valley = slice_summary([0.0, 1.0, 2.0, 3.0, 4.0], [50.0, 12.0, 10.0, 13.0, 60.0], [0.0] * 5)
+    assert valley["interval"] == [1.0, 3.0] and valley["closed_below"] and valley["closed_above"]
+    assert valley["std"] == pytest.approx(0.5, rel=1e-12)
+    noisy = slice_summary([0.0, 1.0], [10.0, 20.0], [4.0, 4.0])
+    assert noisy["allowed"] == [True, True] and not noisy["closed_above"] and noisy["std"] is None
+    exact = slice_summary([0.0, 1.0], [10.0, 20.0], [0.0, 0.0])
+    assert exact["allowed"] == [True, False] and exact["closed_above"]
+    missing = slice_summary([0.0, 1.0, 2.0], [np.inf, 5.0, 6.0], [0.0, 0.0, 0.0])
+    assert missing["allowed"] == [False, True, True] and not missing["closed_below"]
+    with pytest.raises(ValueError, match="finite"):
+        slice_summary([0.0], [np.nan], [0.0])
+
+
+def test_a_closed_slice_replaces_the_prior_std_and_an_open_one_says_so():
+    """calibrate.study_job._use_slices: a scan closed on both sides gives the parameter its std (and its
+    'constrained' from it); an open one leaves the prior's std and names the reason in param_std_source."""
+    from calibrate.study_job import _use_slices
+
+    ident = {
+        "param_std": {"a": 0.1155, "b": 0.1155, "c": 0.01},
+        "prior_std": {"a": 0.1155, "b": 0.1155, "c": 0.05},
+        "constrained": {"a": 0.0, "b": 0.0, "c": 0.8},
+        "slices": {"a": {"std": 0.02}, "b": {"std": None}},
+    }
+    _use_slices(ident)
+    assert ident["param_std"] == {"a": 0.02, "b": 0.1155, "c": 0.01}
+    assert ident["constrained"]["a"] == pytest.approx(1 - 0.02 / 0.1155, rel=1e-12)
+    assert ident["param_std_source"]["a"] == "chi2 slice" and ident["param_std_source"]["c"] == "laplace"
+    assert ident["param_std_source"]["b"].startswith("prior")
