@@ -105,11 +105,12 @@ def test_diagnose_command_with_a_free_parameter(tmp_path, capsys, monkeypatch):
     of 20 particles gives no significant score), so chi² falls to the last point and the line must be
     extended: each extra point twice the last multiple, until one is worse or two were added."""
     from calibrate import diagnose as diagnose_mod
+    from calibrate import score_test as score_test_mod
     from jaxdem.cli import main
 
     monkeypatch.setattr(diagnose_mod, "GOOD_FIT_CHI2_DOF", 0.0)
     monkeypatch.setattr(diagnose_mod, "LINE_MULTIPLES", (0.25, 0.5))
-    monkeypatch.setattr(diagnose_mod, "ALPHA", 1.0)
+    monkeypatch.setattr(score_test_mod, "ALPHA", 1.0)
     from jaxdem.study.synthetic import synthesize
 
     design = tmp_path / "design.toml"
@@ -239,12 +240,12 @@ def test_diagnose_breaks_a_tie_with_more_fills(tmp_path, capsys, monkeypatch):
     runs' and the ranking redone by them; the cost is counted and stays inside the budget, and
     diagnosis.md says what happened. (Whether the tie-break decides well is a statistical question for
     the slow proofs; this checks that it runs the right points and keeps its books.)"""
-    from calibrate import diagnose as diagnose_mod
+    from calibrate import score_test as score_test_mod
     from jaxdem.cli import main
     from jaxdem.study.synthetic import synthesize
 
-    monkeypatch.setattr(diagnose_mod, "RIVAL_MARGIN", 1e9)
-    monkeypatch.setattr(diagnose_mod, "ALPHA", 1.0)
+    monkeypatch.setattr(score_test_mod, "RIVAL_MARGIN", 1e9)
+    monkeypatch.setattr(score_test_mod, "ALPHA", 1.0)
     design = tmp_path / "design.toml"
     design.write_text(ONE_EXPERIMENT)
     synthesize(design, tmp_path / "study", progress=False, overwrite=True)
