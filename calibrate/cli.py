@@ -225,14 +225,14 @@ def add_commands(sub) -> None:
         dest="budget_calibrations",
         help="most particle-steps the optional parts (line extensions, refit iterations) may take the diagnosis to, "
         "in calibrations of "
-        "the study with the same optimiser (default 3, calibrate.diagnose.BUDGET_CALIBRATIONS; 0: no cap)",
+        "the study with the same optimiser (default 3, calibrate.diagnosis_budget.BUDGET_CALIBRATIONS; 0: no cap)",
     )
     d.add_argument(
         "--tie-break-fills",
         type=int,
         dest="tie_break_fills",
         help="when other candidates fit within the noise of the top one, run their best points again over this "
-        "many fills, the line's included, inside the budget (default 6, calibrate.diagnose.TIE_BREAK_FILLS; 0: never)",
+        "many fills, the line's included, inside the budget (default 6, calibrate.tie_break.TIE_BREAK_FILLS; 0: never)",
     )
     _optimizer_arguments(d)
     d.set_defaults(func=_diagnose)

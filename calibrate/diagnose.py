@@ -89,7 +89,7 @@ from .optimize import optimize
 from .point_runs import complete_runs, evaluate, fd_evaluate
 from .problem import from_study
 from .progress import Progress
-from .score_test import ALPHA, ONE_SIDED, RIVAL_MARGIN, _chi2, _efficient, chi2_se, rank, rivals, score_test
+from .score_test import ALPHA, ONE_SIDED, RIVAL_MARGIN, _efficient, chi2_se, point_chi2, rank, rivals, score_test
 from .tie_break import TIE_BREAK_FILLS, tie_break
 
 LINE_MULTIPLES = (0.5, 1.0, 2.0)  # confirmation runs at these multiples of the linearised fit (line_points)
@@ -316,7 +316,7 @@ def diagnose(
                 {
                     "multiple": multiples[i],
                     "strength": float(points[i][p0 + k]),
-                    "chi2": _chi2(rows[i][0], keys, measured, sigma, good),
+                    "chi2": point_chi2(rows[i][0], keys, measured, sigma, good),
                     "chi2_se": chi2_se(rows[i][0], rows[i][1], keys, measured, sigma, good, len(seeds)),
                 }
                 for i in mine
@@ -367,7 +367,7 @@ def diagnose(
                 full, ext, seeds, progress=progress, desc=f"diagnose: extend {lead['effect']} to {m:g}x"
             )
             cost["refit"] += steps
-            chi2_m = _chi2(rows[0][0], keys, measured, sigma, good)
+            chi2_m = point_chi2(rows[0][0], keys, measured, sigma, good)
             se_m = chi2_se(rows[0][0], rows[0][1], keys, measured, sigma, good, len(seeds))
             point = {"multiple": ext_multiples[0], "strength": float(ext[0][col]), "chi2": chi2_m, "chi2_se": se_m}
             lead["refit_points"].append({**point, "chi2_dof": chi2_m / refit_dof})
@@ -421,7 +421,7 @@ def diagnose(
             for h in meta["history"]:
                 if h["start"] != k:
                     continue
-                chi2_h = _chi2(h["observables"], keys, measured, sigma, good)
+                chi2_h = point_chi2(h["observables"], keys, measured, sigma, good)
                 if chi2_h < entry["refit_chi2"]:
                     se_h = chi2_se(h["observables"], h["observables_std"], keys, measured, sigma, good, len(seeds))
                     entry.update(

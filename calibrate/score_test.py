@@ -10,7 +10,7 @@ simulation.
   positive (``ONE_SIDED``: air drag, cohesion from zero) are tested one-sided (p = Φ(-z)), the others
   two-sided (p = 2Φ(-|z|)); the reported statistic is z². The projection itself is :func:`_efficient`,
   which the confirmation line (:func:`calibrate.diagnose.line_points`) uses too;
-- :func:`_chi2`, :func:`chi2_se`: a point's chi² against the measurements, and its standard error from
+- :func:`point_chi2`, :func:`chi2_se`: a point's chi² against the measurements, and its standard error from
   the simulation noise of the point's mean over its fills;
 - :func:`rank`: the significant candidates by the chi²/dof that adding each reaches, the others by p;
 - :func:`rivals`: the candidates the data cannot tell from the best-ranked one.
@@ -165,11 +165,11 @@ def chi2_se(observables: dict, std: dict, keys, measured, sigma, good, n_seeds: 
     return math.sqrt(max(var, floor))
 
 
-def _chi2(observables: dict, keys, measured, sigma, good) -> float:
+def point_chi2(observables: dict, keys, measured, sigma, good) -> float:
     simulated = np.array([observables.get(k, math.nan) for k in keys], float)
     r = (measured - simulated) / sigma
     use = good & np.isfinite(r)
     return float(np.sum(r[use] ** 2)) if use.any() else math.inf
 
 
-__all__ = ["ALPHA", "ONE_SIDED", "RIVAL_MARGIN", "chi2_se", "rank", "rivals", "score_test"]
+__all__ = ["ALPHA", "ONE_SIDED", "RIVAL_MARGIN", "chi2_se", "point_chi2", "rank", "rivals", "score_test"]

@@ -7,7 +7,7 @@ at ``theta`` itself, every point over the same fill seeds, one batch per experim
 point gets chi² over the problem's targets, std_i = sqrt(measurement std² + s_i²/n), s_i
 the fill-to-fill spread pooled over the scan's points and n the number of fills, and the
 standard error of that chi² from the simulation noise of its means
-(:func:`calibrate.point_chi2.chi2_se`). A value is **allowed** when its chi² exceeds the
+(:func:`calibrate.score_test.chi2_se`). A value is **allowed** when its chi² exceeds the
 scan's smallest by at most ``DELTA_CHI2`` (2σ for one parameter) plus twice the combined
 standard error of the two (the runs cannot tell them apart closer than that). Returned per
 parameter name (``slice_summary``): ``values``, ``chi2``, ``chi2_se``, ``allowed``,
@@ -30,7 +30,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .point_chi2 import chi2_se, complete_runs, point_chi2
+from .point_runs import complete_runs
+from .score_test import chi2_se, point_chi2
 
 SLICE_FRACTIONS = (0.1, 0.3, 0.5, 0.7, 0.9)  # of each scanned parameter's range, besides the point itself
 DELTA_CHI2 = 4.0  # chi² above the minimum at the edge of a one-parameter 2σ interval

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .point_runs import complete_runs
-from .score_test import _chi2, chi2_se
+from .score_test import chi2_se, point_chi2
 
 # when rivals remain, the best points of the top candidate and of its rivals are run again over this many
 # fills (the line's fills included), inside the budget (tie_break); 0: never
@@ -55,7 +55,7 @@ def tie_break(
     by_name = {e["effect"]: e for e in ranking}
     for i, name in enumerate(names):
         entry = by_name[name]
-        chi2 = _chi2(rows[i][0], keys, measured, sigma, good)
+        chi2 = point_chi2(rows[i][0], keys, measured, sigma, good)
         se = chi2_se(rows[i][0], rows[i][1], keys, measured, sigma, good, n)
         entry["tie_break"] = {
             "fills": n,
