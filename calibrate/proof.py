@@ -31,8 +31,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .diagnose import DEFAULT_BOUNDS as BOUNDS  # the bounds the verdict's effect is calibrated within
-from .diagnose import recommended_strength
+from .candidates import DEFAULT_BOUNDS as BOUNDS  # the bounds the verdict's effect is calibrated within
+from .diagnosis_report import recommended_strength
 
 CANDIDATES = ("air_drag", "wall_friction", "rolling_friction", "cohesion")
 # the targets of the proof (issue: "from above 5 to below 1.5", "within 2 sigma")
