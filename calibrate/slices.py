@@ -33,7 +33,9 @@ import numpy as np
 from .point_runs import complete_runs
 from .score_test import chi2_se, point_chi2
 
-SLICE_FRACTIONS = (0.1, 0.3, 0.5, 0.7, 0.9)  # of each scanned parameter's range, besides the point itself
+# of each scanned parameter's range, besides the point itself; the bounds are in it, so that "open above"
+# means the upper bound itself is allowed, not only the last value scanned below it
+SLICE_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 DELTA_CHI2 = 4.0  # chi² above the minimum at the edge of a one-parameter 2σ interval
 
 
@@ -109,13 +111,15 @@ def chi2_slices(problem, theta, indices, seeds, *, measurement_std=None, progres
 def slice_words(name: str, s: dict, lower: float, upper: float) -> str:
     """One line: what the scan says about ``name``."""
     lo, hi = s["interval"]
+    first, last = min(s["values"]), max(s["values"])
+    scanned = f"scanned {first:.4g} to {last:.4g} within the bounds {lower:.4g} to {upper:.4g}"
     if s["closed_below"] and s["closed_above"]:
-        return f"{name}: the data allow {lo:.4g} to {hi:.4g} (2σ, std {s['std']:.2g})"
+        return f"{name}: the data allow {lo:.4g} to {hi:.4g} (2σ, std {s['std']:.2g}; {scanned})"
     if s["closed_below"]:
-        return f"{name}: the data ask for at least {lo:.4g}; they do not bound it from above up to {upper:.4g}"
+        return f"{name}: the data ask for at least {lo:.4g}; no larger value is ruled out ({scanned})"
     if s["closed_above"]:
-        return f"{name}: the data ask for at most {hi:.4g}; they do not bound it from below down to {lower:.4g}"
-    return f"{name}: the data rule out no value between {lower:.4g} and {upper:.4g}"
+        return f"{name}: the data ask for at most {hi:.4g}; no smaller value is ruled out ({scanned})"
+    return f"{name}: the data rule out no value ({scanned})"
 
 
 __all__ = ["DELTA_CHI2", "SLICE_FRACTIONS", "chi2_slices", "slice_points", "slice_summary", "slice_words"]

@@ -338,7 +338,7 @@ def test_study_summary_names_chi2_and_dof_when_chi2_dof_rises_as_chi2_falls():
 def test_a_calibration_left_at_its_prior_scans_chi2_along_the_range(tmp_path, monkeypatch):
     """calibrate --study's last resort for a parameter the slopes leave free (forced here by asking for
     more than any data can give, MIN_CONSTRAINED > 1): paired finite differences, then complete runs at the
-    point and at 10/30/50/70/90 % of the range over the confirmation fills. The scan's values are those,
+    point and at 0/25/50/75/100 % of the range over the confirmation fills. The scan's values are those,
     its chi² finite and non-negative, its cost counted, and the report, the plot and the std's source say
     what it found; on a one-experiment, 20-particle study, one iteration."""
     from test_hidden_effect import ONE_EXPERIMENT
@@ -360,7 +360,7 @@ def test_a_calibration_left_at_its_prior_scans_chi2_along_the_range(tmp_path, mo
     )
     scan = cal["identifiability"]["slices"]["effects.air_drag"]
     theta = cal["params"]["effects.air_drag"]
-    assert scan["values"] == sorted([theta, 1.0, 3.0, 5.0, 7.0, 9.0])
+    assert scan["values"] == sorted([theta, 0.0, 2.5, 5.0, 7.5, 10.0])
     assert all(np.isfinite(c) and c >= 0.0 for c in scan["chi2"]) and any(scan["allowed"])
     assert cal["identifiability"]["param_std_source"]["effects.air_drag"] in (
         "chi2 slice",
