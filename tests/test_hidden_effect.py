@@ -186,7 +186,9 @@ ROLLING_FIT_MISS = (
     "0.25, but the data leave the strength unconstrained: the six evaluated strengths (0.262-0.280) and then paired "
     "finite differences at a step of 0.04 over 3 fills both give slopes inside their fill noise, so the corrected "
     "Fisher information is 0 and the std is the prior's (0.115 on [-0.1, 0.3]); a recovery 'within 2 sigma' of the "
-    "prior is no recovery (calibrate/proof.py: MAX_STD_OF_PRIOR)"
+    "prior is no recovery (calibrate/proof.py: MAX_STD_OF_PRIOR). Session 14's chi2 scan of the same calibration "
+    "(calibrate/slices.py, 3 fills) rules out 0.1 and below (chi2 42 against 17.8) and allows 0.18-0.268, open above: "
+    "the effect saturates, so the data say 'at least ~0.15', not 0.25"
 )
 ROLLING_FIT = pytest.param("small_rolling_friction", marks=pytest.mark.xfail(strict=True, reason=ROLLING_FIT_MISS))
 
