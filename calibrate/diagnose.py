@@ -93,6 +93,11 @@ from .score_test import ALPHA, ONE_SIDED, RIVAL_MARGIN, _efficient, chi2_se, poi
 from .tie_break import TIE_BREAK_FILLS, tie_break
 
 LINE_MULTIPLES = (0.5, 1.0, 2.0)  # confirmation runs at these multiples of the linearised fit (line_points)
+# and, for a two-sided effect, one run the other way: its linearised step comes from a one-sided finite
+# difference at zero, which on a response that is flat on one side points the wrong way (session 14,
+# small_wall_friction: the truth is -0.4, a step of +0.09 moved nothing beyond the fill noise, and the
+# one-step estimate came out at +0.2)
+REVERSE_MULTIPLE = -1.0
 # the leading candidate's line is extended (x2 per round, at most this many rounds) while its best point is
 # the largest step tried and its chi²/dof is still above GOOD_FIT_CHI2_DOF (extension_multiple)
 MAX_LINE_EXTENSIONS = 2
@@ -101,7 +106,8 @@ GOOD_FIT_CHI2_DOF = 1.5
 
 def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0, lo, hi, multiples=None, only=None):
     """The points of the confirmation runs: for each candidate k (those named in ``only``, default all),
-    the linearised single-effect fit scaled by each of ``multiples`` (default ``LINE_MULTIPLES``).
+    the linearised single-effect fit scaled by each of ``multiples`` (default ``LINE_MULTIPLES``, plus
+    ``REVERSE_MULTIPLE`` for a candidate that is not one-sided, :data:`calibrate.score_test.ONE_SIDED`).
 
     The linearised fit sets strength k to its one-step estimate ``s = U*/V`` and moves the present
     parameters by ``-I_pp⁻¹ I_pk s`` (how their optimum shifts when k is added; the fit before it is
@@ -120,10 +126,13 @@ def line_points(J, sigma, present: list, candidates: list, ranking: list, theta0
     inner_lo, inner_hi = lo + 1e-6 * width, hi - 1e-6 * width
     _, _, A = _efficient(J, sigma, np.zeros(J.shape[0]), p0)
     by_name = {r["effect"]: r for r in ranking}
-    factors, points, owners, multiples = tuple(LINE_MULTIPLES if multiples is None else multiples), [], [], []
+    given, points, owners, multiples = multiples, [], [], []
     for k, name in enumerate(candidates):
         if only is not None and name not in only:
             continue
+        factors = tuple(LINE_MULTIPLES) if given is None else tuple(given)
+        if given is None and not stats.ONE_SIDED.get(name, False):
+            factors += (REVERSE_MULTIPLE,)
         col = p0 + k
         entry = by_name[name]
         s = entry.get("one_step_strength")
@@ -158,6 +167,8 @@ def extension_multiple(tried: list, p_value: float, threshold: float, dof: int, 
     candidate is significant, its best point is that largest multiple, chi² fell on the way there, and
     chi²/dof (``dof`` degrees of freedom) is still above ``GOOD_FIT_CHI2_DOF``; not when the largest
     point already sits at a bound of the strength (``bounds`` (lo, hi); a longer step would clip onto it).
+    The same the other way: when the best point is the most negative multiple (the reverse run of a
+    two-sided effect), twice that one.
 
     Why: the linearised step under-reads effects that act nonlinearly (session 10: drag at 4.2 against
     the truth's 8 on small_air_drag, where the 2x point happened to land near it); a truth further out
@@ -165,8 +176,11 @@ def extension_multiple(tried: list, p_value: float, threshold: float, dof: int, 
     if p_value >= threshold or len(tried) < 2:
         return None
     by_multiple = sorted(tried, key=lambda t: t["multiple"])
-    last, before = by_multiple[-1], by_multiple[-2]
     best = min(tried, key=lambda t: t["chi2"])
+    if best is by_multiple[0] and best["multiple"] < 0:  # the reverse side
+        last, before = by_multiple[0], by_multiple[1]
+    else:
+        last, before = by_multiple[-1], by_multiple[-2]
     if best is not last or not last["chi2"] < before["chi2"] or last["chi2"] / dof <= GOOD_FIT_CHI2_DOF:
         return None
     if bounds is not None:
@@ -202,7 +216,10 @@ def _fit_present(study, model, optimizer, confirm, out, progress):
         bar = Progress(optimizer.iterations, progress, "diagnose: refit the model")
         try:
             meta = optimize(
-                present, out / "fit", {"diagnose-fit": str(study.path), "model": str(model.path)}, progress=bar
+                present,
+                out / "fit",
+                {"diagnose-fit": str(study.path), "model": str(model.path), "model_identity": model.identity()},
+                progress=bar,
             )
         finally:
             bar.close()
@@ -408,7 +425,7 @@ def diagnose(
             meta = optimize(
                 refit,
                 out / "refit",
-                {"diagnose-refit": str(study.path), "candidates": traced},
+                {"diagnose-refit": str(study.path), "candidates": traced, "model_identity": model.identity()},
                 bar,
                 start_points=start,
                 fixed=fixed,
@@ -516,6 +533,7 @@ __all__ = [
     "GOOD_FIT_CHI2_DOF",
     "LINE_MULTIPLES",
     "MAX_LINE_EXTENSIONS",
+    "REVERSE_MULTIPLE",
     "ONE_SIDED",
     "RIVAL_MARGIN",
     "SIZE_SPREAD_STEP",

@@ -147,7 +147,7 @@ def _plot(path, ranking, threshold, chi2_dof, line_multiples):
             bx.plot([t["multiple"] for t in pts], [t["chi2_dof"] for t in pts], "o-", label=label)
     bx.axhline(chi2_dof, color="k", ls="--", lw=1, label="without any (fitted model)")
     bx.axhline(1.0, color="0.6", ls=":", lw=1)
-    bx.set_xscale("log", base=2)
+    bx.set_xscale("symlog", base=2, linthresh=0.5)  # the reverse run of a two-sided effect is negative
     bx.set_yscale("log")
     ticks = sorted({t["multiple"] for e in ranking for t in e.get("refit_points") or []} | set(line_multiples))
     bx.set_xticks(ticks, [f"{m:g}" for m in ticks])

@@ -183,7 +183,18 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
     held = np.zeros_like(u) if fixed is None else np.nan_to_num(np.asarray(fixed, float))
     opt_state = opt.init(u)
     ckpt = out / "checkpoint.npz"
-    key = json.dumps(description, sort_keys=True, default=str)
+    # the job's description and what it runs: parameters, bounds, starts, targets, optimiser (a checkpoint of
+    # another problem in the same folder -- a different effect added, a target changed -- is not resumed)
+    identity = {
+        "description": description,
+        "parameters": list(space.names),
+        "bounds": [np.asarray(x, float).tolist() for x in space.arrays()],
+        "starts": np.asarray(first, float).tolist(),
+        "fixed": None if fixed is None else np.asarray(fixed, float).tolist(),
+        "targets": [[k, float(t.value), float(t.std)] for k, t in problem.targets()],
+        "optimizer": dataclasses.asdict(o),
+    }
+    key = json.dumps(identity, sort_keys=True, default=str)
     meta = {"key": key, "iteration": 0, "history": [], "cost": _zero_cost(), "stopped": None}
     if ckpt.exists():
         u_saved, state_saved, meta_saved = _load(ckpt, opt_state)

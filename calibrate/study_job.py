@@ -92,7 +92,12 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
         raise ParameterError(
             f"model '{model.path}' calibrates nothing: give [calibrate] bounds or an effect with bounds"
         )
-    description = {"study": str(study.path), "model": str(model.path), "optimizer": dataclasses.asdict(optimizer)}
+    description = {
+        "study": str(study.path),
+        "model": str(model.path),
+        "model_identity": model.identity(),
+        "optimizer": dataclasses.asdict(optimizer),
+    }
     bar = Progress(optimizer.iterations, progress, "calibrate on the study")
     try:
         meta = optimize(problem, out, description, progress=bar)

@@ -368,3 +368,36 @@ def test_a_calibration_left_at_its_prior_scans_chi2_along_the_range(tmp_path, mo
     )
     assert cal["cost"]["identifiability_particle_steps"] > 0 and cal["bounds"]["effects.air_drag"] == [0.0, 10.0]
     assert (out / "slices.png").exists() and "effects.air_drag: the data" in (out / "report.md").read_text()
+
+
+def test_a_checkpoint_of_another_problem_in_the_same_folder_is_not_resumed(tmp_path):
+    """optimize() keys its checkpoint on what it runs, not only on the job's description: the same
+    description (study and model path, optimiser) with another effect strength as start -- a model edited in
+    place, or session 14's proof, whose wall-friction calibration would have resumed the killed air-drag one
+    -- starts afresh (its first point is its own start), while the same problem again resumes (no new
+    evaluation: the history is the first run's, bit for bit)."""
+    from test_hidden_effect import ONE_EXPERIMENT
+
+    from calibrate.config import ConfirmConfig, OptimizerConfig
+    from calibrate.optimize import optimize
+    from calibrate.problem import from_study
+    from jaxdem.study import load_model, load_study
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(ONE_EXPERIMENT)
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    study = load_study(tmp_path / "study")
+    optimizer = OptimizerConfig(starts=1, seeds=1, iterations=1, windows=1, window_steps=30, start="best-fit")
+    description = {"study": str(study.path), "model": "None"}  # the same for both models below
+
+    def run(strength):
+        model = load_model(None).with_effect("air_drag", strength, (0.0, 10.0))
+        problem = from_study(study, model, optimizer, ConfirmConfig(top=1, seeds=1))
+        return optimize(problem, tmp_path / "fit", description)["history"]
+
+    first = run(1.0)
+    assert json.dumps(run(1.0)) == json.dumps(first)  # resumed: nothing run again (JSON: the stds hold NaN)
+    other = run(4.0)
+    assert [h["theta"][0] for h in other] == [pytest.approx(4.0, rel=1e-12)]
+    assert [h["theta"][0] for h in first] == [pytest.approx(1.0, rel=1e-12)]

@@ -105,8 +105,11 @@ def test_rivals_are_the_candidates_that_fit_the_misfit_about_as_well():
 def test_confirmation_points_follow_the_joint_linear_fit():
     """The 1x confirmation point of each candidate is the joint weighted least-squares fit of a linear
     model (present parameter moved by -I_pp⁻¹ I_pk s, strength s = U*/V): exact, 1e-9 relative; the
-    0.5x and 2x points lie on the same line; points are clipped into the bounds."""
-    from calibrate.diagnose import LINE_MULTIPLES, line_points
+    0.5x and 2x points, and the -1x point of these two-sided candidates, lie on the same line; points are
+    clipped into the bounds."""
+    from calibrate.diagnose import LINE_MULTIPLES, REVERSE_MULTIPLE, line_points
+
+    LINE_MULTIPLES = (*LINE_MULTIPLES, REVERSE_MULTIPLE)  # noqa: N806 (neither candidate is one-sided)
 
     J, sigma, data, residual = _linear_problem(seed=2, n=40, hidden=0.8)
     W = np.diag(1 / sigma**2)
@@ -129,8 +132,9 @@ def test_confirmation_points_follow_the_joint_linear_fit():
     # tight bounds: the points are clipped inside, and duplicates after clipping are dropped
     hi_tight = np.array([100.0, 1e-3, 100.0])
     points, owners, _ = line_points(J, sigma, ["present"], ["a", "b"], rows, theta0, lo, hi_tight)
-    assert rows[0]["one_step_strength"] > 2e-3  # so that every multiple clips to the bound: one point left
-    assert np.all(points[:, 1] <= 1e-3) and owners.count(0) == 1
+    assert rows[0]["one_step_strength"] > 2e-3  # so that every positive multiple clips to the bound
+    # the 0.5x, 1x and 2x points clip to one, the reverse run stays: two left
+    assert np.all(points[:, 1] <= 1e-3) and owners.count(0) == 2 and points[owners.index(0) + 1, 1] < 0
 
 
 def test_a_one_sided_candidate_pointing_below_zero_is_still_confirmed_inside_its_bounds():
@@ -196,6 +200,32 @@ def test_line_is_extended_only_while_the_largest_step_is_best_and_the_fit_still_
     assert extension_multiple(pts(60.0, 40.0, 30.0), 1e-6, 0.0125, dof, bounds=(0.0, 4.0)) is None  # on the bound
     extended = pts(60.0, 40.0, 30.0) + [{"multiple": 4.0, "strength": 8.0, "chi2": 20.0}]
     assert extension_multiple(extended, 1e-6, 0.0125, dof, bounds=(0.0, 20.0)) == 8.0
+    # the reverse run of a two-sided effect best, still poor and below its neighbour: the line goes on that way
+    reverse = pts(60.0, 70.0, 80.0) + [{"multiple": -1.0, "strength": -2.0, "chi2": 30.0}]
+    assert extension_multiple(reverse, 1e-6, 0.0125, dof, bounds=(-20.0, 20.0)) == -2.0
+    assert extension_multiple(reverse, 1e-6, 0.0125, dof, bounds=(-2.0, 20.0)) is None  # on the bound
+    reverse[-1]["chi2"] = 12.0
+    assert extension_multiple(reverse, 1e-6, 0.0125, dof) is None  # 1.2 per dof: good enough
+
+
+def test_only_a_two_sided_candidate_gets_a_reverse_run():
+    """line_points: a candidate in ONE_SIDED gets the LINE_MULTIPLES only; a two-sided one also
+    REVERSE_MULTIPLE, the strength on the other side of the start; extensions (``multiples`` given) none."""
+    from calibrate.diagnose import LINE_MULTIPLES, REVERSE_MULTIPLE, line_points
+    from calibrate.score_test import ONE_SIDED
+
+    J, sigma, _, residual = _linear_problem(seed=2, n=40, hidden=0.8)
+    rows = score_test(J, residual, sigma, ["present"], ["air_drag", "wall_friction"], ONE_SIDED)
+    theta0 = np.array([0.3, 0.0, 0.0])
+    lo, hi = np.full(3, -100.0), np.full(3, 100.0)
+    points, owners, multiples = line_points(J, sigma, ["present"], ["air_drag", "wall_friction"], rows, theta0, lo, hi)
+    assert multiples == [*LINE_MULTIPLES, *LINE_MULTIPLES, REVERSE_MULTIPLE] and owners == [0] * 3 + [1] * 4
+    one, reverse = points[owners.index(1) + LINE_MULTIPLES.index(1.0)], points[-1]
+    assert reverse - theta0 == pytest.approx(REVERSE_MULTIPLE * (one - theta0), rel=1e-9, abs=1e-12)
+    _, _, given = line_points(
+        J, sigma, ["present"], ["air_drag", "wall_friction"], rows, theta0, lo, hi, multiples=(4.0,)
+    )
+    assert given == [4.0, 4.0]
 
 
 def test_calibration_yardstick_counts_the_optimisation_and_both_compare_runs():

@@ -68,6 +68,27 @@ class ModelSpec:
     def strengths(self) -> dict:
         return {n: e.strength for n, e in self.effects.items()}
 
+    def identity(self) -> dict:
+        """Everything that decides what the model simulates, JSON-able: what a checkpoint of a job on it
+        is keyed on (its path alone is not enough: a model edited in place, or built in code with
+        :meth:`with_effect`, keeps the path of the file it came from, or None)."""
+        return {
+            "parameters": self.parameters,
+            "material_parameters": self.material_parameters,
+            "calibrate": {k: list(v) for k, v in self.calibrate.items()},
+            "effects": {
+                n: {
+                    "strength": e.strength,
+                    "bounds": None if e.bounds is None else list(e.bounds),
+                    "options": e.options,
+                }
+                for n, e in self.effects.items()
+            },
+            "rolling": self.rolling,
+            "dtype": self.dtype,
+            "plugins": [str(p) for p in self.plugins],
+        }
+
     def options(self) -> dict:
         return {n: dict(e.options) for n, e in self.effects.items()}
 
