@@ -255,6 +255,20 @@ def test_shipped_designs_are_full_scale_and_share_their_experiments(name, streng
         assert leak not in study_text, leak
 
 
+@pytest.mark.parametrize(
+    "name, strengths", [("small_air_drag", {"air_drag": 8.0}), ("small_wall_friction", {"wall_friction": -0.4})]
+)
+def test_small_designs_share_the_small_controls_experiments(name, strengths):
+    """The small hidden-effect designs that the small control answers for: the same experiments, the truth's
+    strengths as stated, and nothing of the answer in the study file."""
+    design, control = load_design(name), load_design("small_control")
+    assert design.truth.strengths() == strengths and not design.truth.calibrate
+    assert [e.conditions() for e in design.experiments] == [e.conditions() for e in control.experiments]
+    study_text = study_toml(design)
+    for leak in ("air_drag", "wall_friction", "strength", "hidden", "control", "slippery"):
+        assert leak not in study_text, leak
+
+
 # ---------------------------------------------------------------- a generated study
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
