@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .slices import slice_ends  # noqa: E402
 from .space import user_name  # noqa: E402
 
 
@@ -103,7 +104,7 @@ def plot_slices(path, slices: dict, lower, upper, names):
         ax.axvline(s["theta"] / factor, color="k", ls="--", lw=0.8, label="calibrated")
         lo, hi = (x / factor for x in s["interval"])
         ax.axvspan(lo, hi, color="tab:green", alpha=0.12, lw=0)
-        ends = ("closed" if s["closed_below"] else "open", "closed" if s["closed_above"] else "open")
+        ends = slice_ends(s)
         ax.set_title(f"allowed {lo:.3g} to {hi:.3g} ({ends[0]} below, {ends[1]} above)", fontsize=8)
         ax.set_xlim(lower[k] / factor, upper[k] / factor)
         ax.set_xlabel(user)

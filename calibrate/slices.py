@@ -78,16 +78,13 @@ def slice_summary(values, chi2, chi2_se_, delta=DELTA_CHI2) -> dict:
     }
 
 
-def chi2_slices(problem, theta, indices, seeds, *, measurement_std=None, progress=False) -> tuple[dict, int]:
-    """See the module docstring; returns ({parameter name: :func:`slice_summary` + ``fractions``}, particle-steps).
-
-    ``measurement_std``: per target key, the std chi² divides by before the simulation noise is added
-    (default: each target's own std)."""
+def chi2_slices(problem, theta, indices, seeds, *, progress=False) -> tuple[dict, int]:
+    """See the module docstring; returns ({parameter name: :func:`slice_summary` + ``theta``}, particle-steps)."""
     lower, upper = problem.space.arrays()
     targets = dict(problem.targets())
     keys = list(targets)
     measured = np.array([targets[k].value for k in keys], float)
-    meas_std = np.array([(measurement_std or {}).get(k, targets[k].std) for k in keys], float)
+    meas_std = np.array([targets[k].std for k in keys], float)
     n = len(seeds)
     out, cost = {}, 0
     for k in indices:
@@ -108,6 +105,11 @@ def chi2_slices(problem, theta, indices, seeds, *, measurement_std=None, progres
     return out, cost
 
 
+def slice_ends(s: dict) -> tuple[str, str]:
+    """("closed" or "open" below, the same above): whether the data end the interval on each side."""
+    return ("closed" if s["closed_below"] else "open", "closed" if s["closed_above"] else "open")
+
+
 def slice_words(name: str, s: dict, lower: float, upper: float) -> str:
     """One line: what the scan says about ``name``."""
     lo, hi = s["interval"]
@@ -122,4 +124,4 @@ def slice_words(name: str, s: dict, lower: float, upper: float) -> str:
     return f"{name}: the data rule out no value ({scanned})"
 
 
-__all__ = ["DELTA_CHI2", "SLICE_FRACTIONS", "chi2_slices", "slice_points", "slice_summary", "slice_words"]
+__all__ = ["DELTA_CHI2", "SLICE_FRACTIONS", "chi2_slices", "slice_ends", "slice_points", "slice_summary", "slice_words"]

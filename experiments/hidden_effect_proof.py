@@ -51,6 +51,7 @@ def main(argv=None) -> int:
 
     from calibrate.config import OptimizerConfig
     from calibrate.proof import prove_design
+    from calibrate.slices import slice_ends
     from jaxdem.io.results import provenance, write_json
 
     optimizer = dataclasses.replace(OptimizerConfig(), iterations=args.iterations, seeds=args.seeds, starts=1)
@@ -85,7 +86,7 @@ def main(argv=None) -> int:
         )
         if "recovered_interval" in r:
             scan = r["recovered_interval"]
-            ends = ("closed" if scan["closed_below"] else "open", "closed" if scan["closed_above"] else "open")
+            ends = slice_ends(scan)
             print(
                 f"    chi2 scan: allowed {scan['interval'][0]:.3g} to {scan['interval'][1]:.3g}"
                 f" ({ends[0]} below, {ends[1]} above)"
