@@ -60,11 +60,11 @@ def paired_slopes(base: np.ndarray, shifted: np.ndarray, steps: np.ndarray):
     return d.mean(axis=1), np.atleast_2d(np.cov(d, ddof=1)) / n
 
 
-def paired_jacobian(problem, theta, seeds, *, progress=False, desc="paired finite differences"):
-    """See the module docstring."""
+def paired_jacobian(problem, theta, seeds, *, progress=False, desc="paired finite differences", cache=None):
+    """See the module docstring; ``cache``: a :class:`calibrate.run_cache.RunCache`."""
     points, steps = fd_points(theta, *problem.space.arrays())
     P, n = len(steps), len(seeds)
-    per_task, cost = run_points(problem, points, seeds, progress=progress, desc=desc)
+    per_task, cost = run_points(problem, points, seeds, progress=progress, desc=desc, cache=cache)
     values = {}
     for task, observables in zip(problem.tasks, per_task, strict=True):
         prefix = "" if problem.single else f"{task.id}:"

@@ -161,6 +161,18 @@ def _load(path: Path, opt_state_template):
     return u, jax.tree_util.tree_unflatten(treedef, new), meta
 
 
+def problem_identity(problem, description: dict) -> dict:
+    """What a problem runs, as JSON-able data: the job's description (study, model and its identity),
+    parameters, bounds, targets, optimiser -- the key of a checkpoint and of a run cache."""
+    return {
+        "description": description,
+        "parameters": list(problem.space.names),
+        "bounds": [np.asarray(x, float).tolist() for x in problem.space.arrays()],
+        "targets": [[k, float(t.value), float(t.std)] for k, t in problem.targets()],
+        "optimizer": dataclasses.asdict(problem.optimizer),
+    }
+
+
 def optimize(problem, out: Path, description: dict, progress=None, *, start_points=None, fixed=None) -> dict:
     """Run (or resume) the loop; returns the history and cost (see module docstring).
 
@@ -186,13 +198,9 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
     # the job's description and what it runs: parameters, bounds, starts, targets, optimiser (a checkpoint of
     # another problem in the same folder -- a different effect added, a target changed -- is not resumed)
     identity = {
-        "description": description,
-        "parameters": list(space.names),
-        "bounds": [np.asarray(x, float).tolist() for x in space.arrays()],
+        **problem_identity(problem, description),
         "starts": np.asarray(first, float).tolist(),
         "fixed": None if fixed is None else np.asarray(fixed, float).tolist(),
-        "targets": [[k, float(t.value), float(t.std)] for k, t in problem.targets()],
-        "optimizer": dataclasses.asdict(o),
     }
     key = json.dumps(identity, sort_keys=True, default=str)
     meta = {"key": key, "iteration": 0, "history": [], "cost": _zero_cost(), "stopped": None}
@@ -331,4 +339,4 @@ def best_points(history: list, top: int) -> list:
     return sorted(best.values(), key=lambda h: h["loss"])[:top]
 
 
-__all__ = ["best_points", "optimize", "point_loss", "starting_points", "summarize"]
+__all__ = ["best_points", "optimize", "point_loss", "problem_identity", "starting_points", "summarize"]

@@ -71,11 +71,12 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
     return {"mean": mean, "std": std, "loss": rows[0][2], "d": d, "particle_steps": cost}
 
 
-def complete_runs(problem, points, seeds, *, progress=False, desc="complete runs"):
+def complete_runs(problem, points, seeds, *, progress=False, desc="complete runs", cache=None):
     """Complete runs of every point (rows of ``points`` [N, P]) over the same fill seeds, one batch per
-    experiment; returns (:func:`calibrate.optimize.summarize` rows, one per point; particle-steps)."""
+    experiment; returns (:func:`calibrate.optimize.summarize` rows, one per point; particle-steps).
+    ``cache``: a :class:`calibrate.run_cache.RunCache` (see :func:`calibrate.rollout.run_points`)."""
     points = np.atleast_2d(np.asarray(points, float))
-    per_task, cost = run_points(problem, points, seeds, progress=progress, desc=desc)
+    per_task, cost = run_points(problem, points, seeds, progress=progress, desc=desc, cache=cache)
     return summarize(problem, [(obs, None) for obs in per_task], len(points), len(seeds)), cost
 
 

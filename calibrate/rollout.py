@@ -186,13 +186,16 @@ class WindowGradient:
         return self.window_steps * self.scene.n_particles * self.scene.batch * (1 + P)
 
 
-def run_points(problem, points, seeds, *, progress=False, desc="complete runs"):
+def run_points(problem, points, seeds, *, progress=False, desc="complete runs", cache=None):
     """Complete runs of every point (rows of ``points`` [N, P]) over the same fill seeds, one batch per
     experiment: (per task, the observables of its members, point-major as :func:`member_theta` repeats
-    them; particle-steps)."""
+    them; particle-steps). With a :class:`calibrate.run_cache.RunCache`, a call made before is read back
+    (its particle-steps counted again: the figure is what the result cost) and a new one is stored."""
     from tqdm import tqdm
 
     points = np.atleast_2d(np.asarray(points, float))
+    if cache is not None and (done := cache.get(points, seeds)) is not None:
+        return done
     per_task, cost = [], 0
     bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
     for task in bar:
@@ -201,6 +204,8 @@ def run_points(problem, points, seeds, *, progress=False, desc="complete runs"):
         fwd = forward(scene, member_theta(points, len(seeds)), ())
         cost += fwd.particle_steps
         per_task.append(fwd.observables)
+    if cache is not None:
+        cache.put(points, seeds, per_task, cost)
     return per_task, cost
 
 

@@ -4,7 +4,10 @@ Contract: :func:`compare` validates the whole study and model first (every
 experiment is planned and prepared before the first run), simulates each
 experiment as one batch over its seeds (``out_dir/runs/<id>/``), and writes
 ``out_dir/compare.json`` (:func:`score`'s dict plus the settings) and
-``out_dir/report.md`` with its plots (:mod:`jaxdem.study.report`).
+``out_dir/report.md`` with its plots (:mod:`jaxdem.study.report`). ``overwrite``
+redoes the comparison and its runs; with ``keep_runs`` as well, it redoes the
+comparison but keeps every run folder that holds a complete run of the same
+configuration (a resumed calibration compares the same model again for free).
 
 Statistics (also written into compare.json under ``definitions``):
 
@@ -63,6 +66,7 @@ def compare(
     max_particles: int | None = None,
     duration_s: float | None = None,
     overwrite: bool = False,
+    keep_runs: bool = False,
     progress: bool = True,
 ) -> dict:
     out = Path(out_dir)
@@ -74,7 +78,9 @@ def compare(
     ]
     runs = {}
     for plan in plans:
-        runs[plan.experiment.id] = run_plan(plan, out / "runs", progress=progress, overwrite=overwrite)
+        runs[plan.experiment.id] = run_plan(
+            plan, out / "runs", progress=progress, overwrite=overwrite and not keep_runs, replace_stale=keep_runs
+        )
     result = score(study, runs, model.n_calibrated)
     # prepare() repeats the scene warnings that loading the study gave already
     result["warnings"] = list(dict.fromkeys([*study.warnings, *(w for p in plans for w in p.warnings)]))
