@@ -112,6 +112,10 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
         scan = (cal["identifiability"].get("slices") or {}).get(f"effects.{name}")
         if scan is not None:  # what a chi² scan along the range allows, where the slopes said nothing
             row["recovered_interval"] = {k: scan[k] for k in ("interval", "closed_below", "closed_above")}
+        moved = cal["identifiability"].get("moved")
+        if moved is not None:  # the fit stopped short of the minimum and its scan moved it
+            row["moved_from"] = moved["from"]
+        row["misfit_scale"] = cal["identifiability"].get("misfit_scale", 1.0)
     # the answer key, read only now, to score what the workflow found
     truth = json.loads((study_dir / "truth.json").read_text())
     row["hidden"] = {n: truth["truth"]["strengths"][n] for n in truth["truth"]["hidden_effects"]}

@@ -13,7 +13,8 @@ output folder ``calibration.json`` (``params`` with ``param_std`` from the
 Laplace approximation, ``chi2_dof_before``, ``chi2_dof_after``, ``cost``,
 ``identifiability``, ``bounds``), ``loss.png``, ``parameters.png``, ``log.h5`` and
 ``report.md`` with both versions side by side. Rerun in the same folder, it
-resumes.
+resumes: the fit from its checkpoint, the complete runs after it from their
+folders and ``runs_cache/``.
 
 Where the fit's own points leave a parameter at its prior (``constrained`` <
 ``MIN_CONSTRAINED``) and there are at least two confirmation fills, its slopes
@@ -22,15 +23,29 @@ where that still leaves it at its prior, chi² is scanned along its range
 (:mod:`calibrate.slices`: ``identifiability.slices``, ``slices.png``, a line in
 ``report.md``), and a scan closed on both sides gives its ``param_std``
 (``identifiability.param_std_source`` says where each std comes from).
+
+Where the calibrated model still misses the data (chi² after the fit above its
+``MISFIT_P`` quantile for its dof), every calibrated parameter is scanned: a fit
+whose noisy loss stopped it short of the minimum (session 14, small_wall_friction:
++0.12 for a truth of -0.4, chi²/dof 6.0 after) is found out when a scan rules out
+the calibrated value. Then the scan is refined around its best value, the parameter
+moves to the vertex of the valley (:func:`calibrate.slices.valley_vertex`), the
+``after/`` compare runs again there (the fit's own is kept in ``after-fit/``), and
+``identifiability.moved`` records from where to where and why. Every std that the data give (Laplace or a scan) is then
+multiplied by max(1, sqrt(chi²/dof after)) -- the Particle Data Group's scale
+factor: errors stated for a model that fits, widened by how much it does not
+(``identifiability.misfit_scale``; unscaled in ``param_std_unscaled``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import shutil
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2 as chi2_distribution
 
 from jaxdem.errors import ParameterError
 from jaxdem.io.results import provenance, write_json
@@ -38,16 +53,20 @@ from jaxdem.io.results import provenance, write_json
 from .config import ConfirmConfig, OptimizerConfig
 from .fd_jacobian import paired_jacobian
 from .identify import identifiability
-from .optimize import optimize
+from .optimize import optimize, problem_identity
 from .plots import plot_loss, plot_parameters, plot_slices
 from .problem import from_study
 from .progress import Progress
-from .slices import chi2_slices, slice_words
+from .run_cache import RunCache
+from .slices import chi2_slices, refine_slice, ruled_out_point, slice_words, valley_vertex
 
 CONFIRM_SEED0 = 2000  # disjoint from the seeds 0... of the fit and 1000... of synthetic studies
 # below this (1 - posterior std / prior std) for any parameter, the history's local Jacobian is replaced by
 # paired finite differences at the calibrated point (the fit's points may be too close to resolve a slope)
 MIN_CONSTRAINED = 0.5
+# chi² after the fit with a smaller upper-tail probability than this for its dof: the model still misses the
+# data, so every calibrated parameter is scanned along its range (the fit may have stopped short of the minimum)
+MISFIT_P = 0.01
 
 
 def calibrated_model(model, names, theta):
@@ -65,19 +84,32 @@ def calibrated_model(model, names, theta):
     return dataclasses.replace(model, parameters=params, calibrate=calibrate, effects=effects)
 
 
-def _use_slices(ident: dict) -> None:
-    """Where a scan closes its interval on both sides, its std replaces the Laplace one (which, for a
-    parameter left at its prior, is the prior's); a one-sided scan leaves the prior's std standing and
-    says so in ``param_std_source``."""
+def _use_slices(ident: dict, free) -> None:
+    """For a parameter in ``free`` (left at its prior by the slopes, or moved by its scan, so that the Laplace
+    std says nothing of it), a scan closed on both sides gives the std, and a one-sided scan leaves the prior's
+    std standing and says so in ``param_std_source``. For any other scanned parameter (scanned because the
+    model misfits), a closed scan wider than the Laplace std replaces it: the wider of two honest answers."""
     source = dict.fromkeys(ident["param_std"], "laplace")
     for name, s in ident["slices"].items():
-        if s["std"] is not None:
+        if name in free and s["std"] is None:
+            ident["param_std"][name] = ident["prior_std"][name]
+            ident["constrained"][name] = 0.0
+            source[name] = "prior (the chi2 slice is open on one side at least)"
+        elif s["std"] is not None and (name in free or s["std"] > ident["param_std"][name]):
             ident["param_std"][name] = s["std"]
             ident["constrained"][name] = 1.0 - s["std"] / ident["prior_std"][name]
             source[name] = "chi2 slice"
-        else:
-            source[name] = "prior (the chi2 slice is open on one side at least)"
     ident["param_std_source"] = source
+
+
+def _scale_for_misfit(ident: dict, chi2_dof: float) -> None:
+    """Multiply every std that the data give (not a prior's) by max(1, sqrt(chi2_dof)): see the module docstring."""
+    scale = max(1.0, float(np.sqrt(chi2_dof)))
+    ident["misfit_scale"] = scale
+    ident["param_std_unscaled"] = dict(ident["param_std"])
+    for name, source in ident["param_std_source"].items():
+        if not source.startswith("prior"):
+            ident["param_std"][name] *= scale
 
 
 def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confirm_seeds=3, progress=True) -> dict:
@@ -108,8 +140,13 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
     theta = np.asarray(best["theta"], float)
     fitted = calibrated_model(model, problem.space.names, theta)
     seeds = tuple(range(CONFIRM_SEED0, CONFIRM_SEED0 + confirm_seeds))
-    before = compare(study, model, out / "before", seeds=seeds, progress=progress, overwrite=True)
-    after = compare(study, fitted, out / "after", seeds=seeds, progress=progress, overwrite=True)
+    # a rerun reads back the complete runs already done: compare keeps runs of the same configuration, the
+    # slopes and scans are cached (calibrate/run_cache.py); after a move the fit's compare is in after-fit/
+    cache = RunCache(out / "runs_cache", problem_identity(problem, description))
+    compare_again = functools.partial(compare, study, seeds=seeds, progress=progress, overwrite=True, keep_runs=True)
+    before = compare_again(model, out / "before")
+    fit_dir = out / "after-fit" if (out / "after-fit" / "compare.json").exists() else out / "after"
+    after = compare_again(fitted, fit_dir)
     # before: nothing fitted (dof = n); after: the free parameters were fitted to this study
     n_free = problem.space.size
     chi2_before = before["chi2"]["total"]
@@ -117,6 +154,7 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
     chi2_after = after["chi2"]["total"]
     dof_after = max(1, after["chi2"]["n_compared"] - n_free)
     chi2_dof_after = chi2_after / dof_after
+    p_after = float(chi2_distribution.sf(chi2_after, dof_after))
     identify = functools.partial(
         identifiability,
         history,
@@ -133,17 +171,63 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
     if len(seeds) >= 2 and min(ident["constrained"].values()) < MIN_CONSTRAINED:  # 2 fills: a slope error
         # the history's points too close together for their slopes to rise above the fill noise: measure
         # the slopes with paired fills at a step set by the range instead (calibrate/fd_jacobian.py)
-        J, cov, fd_cost = paired_jacobian(problem, theta, seeds, progress=progress, desc="identifiability: slopes")
+        J, cov, fd_cost = paired_jacobian(
+            problem, theta, seeds, progress=progress, desc="identifiability: slopes", cache=cache
+        )
         source = f"paired finite differences of complete runs over {len(seeds)} fills"
         local = ident
         ident = identify(jacobian=(J, cov, source))
         ident["local_fit"] = {k: local[k] for k in ("jacobian", "jacobian_std", "fisher", "param_std", "constrained")}
     slice_cost = 0
-    loose = [k for k, name in enumerate(problem.space.names) if ident["constrained"][name] < MIN_CONSTRAINED]
-    if len(seeds) >= 2 and loose:
-        # no slope even from paired fills (an effect that saturates, session 13): scan chi² along the range
-        ident["slices"], slice_cost = chi2_slices(problem, theta, loose, seeds, progress=progress)
-        _use_slices(ident)
+    names = list(problem.space.names)
+    loose = [k for k, name in enumerate(names) if ident["constrained"][name] < MIN_CONSTRAINED]
+    misfit = p_after < MISFIT_P
+    scanned = list(range(len(names))) if misfit else loose
+    if len(seeds) >= 2 and scanned:
+        # no slope even from paired fills (an effect that saturates, session 13), or a model that still misses
+        # the data (a fit stopped short by its noisy loss, session 14): scan chi² along the range
+        ident["slices"], slice_cost = chi2_slices(problem, theta, scanned, seeds, progress=progress, cache=cache)
+        ident["slice_reason"] = (
+            f"the model still misses the data after the fit (chi2/dof {chi2_dof_after:.3g}, p = {p_after:.2g})"
+            if misfit
+            else "the slopes leave a parameter at its prior"
+        )
+        free = {names[k] for k in loose}
+        moved = ruled_out_point(ident["slices"])
+        if moved is not None:
+            k = names.index(moved)
+            scan, cost = refine_slice(problem, theta, k, ident["slices"][moved], seeds, progress=progress, cache=cache)
+            ident["slices"][moved] = scan
+            slice_cost += cost
+            new = valley_vertex(scan)
+            ident["moved"] = {
+                "parameter": moved,
+                "from": float(theta[k]),
+                "to": new,
+                "chi2_at_fit": scan["theta_chi2"],
+                "chi2_best_scanned": float(min(scan["chi2"])),
+                "chi2_dof_after_fit": chi2_dof_after,
+                "note": "the scan ruled out the fit's value; the Jacobian and the other scans are the fit's point's",
+            }
+            theta = theta.copy()
+            theta[k] = new
+            fitted = calibrated_model(model, names, theta)
+            if fit_dir == out / "after":  # keep the fit's own compare beside the moved one
+                shutil.rmtree(out / "after-fit", ignore_errors=True)
+                (out / "after").rename(out / "after-fit")
+            after = compare_again(fitted, out / "after")
+            chi2_after = after["chi2"]["total"]
+            dof_after = max(1, after["chi2"]["n_compared"] - n_free)
+            chi2_dof_after = chi2_after / dof_after
+            p_after = float(chi2_distribution.sf(chi2_after, dof_after))
+            free.add(moved)
+        _use_slices(ident, free)
+    else:
+        ident["param_std_source"] = dict.fromkeys(ident["param_std"], "laplace")
+    if "moved" not in ident and fit_dir != out / "after":  # an earlier run moved it; this one did not
+        shutil.rmtree(out / "after", ignore_errors=True)
+        fit_dir.rename(out / "after")
+    _scale_for_misfit(ident, chi2_dof_after)
     title = f"study {study.path}: {len(history)} evaluations"
     if ident.get("slices"):
         plot_slices(out / "slices.png", ident["slices"], problem.space.lower, problem.space.upper, problem.space.names)
@@ -165,6 +249,7 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
         "chi2_dof_after": chi2_dof_after,
         "chi2_after": chi2_after,
         "dof_after": dof_after,
+        "chi2_p_after": p_after,
         "fit_loss": best["loss"],
         "stopped": meta.get("stopped"),
         "cost": {
@@ -196,6 +281,7 @@ def _report(result, before, after) -> str:
         "",
         chi2_summary(result),
         "",
+        *_move_and_scale_words(result),
         "| parameter | calibrated | ± std (Laplace, or the chi2 slice that closes) | constrained (1 - std / prior) |",
         "|---|---|---|---|",
     ]
@@ -217,6 +303,29 @@ def _report(result, before, after) -> str:
             )
     lines += ["", "![loss](loss.png)", "", "Reports: [before](before/report.md), [after](after/report.md)", ""]
     return "\n".join(lines)
+
+
+def _move_and_scale_words(result) -> list[str]:
+    """Lines for the report: a value moved by its scan, and stds widened for a model that misfits."""
+    ident = result.get("identifiability", {})
+    lines = []
+    m = ident.get("moved")
+    if m:
+        lines += [
+            f"The fit stopped at {m['parameter']} = {m['from']:.4g} (chi2 {m['chi2_at_fit']:.4g} over the "
+            f"confirmation fills, chi2/dof {m['chi2_dof_after_fit']:.3g} after it), which its chi2 scan rules out "
+            f"(best scanned chi2 {m['chi2_best_scanned']:.4g}): it was moved to the scan's valley, {m['to']:.4g}, "
+            "and the 'after' compare ran there.",
+            "",
+        ]
+    scale = ident.get("misfit_scale", 1.0)
+    if scale > 1.0:
+        lines += [
+            f"chi2/dof after is {scale**2:.3g} > 1: the stds the data give are multiplied by sqrt of it, "
+            f"{scale:.3g} (the Particle Data Group's scale factor for errors of a model that misfits).",
+            "",
+        ]
+    return lines
 
 
 def chi2_summary(result) -> str:

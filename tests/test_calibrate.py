@@ -370,6 +370,67 @@ def test_a_calibration_left_at_its_prior_scans_chi2_along_the_range(tmp_path, mo
     assert (out / "slices.png").exists() and "effects.air_drag: the data" in (out / "report.md").read_text()
 
 
+def test_a_fit_that_stops_short_of_the_minimum_is_moved_by_its_scan(tmp_path, monkeypatch):
+    """calibrate --study when the model still misfits after the fit (forced here: MISFIT_P > 1 calls every fit
+    a misfit): every calibrated parameter is scanned; a fit left near the far bound (air drag 95, one
+    iteration, truth 3.0; chi² 34 there, 8.9 at 6.25 over the same fills) is ruled out by its scan, the scan
+    is refined around its best value (quarters of the gaps to its neighbours, same fills), the value moves
+    into the scan's allowed interval, the 'after' compare runs again there (its model has the new strength)
+    and the report says so; rerun in the same folder, it simulates nothing and gives the same result;
+    20 particles, one experiment."""
+    from test_hidden_effect import ONE_EXPERIMENT
+
+    import calibrate.study_job as study_job
+    from calibrate.config import OptimizerConfig
+    from jaxdem.study import load_model, load_study
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(ONE_EXPERIMENT)
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    model = load_model(None).with_effect("air_drag", 100.0, (0.0, 100.0))
+    optimizer = OptimizerConfig(starts=1, seeds=1, iterations=1, windows=1, window_steps=30)
+    monkeypatch.setattr(study_job, "MISFIT_P", 1.01)
+    out = tmp_path / "cal"
+    cal = study_job.calibrate_study(
+        load_study(tmp_path / "study"), model, out, optimizer=optimizer, confirm_seeds=2, progress=False
+    )
+    ident = cal["identifiability"]
+    moved = ident["moved"]
+    scan = ident["slices"]["effects.air_drag"]
+    assert moved["parameter"] == "effects.air_drag" and moved["from"] > 80.0
+    assert scan["refined"] and set(scan["refined"]) <= set(scan["values"]) and len(scan["values"]) > 6
+    lo, hi = scan["interval"]
+    assert cal["params"]["effects.air_drag"] == moved["to"] and lo <= moved["to"] <= hi and moved["to"] < 50.0
+    assert moved["chi2_best_scanned"] < moved["chi2_at_fit"]
+    after = json.loads((out / "after" / "compare.json").read_text())
+    assert after["model_summary"]["effects"]["air_drag"]["strength"] == moved["to"]
+    assert cal["fitted_model"]["effects"]["air_drag"] == moved["to"]
+    assert "it was moved to the scan's valley" in (out / "report.md").read_text()
+    assert ident["misfit_scale"] == max(1.0, np.sqrt(cal["chi2_dof_after"]))
+    assert (out / "after-fit" / "compare.json").exists()  # the fit's own compare, kept
+
+    # rerun in the same folder (a job killed at its end): nothing is simulated again, the result is the same
+    import calibrate.optimize
+    import calibrate.rollout
+    import jaxdem.study.simulate
+
+    def no_runs(*args, **kwargs):
+        raise AssertionError("the rerun simulated again")
+
+    for module, name in (
+        (calibrate.rollout, "forward"),
+        (calibrate.optimize, "forward"),
+        (jaxdem.study.simulate, "run_aor"),
+    ):
+        monkeypatch.setattr(module, name, no_runs)
+    again = study_job.calibrate_study(
+        load_study(tmp_path / "study"), model, out, optimizer=optimizer, confirm_seeds=2, progress=False
+    )
+    assert again["params"] == cal["params"] and again["identifiability"]["moved"] == moved
+    assert again["chi2_after"] == cal["chi2_after"] and again["cost"]["particle_steps"] == cal["cost"]["particle_steps"]
+
+
 def test_a_checkpoint_of_another_problem_in_the_same_folder_is_not_resumed(tmp_path):
     """optimize() keys its checkpoint on what it runs, not only on the job's description: the same
     description (study and model path, optimiser) with another effect strength as start -- a model edited in
@@ -401,3 +462,37 @@ def test_a_checkpoint_of_another_problem_in_the_same_folder_is_not_resumed(tmp_p
     other = run(4.0)
     assert [h["theta"][0] for h in other] == [pytest.approx(4.0, rel=1e-12)]
     assert [h["theta"][0] for h in first] == [pytest.approx(1.0, rel=1e-12)]
+
+
+def test_complete_runs_already_done_are_read_back_not_run_again(tmp_path, monkeypatch):
+    """calibrate.run_cache.RunCache through calibrate.rollout.run_points: a second call with the same points,
+    seeds and identity returns the first call's observables and particle-steps exactly and runs nothing (the
+    forward pass is made to fail); another point, other seeds or another identity are not read from it;
+    20 particles, one experiment, one fill."""
+    from test_hidden_effect import ONE_EXPERIMENT
+
+    import calibrate.rollout as rollout
+    from calibrate.config import ConfirmConfig, OptimizerConfig
+    from calibrate.problem import from_study
+    from calibrate.run_cache import RunCache
+    from jaxdem.study import load_model, load_study
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(ONE_EXPERIMENT)
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    model = load_model(None).with_effect("air_drag", 1.0, (0.0, 10.0))
+    problem = from_study(load_study(tmp_path / "study"), model, OptimizerConfig(starts=1, seeds=1), ConfirmConfig(1, 1))
+    cache = RunCache(tmp_path / "cache", {"study": "one experiment"})
+    first = rollout.run_points(problem, [[1.0], [2.0]], (0,), cache=cache)
+    assert first[1] > 0 and len(first[0][0]) == 2
+
+    def no_runs(*args, **kwargs):
+        raise AssertionError("a cached call ran the simulation again")
+
+    monkeypatch.setattr(rollout, "forward", no_runs)
+    again = rollout.run_points(problem, np.array([[1.0], [2.0]]), [0], cache=cache)
+    assert json.dumps(again) == json.dumps(first)
+    for points, seeds, other in (([[1.0], [2.5]], (0,), cache), ([[1.0], [2.0]], (1,), cache)):
+        assert other.get(points, seeds) is None
+    assert RunCache(tmp_path / "cache", {"study": "another"}).get([[1.0], [2.0]], (0,)) is None
