@@ -89,7 +89,8 @@ def plot_tradeoff(path, history, names, target, jacobian_row, theta0, lower, upp
 
 def plot_slices(path, slices: dict, lower, upper, names):
     """chi² (± its simulation standard error) along each scanned parameter's range
-    (:mod:`calibrate.slices`), the allowed values filled, the calibrated value marked."""
+    (:mod:`calibrate.slices`), the allowed values filled, the calibrated value marked (and where the fit
+    stopped, when its scan moved it)."""
     scanned = list(slices)
     fig, axes = plt.subplots(1, len(scanned), figsize=(4.2 * len(scanned), 3.4), squeeze=False)
     for ax, name in zip(axes[0], scanned, strict=True):
@@ -101,7 +102,9 @@ def plot_slices(path, slices: dict, lower, upper, names):
         ax.errorbar(v, chi2, yerr=se, fmt="-", color="0.5", lw=1, capsize=3)
         ax.plot(v[allowed > 0], chi2[allowed > 0], "o", color="tab:green", label="allowed (2σ)")
         ax.plot(v[allowed == 0], chi2[allowed == 0], "x", color="tab:red", ms=8, label="ruled out")
-        ax.axvline(s["theta"] / factor, color="k", ls="--", lw=0.8, label="calibrated")
+        ax.axvline(s.get("calibrated", s["theta"]) / factor, color="k", ls="--", lw=0.8, label="calibrated")
+        if "calibrated" in s:  # the scan ruled out where the fit stopped and moved it (calibrate/study_job.py)
+            ax.axvline(s["theta"] / factor, color="tab:red", ls=":", lw=0.8, label="the fit stopped here")
         lo, hi = (x / factor for x in s["interval"])
         ax.axvspan(lo, hi, color="tab:green", alpha=0.12, lw=0)
         ends = slice_ends(s)

@@ -209,6 +209,7 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
                 "chi2_dof_after_fit": chi2_dof_after,
                 "note": "the scan ruled out the fit's value; the Jacobian and the other scans are the fit's point's",
             }
+            scan["calibrated"] = new  # the plot marks both: where the fit stopped and where it moved
             theta = theta.copy()
             theta[k] = new
             fitted = calibrated_model(model, names, theta)

@@ -409,6 +409,7 @@ def test_a_fit_that_stops_short_of_the_minimum_is_moved_by_its_scan(tmp_path, mo
     assert "it was moved to the scan's valley" in (out / "report.md").read_text()
     assert ident["misfit_scale"] == max(1.0, np.sqrt(cal["chi2_dof_after"]))
     assert (out / "after-fit" / "compare.json").exists()  # the fit's own compare, kept
+    assert scan["calibrated"] == moved["to"] and (out / "slices.png").exists()
 
     # rerun in the same folder (a job killed at its end): nothing is simulated again, the result is the same
     import calibrate.optimize
