@@ -64,8 +64,18 @@ def _calibrate_study(args) -> int:
         return 2
     print(f"chi2/dof before {result['chi2_dof_before']:.2f} -> after {result['chi2_dof_after']:.2f}")
     print(f"  {chi2_summary(result)}")
+    ident = result["identifiability"]
+    source = ident.get("param_std_source", {})
     for k, v in result["params"].items():
-        print(f"  {k:<26} {v:10.4g} ± {result['param_std'][k]:.3g}")
+        print(f"  {k:<26} {v:10.4g} ± {result['param_std'][k]:.3g}  ({source.get(k, 'laplace')})")
+    if ident.get("moved"):
+        m = ident["moved"]
+        print(
+            f"  the fit stopped at {m['parameter']} = {m['from']:.4g}; its chi2 scan ruled that out: "
+            f"moved to {m['to']:.4g}"
+        )
+    if ident.get("misfit_scale", 1.0) > 1.0:
+        print(f"  stds widened x{ident['misfit_scale']:.3g}: the model does not fit to within the stated errors")
     print(f"-> {args.out}/calibration.json, {args.out}/report.md")
     return 0
 

@@ -497,3 +497,29 @@ def test_complete_runs_already_done_are_read_back_not_run_again(tmp_path, monkey
     for points, seeds, other in (([[1.0], [2.5]], (0,), cache), ([[1.0], [2.0]], (1,), cache)):
         assert other.get(points, seeds) is None
     assert RunCache(tmp_path / "cache", {"study": "another"}).get([[1.0], [2.0]], (0,)) is None
+
+
+def test_calibrate_study_command_prints_each_std_with_its_source(tmp_path):
+    """`jaxdem calibrate --study STUDY --model MODEL`: exit 0, the before/after line, one line per calibrated
+    parameter naming where its std comes from, and calibration.json with its promised keys; 20 particles,
+    one experiment, one iteration, three confirmation fills."""
+    from test_hidden_effect import ONE_EXPERIMENT
+
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(ONE_EXPERIMENT)
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    model = tmp_path / "model.toml"
+    model.write_text("[effects.air_drag]\nstrength = 1.0\nbounds = [0.0, 10.0]\n")
+    out = tmp_path / "cal"
+    r = run_cli(
+        ["calibrate", "--study", str(tmp_path / "study"), "--model", str(model), "--out", str(out), "--no-progress"]
+        + ["--starts", "1", "--seeds", "1", "--iterations", "1", "--windows", "1", "--window-steps", "30"]
+    )
+    assert r.returncode == 0, r.stderr
+    result = json.loads((out / "calibration.json").read_text())
+    source = result["identifiability"]["param_std_source"]["effects.air_drag"]
+    assert "chi2/dof before" in r.stdout and f"({source})" in r.stdout and "effects.air_drag" in r.stdout
+    assert {"params", "param_std", "chi2_dof_before", "chi2_dof_after", "chi2_p_after", "cost"} <= set(result)
+    assert result["identifiability"]["misfit_scale"] >= 1.0
