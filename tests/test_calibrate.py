@@ -335,29 +335,45 @@ def test_study_summary_names_chi2_and_dof_when_chi2_dof_rises_as_chi2_falls():
     assert "rose" not in better
 
 
+def one_experiment_study(tmp_path):
+    """tmp_path/study: test_hidden_effect's one-experiment, 20-particle design, synthesized (seeded)."""
+    from test_hidden_effect import ONE_EXPERIMENT
+
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(ONE_EXPERIMENT)
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    return tmp_path / "study"
+
+
+def calibrate_tiny_study(tmp_path, strength: float, upper: float):
+    """calibrate_study of air drag in [0, upper] from ``strength`` on :func:`one_experiment_study`, one
+    iteration of one start and one fill, two confirmation fills, into tmp_path/cal (made if missing)."""
+    from calibrate.config import OptimizerConfig
+    from calibrate.study_job import calibrate_study
+    from jaxdem.study import load_model, load_study
+
+    if not (tmp_path / "study").exists():
+        one_experiment_study(tmp_path)
+    model = load_model(None).with_effect("air_drag", strength, (0.0, upper))
+    optimizer = OptimizerConfig(starts=1, seeds=1, iterations=1, windows=1, window_steps=30)
+    return calibrate_study(
+        load_study(tmp_path / "study"), model, tmp_path / "cal", optimizer=optimizer, confirm_seeds=2, progress=False
+    )
+
+
 def test_a_calibration_left_at_its_prior_scans_chi2_along_the_range(tmp_path, monkeypatch):
     """calibrate --study's last resort for a parameter the slopes leave free (forced here by asking for
     more than any data can give, MIN_CONSTRAINED > 1): paired finite differences, then complete runs at the
     point and at 0/25/50/75/100 % of the range over the confirmation fills. The scan's values are those,
     its chi² finite and non-negative, its cost counted, and the report, the plot and the std's source say
     what it found; on a one-experiment, 20-particle study, one iteration."""
-    from test_hidden_effect import ONE_EXPERIMENT
-
     import calibrate.study_job as study_job
-    from calibrate.config import OptimizerConfig
-    from jaxdem.study import load_model, load_study
-    from jaxdem.study.synthetic import synthesize
 
-    design = tmp_path / "design.toml"
-    design.write_text(ONE_EXPERIMENT)
-    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
-    model = load_model(None).with_effect("air_drag", 1.0, (0.0, 10.0))
-    optimizer = OptimizerConfig(starts=1, seeds=1, iterations=1, windows=1, window_steps=30)
     monkeypatch.setattr(study_job, "MIN_CONSTRAINED", 1.01)
     out = tmp_path / "cal"
-    cal = study_job.calibrate_study(
-        load_study(tmp_path / "study"), model, out, optimizer=optimizer, confirm_seeds=2, progress=False
-    )
+    cal = calibrate_tiny_study(tmp_path, 1.0, 10.0)
     scan = cal["identifiability"]["slices"]["effects.air_drag"]
     theta = cal["params"]["effects.air_drag"]
     assert scan["values"] == sorted([theta, 0.0, 2.5, 5.0, 7.5, 10.0])
@@ -378,23 +394,11 @@ def test_a_fit_that_stops_short_of_the_minimum_is_moved_by_its_scan(tmp_path, mo
     into the scan's allowed interval, the 'after' compare runs again there (its model has the new strength)
     and the report says so; rerun in the same folder, it simulates nothing and gives the same result;
     20 particles, one experiment."""
-    from test_hidden_effect import ONE_EXPERIMENT
-
     import calibrate.study_job as study_job
-    from calibrate.config import OptimizerConfig
-    from jaxdem.study import load_model, load_study
-    from jaxdem.study.synthetic import synthesize
 
-    design = tmp_path / "design.toml"
-    design.write_text(ONE_EXPERIMENT)
-    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
-    model = load_model(None).with_effect("air_drag", 100.0, (0.0, 100.0))
-    optimizer = OptimizerConfig(starts=1, seeds=1, iterations=1, windows=1, window_steps=30)
     monkeypatch.setattr(study_job, "MISFIT_P", 1.01)
     out = tmp_path / "cal"
-    cal = study_job.calibrate_study(
-        load_study(tmp_path / "study"), model, out, optimizer=optimizer, confirm_seeds=2, progress=False
-    )
+    cal = calibrate_tiny_study(tmp_path, 100.0, 100.0)
     ident = cal["identifiability"]
     moved = ident["moved"]
     scan = ident["slices"]["effects.air_drag"]
@@ -425,9 +429,7 @@ def test_a_fit_that_stops_short_of_the_minimum_is_moved_by_its_scan(tmp_path, mo
         (jaxdem.study.simulate, "run_aor"),
     ):
         monkeypatch.setattr(module, name, no_runs)
-    again = study_job.calibrate_study(
-        load_study(tmp_path / "study"), model, out, optimizer=optimizer, confirm_seeds=2, progress=False
-    )
+    again = calibrate_tiny_study(tmp_path, 100.0, 100.0)
     assert again["params"] == cal["params"] and again["identifiability"]["moved"] == moved
     assert again["chi2_after"] == cal["chi2_after"] and again["cost"]["particle_steps"] == cal["cost"]["particle_steps"]
 
@@ -438,17 +440,12 @@ def test_a_checkpoint_of_another_problem_in_the_same_folder_is_not_resumed(tmp_p
     place, or session 14's proof, whose wall-friction calibration would have resumed the killed air-drag one
     -- starts afresh (its first point is its own start), while the same problem again resumes (no new
     evaluation: the history is the first run's, bit for bit)."""
-    from test_hidden_effect import ONE_EXPERIMENT
-
     from calibrate.config import ConfirmConfig, OptimizerConfig
     from calibrate.optimize import optimize
     from calibrate.problem import from_study
     from jaxdem.study import load_model, load_study
-    from jaxdem.study.synthetic import synthesize
 
-    design = tmp_path / "design.toml"
-    design.write_text(ONE_EXPERIMENT)
-    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    one_experiment_study(tmp_path)
     study = load_study(tmp_path / "study")
     optimizer = OptimizerConfig(starts=1, seeds=1, iterations=1, windows=1, window_steps=30, start="best-fit")
     description = {"study": str(study.path), "model": "None"}  # the same for both models below
@@ -470,18 +467,13 @@ def test_complete_runs_already_done_are_read_back_not_run_again(tmp_path, monkey
     seeds and identity returns the first call's observables and particle-steps exactly and runs nothing (the
     forward pass is made to fail); another point, other seeds or another identity are not read from it;
     20 particles, one experiment, one fill."""
-    from test_hidden_effect import ONE_EXPERIMENT
-
     import calibrate.rollout as rollout
     from calibrate.config import ConfirmConfig, OptimizerConfig
     from calibrate.problem import from_study
     from calibrate.run_cache import RunCache
     from jaxdem.study import load_model, load_study
-    from jaxdem.study.synthetic import synthesize
 
-    design = tmp_path / "design.toml"
-    design.write_text(ONE_EXPERIMENT)
-    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    one_experiment_study(tmp_path)
     model = load_model(None).with_effect("air_drag", 1.0, (0.0, 10.0))
     problem = from_study(load_study(tmp_path / "study"), model, OptimizerConfig(starts=1, seeds=1), ConfirmConfig(1, 1))
     cache = RunCache(tmp_path / "cache", {"study": "one experiment"})
@@ -503,13 +495,8 @@ def test_calibrate_study_command_prints_each_std_with_its_source(tmp_path):
     """`jaxdem calibrate --study STUDY --model MODEL`: exit 0, the before/after line, one line per calibrated
     parameter naming where its std comes from, and calibration.json with its promised keys; 20 particles,
     one experiment, one iteration, three confirmation fills."""
-    from test_hidden_effect import ONE_EXPERIMENT
 
-    from jaxdem.study.synthetic import synthesize
-
-    design = tmp_path / "design.toml"
-    design.write_text(ONE_EXPERIMENT)
-    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    one_experiment_study(tmp_path)
     model = tmp_path / "model.toml"
     model.write_text("[effects.air_drag]\nstrength = 1.0\nbounds = [0.0, 10.0]\n")
     out = tmp_path / "cal"
