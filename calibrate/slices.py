@@ -48,6 +48,10 @@ from .score_test import chi2_se, point_chi2
 # of each scanned parameter's range, besides the point itself; the bounds are in it, so that "open above"
 # means the upper bound itself is allowed, not only the last value scanned below it
 SLICE_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
+# a scan that looks for a minimum the fit missed (calibrate/study_job.py: MISFIT_P) needs a finer grid: session 15's
+# small_wall_friction has its valley (chi² 22 at -0.4 against 90 at the fit's +0.12, fills 2000-2002) between the
+# quarter points -0.5 and -0.275 of its range [-0.5, 0.4], where the 5-point grid saw chi² 92 and 57
+MISFIT_FRACTIONS = tuple(float(x) for x in np.linspace(0.0, 1.0, 9))
 DELTA_CHI2 = 4.0  # chi² above the minimum at the edge of a one-parameter 2σ interval
 
 
@@ -129,14 +133,17 @@ def _summarize(problem, values, means, spreads, n: int, theta: float) -> dict:
     return summary
 
 
-def chi2_slices(problem, theta, indices, seeds, *, progress=False, cache=None) -> tuple[dict, int]:
+def chi2_slices(
+    problem, theta, indices, seeds, *, fractions=SLICE_FRACTIONS, progress=False, cache=None
+) -> tuple[dict, int]:
     """See the module docstring; returns ({parameter name: :func:`slice_summary` + ``theta``}, particle-steps).
-    ``cache``: a :class:`calibrate.run_cache.RunCache` (a rerun reads back the slices already run)."""
+    ``fractions``: of each range, the values scanned besides theta; ``cache``: a
+    :class:`calibrate.run_cache.RunCache` (a rerun reads back the slices already run)."""
     lower, upper = problem.space.arrays()
     out, cost = {}, 0
     for k in indices:
         name = problem.space.names[k]
-        points = slice_points(theta, lower, upper, k)
+        points = slice_points(theta, lower, upper, k, fractions)
         rows, steps = complete_runs(
             problem, points, seeds, progress=progress, desc=f"identifiability: {name} slice", cache=cache
         )
@@ -226,6 +233,7 @@ def slice_words(name: str, s: dict, lower: float, upper: float) -> str:
 
 __all__ = [
     "DELTA_CHI2",
+    "MISFIT_FRACTIONS",
     "SLICE_FRACTIONS",
     "chi2_slices",
     "refine_slice",

@@ -25,7 +25,8 @@ where that still leaves it at its prior, chi² is scanned along its range
 (``identifiability.param_std_source`` says where each std comes from).
 
 Where the calibrated model still misses the data (chi² after the fit above its
-``MISFIT_P`` quantile for its dof), every calibrated parameter is scanned: a fit
+``MISFIT_P`` quantile for its dof), every calibrated parameter is scanned, on a
+finer grid (``MISFIT_FRACTIONS``: eighths of the range): a fit
 whose noisy loss stopped it short of the minimum (session 14, small_wall_friction:
 +0.12 for a truth of -0.4, chi²/dof 6.0 after) is found out when a scan rules out
 the calibrated value. Then the scan is refined around its best value, the parameter
@@ -58,7 +59,15 @@ from .plots import plot_loss, plot_parameters, plot_slices
 from .problem import from_study
 from .progress import Progress
 from .run_cache import RunCache
-from .slices import chi2_slices, refine_slice, ruled_out_point, slice_words, valley_vertex
+from .slices import (
+    MISFIT_FRACTIONS,
+    SLICE_FRACTIONS,
+    chi2_slices,
+    refine_slice,
+    ruled_out_point,
+    slice_words,
+    valley_vertex,
+)
 
 CONFIRM_SEED0 = 2000  # disjoint from the seeds 0... of the fit and 1000... of synthetic studies
 # below this (1 - posterior std / prior std) for any parameter, the history's local Jacobian is replaced by
@@ -186,7 +195,10 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
     if len(seeds) >= 2 and scanned:
         # no slope even from paired fills (an effect that saturates, session 13), or a model that still misses
         # the data (a fit stopped short by its noisy loss, session 14): scan chi² along the range
-        ident["slices"], slice_cost = chi2_slices(problem, theta, scanned, seeds, progress=progress, cache=cache)
+        fractions = MISFIT_FRACTIONS if misfit else SLICE_FRACTIONS  # a minimum the fit missed may be narrow
+        ident["slices"], slice_cost = chi2_slices(
+            problem, theta, scanned, seeds, fractions=fractions, progress=progress, cache=cache
+        )
         ident["slice_reason"] = (
             f"the model still misses the data after the fit (chi2/dof {chi2_dof_after:.3g}, p = {p_after:.2g})"
             if misfit
