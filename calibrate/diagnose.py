@@ -49,7 +49,9 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
    experiment, as many as the budget leaves room for), replaces their chi² by
    these better-averaged ones and ranks again (:func:`calibrate.tie_break.tie_break`).
 
-Costs are counted in simulated particle-steps like every job.
+Costs are counted in simulated particle-steps like every job. Rerun in the same folder, a diagnosis
+resumes: its fit and refit from their checkpoints (``fit/``, ``refit/``), its complete runs from
+``runs_cache/`` (:mod:`calibrate.run_cache`); only a static candidate's step (``size_spread``) runs again.
 
 This module holds the orchestration and the confirmation line (:func:`line_points`,
 :func:`extension_multiple`); the parts live apart: :mod:`calibrate.candidates` (which effects, their
@@ -85,10 +87,11 @@ from .diagnosis_budget import (
     calibration_reference,
 )
 from .diagnosis_report import _plot, explain, recommended_strength
-from .optimize import optimize
+from .optimize import optimize, problem_identity
 from .point_runs import complete_runs, evaluate, fd_evaluate
 from .problem import from_study
 from .progress import Progress
+from .run_cache import RunCache
 from .score_test import ALPHA, ONE_SIDED, RIVAL_MARGIN, _efficient, chi2_se, point_chi2, rank, rivals, score_test
 from .tie_break import TIE_BREAK_FILLS, tie_break
 
@@ -272,11 +275,18 @@ def diagnose(
     static = [c for c in candidates if not get_entry(c).traced]
     extra = [(c, DEFAULT_BOUNDS.get(c, (-1.0, 1.0))) for c in traced]
     full = from_study(study, model, optimizer, confirm, extra_effects=extra)
+    # complete runs already done are read back when the diagnosis is rerun in the same folder (run_cache.py)
+    cache = RunCache(
+        out / "runs_cache",
+        problem_identity(full, {"diagnose": str(study.path), "model_identity": model.identity(), "seeds": seeds}),
+    )
     theta0 = np.concatenate([theta_present, np.zeros(len(traced))])
     if jacobian == "surrogate":
         at = evaluate(full, theta0, seeds, progress=progress, desc="diagnose: score test")
     elif jacobian == "complete-runs":
-        at = fd_evaluate(full, theta0, seeds, progress=progress, desc="diagnose: score test (complete runs)")
+        at = fd_evaluate(
+            full, theta0, seeds, progress=progress, desc="diagnose: score test (complete runs)", cache=cache
+        )
     else:
         raise ParameterError(f"jacobian must be 'complete-runs' or 'surrogate', got {jacobian!r}")
     cost["score"] += at["particle_steps"]
@@ -320,7 +330,9 @@ def diagnose(
         points, owners, multiples = line_points(
             J[good][:, : p0 + len(traced)], sigma[good], present_names, traced, ranking, theta0, lo, hi
         )
-        rows, steps = complete_runs(full, points, seeds, progress=progress, desc="diagnose: confirm along the fit")
+        rows, steps = complete_runs(
+            full, points, seeds, progress=progress, desc="diagnose: confirm along the fit", cache=cache
+        )
         cost["refit"] += steps
         per_point = steps / len(points)
         reference = calibration_reference(per_point, len(seeds), optimizer, fit_cost=cost["fit"])
@@ -381,7 +393,7 @@ def diagnose(
                 )
                 break
             rows, steps = complete_runs(
-                full, ext, seeds, progress=progress, desc=f"diagnose: extend {lead['effect']} to {m:g}x"
+                full, ext, seeds, progress=progress, desc=f"diagnose: extend {lead['effect']} to {m:g}x", cache=cache
             )
             cost["refit"] += steps
             chi2_m = point_chi2(rows[0][0], keys, measured, sigma, good)
@@ -483,6 +495,7 @@ def diagnose(
             per_fill=per_point / len(seeds) if traced else 0.0,
             room=_budget_room(cost, reference, budget_calibrations),
             progress=progress,
+            cache=cache,
         )
         if "particle_steps" in tie:
             cost["tie_break"] = tie["particle_steps"]

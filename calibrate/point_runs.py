@@ -49,7 +49,7 @@ def evaluate(problem, theta, seeds, *, gradients=True, progress=False, desc="eva
     return {"mean": mean, "std": std, "loss": loss, "d": d_obs, "particle_steps": cost}
 
 
-def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> dict:
+def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate", cache=None) -> dict:
     """Like :func:`evaluate`, but d(mean)/d(theta) by forward differences of complete runs.
 
     One batch per experiment holds the point and the P shifted points (step ``FD_STEP`` of each
@@ -61,7 +61,7 @@ def fd_evaluate(problem, theta, seeds, *, progress=False, desc="evaluate") -> di
     """
     points, steps = fd_points(theta, *problem.space.arrays())  # FD_STEP of each range, towards the inside
     P = len(steps)
-    rows, cost = complete_runs(problem, points, seeds, progress=progress, desc=desc)
+    rows, cost = complete_runs(problem, points, seeds, progress=progress, desc=desc, cache=cache)
     mean, std = rows[0][0], rows[0][1]
     # a value missing at the base or a shifted point gives a zero slope (the observable is left out)
     d = {}

@@ -21,7 +21,19 @@ TIE_BREAK_FILLS = 6
 
 
 def tie_break(
-    full, ranking, close, best_theta, seeds, n_fills, chi2_args, refit_dof, *, per_fill, room, progress=False
+    full,
+    ranking,
+    close,
+    best_theta,
+    seeds,
+    n_fills,
+    chi2_args,
+    refit_dof,
+    *,
+    per_fill,
+    room,
+    progress=False,
+    cache=None,
 ) -> dict:
     """Run the best points of the top candidate and of its rivals again over ``n_fills`` fills.
 
@@ -51,7 +63,9 @@ def tie_break(
         }
     seeds_tb = tuple(seeds) + tuple(range(max(seeds) + 1, max(seeds) + 1 + n - len(seeds)))
     points = np.array([best_theta[e] for e in names])
-    rows, steps = complete_runs(full, points, seeds_tb, progress=progress, desc=f"diagnose: tie-break over {n} fills")
+    rows, steps = complete_runs(
+        full, points, seeds_tb, progress=progress, desc=f"diagnose: tie-break over {n} fills", cache=cache
+    )
     by_name = {e["effect"]: e for e in ranking}
     for i, name in enumerate(names):
         entry = by_name[name]

@@ -235,6 +235,50 @@ def test_no_false_alarm_on_the_control(proofs):
     assert row["verdict"] == "none", row["ranking"]
 
 
+def test_a_diagnosis_rerun_in_its_folder_simulates_nothing_and_says_the_same(tmp_path, monkeypatch):
+    """diagnose twice into one folder, with a free parameter and two traced candidates (the present fit, the
+    score test's complete runs, the confirmation lines, the refit): the second time the forward passes and
+    the funnel runs are made to fail, and the diagnosis is the first one, ranking, verdict and cost; one
+    experiment of 20 particles, one fill, one iteration."""
+    import calibrate.optimize
+    import calibrate.point_runs
+    import calibrate.rollout
+    from calibrate.config import OptimizerConfig
+    from calibrate.diagnose import diagnose
+    from jaxdem.study import load_model, load_study
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(ONE_EXPERIMENT)
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    study = load_study(tmp_path / "study")
+    (tmp_path / "model.toml").write_text("[calibrate]\nstatic_friction = [0.3, 0.8]\n")
+    model = load_model(tmp_path / "model.toml")
+    optimizer = OptimizerConfig(starts=1, seeds=1, iterations=1, windows=1, window_steps=30)
+
+    def run():
+        diagnose(
+            study,
+            model,
+            tmp_path / "diag",
+            candidates=["air_drag", "wall_friction"],
+            optimizer=optimizer,
+            progress=False,
+            tie_break_fills=0,
+        )
+        d = json.loads((tmp_path / "diag" / "diagnosis.json").read_text())
+        return {k: d[k] for k in ("ranking", "verdict", "chi2_dof", "cost")}
+
+    first = run()
+
+    def no_runs(*args, **kwargs):
+        raise AssertionError("the rerun simulated again")
+
+    for module in (calibrate.rollout, calibrate.optimize, calibrate.point_runs):
+        monkeypatch.setattr(module, "forward", no_runs)
+    assert run() == first
+
+
 def test_diagnose_breaks_a_tie_with_more_fills(tmp_path, capsys, monkeypatch):
     """`jaxdem diagnose --tie-break-fills 3` on a one-experiment tiny study with two candidates: with the
     rival margin opened wide (every other candidate is a rival) the top candidate's and the rival's best
