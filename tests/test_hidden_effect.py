@@ -1,10 +1,11 @@
 """The hidden-effect proof at small scale, end to end with the engine (the proof itself is slow: ``-m slow``).
 
-Three shipped designs of four experiments of 100-180 particles and 0.6 s
+Four shipped designs of four experiments of 100-180 particles and 0.6 s
 (``small_rolling_friction``: tree-leaf fragments with rolling friction +0.25
 hidden, outlets of 40 and 48 mm; ``small_air_drag``: air drag C_d = 8 hidden,
-outlets of 32 and 36 mm; ``small_control``: small_air_drag's experiments, no
-hidden effect) go through the user's workflow
+outlets of 32 and 36 mm; ``small_wall_friction``: particle-wall friction 0.2
+instead of 0.6 hidden on small_control's experiments; ``small_control``:
+small_air_drag's experiments, no hidden effect) go through the user's workflow
 (:func:`calibrate.proof.prove_design`: synthesize, compare, diagnose, add the
 verdict, calibrate) and are scored against the answer key only at the end.
 The checks are the issue's targets:
@@ -12,7 +13,8 @@ The checks are the issue's targets:
 (a) compare flags the misfit: chi²/dof above 5;
 (b) diagnose ranks the hidden effect first and recommends it;
 (c) after adding it, calibration brings chi²/dof below 1.5 and recovers the
-    hidden strength within 2 of its reported (Laplace) std (two tests);
+    hidden strength within 2 of its reported std (Laplace, or a chi² scan that
+    closes on both sides) (two tests);
 (d) on the control, diagnose says ``none``.
 
 Each is a statistical statement about one noise realisation (the designs' fixed
@@ -175,11 +177,15 @@ def proofs(tmp_path_factory):
     optimizer = dataclasses.replace(OptimizerConfig(), starts=1, seeds=2, iterations=6)
     return {
         name: prove_design(name, root / name, optimizer=optimizer, progress=False)
-        for name in ("small_rolling_friction", "small_air_drag", "small_control")
+        for name in ("small_rolling_friction", "small_air_drag", "small_wall_friction", "small_control")
     }
 
 
-HIDDEN = {"small_rolling_friction": "rolling_friction", "small_air_drag": "air_drag"}
+HIDDEN = {
+    "small_rolling_friction": "rolling_friction",
+    "small_air_drag": "air_drag",
+    "small_wall_friction": "wall_friction",
+}
 ROLLING_FIT_MISS = (
     "measured in session 13 (runs/s13/proof-rf13, the redesigned small_rolling_friction: outlets 40/48 mm, truth "
     "+0.25): calibrated from the diagnosis's 0.3 (started at 0.28, 5 % inside the bound), recovered 0.268 against "
@@ -194,7 +200,7 @@ ROLLING_FIT = pytest.param("small_rolling_friction", marks=pytest.mark.xfail(str
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag"])
+@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag", "small_wall_friction"])
 def test_compare_flags_the_hidden_effect(proofs, design):
     row = proofs[design]
     assert row["compare_chi2_dof"] > 5.0, row["compare_chi2_dof"]
@@ -202,28 +208,32 @@ def test_compare_flags_the_hidden_effect(proofs, design):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag"])
+@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag", "small_wall_friction"])
 def test_diagnose_ranks_the_hidden_effect_first(proofs, design):
     # session 10 (runs/proof-ad10): confirmed chi2/dof air drag 0.86 at C_d 8.41 (cohesion 4.19, though its score
-    # was larger); session 13 (runs/s13/proof-rf13): rolling friction 2.07 at 0.3 (cohesion 6.42, air drag 4.81)
+    # was larger); session 13 (runs/s13/proof-rf13): rolling friction 2.07 at 0.3 (cohesion 6.42, air drag 4.81);
+    # session 14 (runs/s14/proof-wf14): wall friction first but not decisive, at the wrong sign (+0.201, 6.56 over
+    # the tie-break's 5 fills; rivals air drag 6.74 and rolling friction 2.21, not significant in the score test)
     row = proofs[design]
     assert row["ranking"][0]["effect"] == HIDDEN[design], row["ranking"]
     assert row["verdict"] == HIDDEN[design]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag"])
+@pytest.mark.parametrize("design", ["small_rolling_friction", "small_air_drag", "small_wall_friction"])
 def test_adding_it_brings_chi2_below_1_5(proofs, design):
     # small_rolling_friction, session 13: 1.05 over the fresh seeds 2000-2002 (compare gave 7.49 over 0-2);
-    # small_air_drag, session 10 (runs/proof-ad10): 0.83 (compare gave 10.6)
+    # small_air_drag, session 10 (runs/proof-ad10): 0.83 (compare gave 10.6); small_wall_friction, session 15
+    # (runs/s14/proof-wf14): 6.00 at the fit's +0.123, 0.98 after its chi2 scan moved it to -0.399 (compare gave 5.52)
     row = proofs[design]
     assert row["chi2_dof_after"] < 1.5, row
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", [ROLLING_FIT, "small_air_drag"])
+@pytest.mark.parametrize("design", [ROLLING_FIT, "small_air_drag", "small_wall_friction"])
 def test_adding_it_recovers_the_strength_within_2_sigma(proofs, design):
-    # small_air_drag, session 10: C_d 8.20 +- 0.35 against the truth's 8 (0.6 sigma)
+    # small_air_drag, session 10: C_d 8.20 +- 0.35 against the truth's 8 (0.6 sigma); small_wall_friction, session
+    # 15: -0.399 +- 0.014 (the chi2 scan's interval -0.416 to -0.388, closed on both sides) against -0.4
     row = proofs[design]
     assert row["checks"]["strength_within_2_sigma"], (row["recovered"], row["recovered_std"], row["truth"])
 
