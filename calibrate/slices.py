@@ -1,4 +1,5 @@
-"""Which values of a parameter the data allow, where its local slopes say nothing: chi² along its range.
+"""Which values of a parameter the data allow, where its local slopes say nothing or the model still
+misfits after its fit: chi² along its range.
 
 Contract: :func:`chi2_slices` takes the calibrated point ``theta`` and the indices of the
 parameters to scan; for each such parameter k it runs complete runs at ``theta`` with
