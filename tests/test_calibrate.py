@@ -365,13 +365,15 @@ def calibrate_tiny_study(tmp_path, strength: float, upper: float):
 
 def test_a_calibration_left_at_its_prior_scans_chi2_along_the_range(tmp_path, monkeypatch):
     """calibrate --study's last resort for a parameter the slopes leave free (forced here by asking for
-    more than any data can give, MIN_CONSTRAINED > 1): paired finite differences, then complete runs at the
-    point and at 0/25/50/75/100 % of the range over the confirmation fills. The scan's values are those,
+    more than any data can give, MIN_CONSTRAINED > 1; MISFIT_P 0 keeps the misfit scan, tested below, off):
+    paired finite differences, then complete runs at the point and at 0/25/50/75/100 % of the range over
+    the confirmation fills. The scan's values are those,
     its chi² finite and non-negative, its cost counted, and the report, the plot and the std's source say
     what it found; on a one-experiment, 20-particle study, one iteration."""
     import calibrate.study_job as study_job
 
     monkeypatch.setattr(study_job, "MIN_CONSTRAINED", 1.01)
+    monkeypatch.setattr(study_job, "MISFIT_P", 0.0)  # the scan for a loose parameter alone (quarter grid)
     out = tmp_path / "cal"
     cal = calibrate_tiny_study(tmp_path, 1.0, 10.0)
     scan = cal["identifiability"]["slices"]["effects.air_drag"]
