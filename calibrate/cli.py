@@ -58,7 +58,14 @@ def _calibrate_study(args) -> int:
 
     try:
         study, model = _study_inputs(args, args.study)
-        result = calibrate_study(study, model, args.out, optimizer=_optimizer(args), progress=not args.no_progress)
+        result = calibrate_study(
+            study,
+            model,
+            args.out,
+            optimizer=_optimizer(args),
+            misfit_scan=not args.no_misfit_scan,
+            progress=not args.no_progress,
+        )
     except (ParameterError, FileExistsError) as e:
         print(f"jaxdem calibrate: error: {e}", file=sys.stderr)
         return 2
@@ -213,6 +220,12 @@ def add_commands(sub) -> None:
     c.add_argument("--no-progress", action="store_true")
     c.add_argument("--study", help="calibrate a model (--model) on a study folder instead of a preset")
     c.add_argument("--model", help="model.toml for --study (its [calibrate] entries and effect bounds)")
+    c.add_argument(
+        "--no-misfit-scan",
+        action="store_true",
+        help="--study: where the calibrated model still misfits, do not scan chi² along every parameter's range "
+        "(P scans of ten points of complete runs; the stds are still widened by sqrt(chi2/dof))",
+    )
     _optimizer_arguments(c)
     c.set_defaults(func=_calibrate)
 

@@ -35,7 +35,10 @@ moves to the vertex of the valley (:func:`calibrate.slices.valley_vertex`), the
 ``identifiability.moved`` records from where to where and why. Every std that the data give (Laplace or a scan) is then
 multiplied by max(1, sqrt(chi²/dof after)) -- the Particle Data Group's scale
 factor: errors stated for a model that fits, widened by how much it does not
-(``identifiability.misfit_scale``; unscaled in ``param_std_unscaled``).
+(``identifiability.misfit_scale``; unscaled in ``param_std_unscaled``). The misfit
+scan costs P scans of ten points of complete runs over the confirmation fills
+(about 4 optimisations on the one-parameter small designs); ``misfit_scan=False``
+(``--no-misfit-scan``) leaves it out, the widening stays.
 """
 
 from __future__ import annotations
@@ -121,7 +124,9 @@ def _scale_for_misfit(ident: dict, chi2_dof: float) -> None:
             ident["param_std"][name] *= scale
 
 
-def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confirm_seeds=3, progress=True) -> dict:
+def calibrate_study(
+    study, model, out_dir, *, optimizer: OptimizerConfig, confirm_seeds=3, misfit_scan=True, progress=True
+) -> dict:
     from jaxdem.study.compare import compare
 
     out = Path(out_dir)
@@ -190,7 +195,7 @@ def calibrate_study(study, model, out_dir, *, optimizer: OptimizerConfig, confir
     slice_cost = 0
     names = list(problem.space.names)
     loose = [k for k, name in enumerate(names) if ident["constrained"][name] < MIN_CONSTRAINED]
-    misfit = p_after < MISFIT_P
+    misfit = misfit_scan and p_after < MISFIT_P
     scanned = list(range(len(names))) if misfit else loose
     if len(seeds) >= 2 and scanned:
         # no slope even from paired fills (an effect that saturates, session 13), or a model that still misses

@@ -494,9 +494,10 @@ def test_complete_runs_already_done_are_read_back_not_run_again(tmp_path, monkey
 
 
 def test_calibrate_study_command_prints_each_std_with_its_source(tmp_path):
-    """`jaxdem calibrate --study STUDY --model MODEL`: exit 0, the before/after line, one line per calibrated
-    parameter naming where its std comes from, and calibration.json with its promised keys; 20 particles,
-    one experiment, one iteration, three confirmation fills."""
+    """`jaxdem calibrate --study STUDY --model MODEL --no-misfit-scan`: exit 0, the before/after line, one line
+    per calibrated parameter naming where its std comes from, calibration.json with its promised keys, and no
+    scan made for the misfit (a scan for a parameter left at its prior may still run); 20 particles, one
+    experiment, one iteration, three confirmation fills."""
 
     one_experiment_study(tmp_path)
     model = tmp_path / "model.toml"
@@ -505,6 +506,7 @@ def test_calibrate_study_command_prints_each_std_with_its_source(tmp_path):
     r = run_cli(
         ["calibrate", "--study", str(tmp_path / "study"), "--model", str(model), "--out", str(out), "--no-progress"]
         + ["--starts", "1", "--seeds", "1", "--iterations", "1", "--windows", "1", "--window-steps", "30"]
+        + ["--no-misfit-scan"]
     )
     assert r.returncode == 0, r.stderr
     result = json.loads((out / "calibration.json").read_text())
@@ -512,3 +514,4 @@ def test_calibrate_study_command_prints_each_std_with_its_source(tmp_path):
     assert "chi2/dof before" in r.stdout and f"({source})" in r.stdout and "effects.air_drag" in r.stdout
     assert {"params", "param_std", "chi2_dof_before", "chi2_dof_after", "chi2_p_after", "cost"} <= set(result)
     assert result["identifiability"]["misfit_scale"] >= 1.0
+    assert not result["identifiability"].get("slice_reason", "").startswith("the model still misses")
