@@ -278,7 +278,7 @@ def diagnose(
     # complete runs already done are read back when the diagnosis is rerun in the same folder (run_cache.py)
     cache = RunCache(
         out / "runs_cache",
-        problem_identity(full, {"diagnose": str(study.path), "model_identity": model.identity(), "seeds": seeds}),
+        problem_identity(full, {"diagnose": str(study.path), "model_identity": model.identity()}),
     )
     theta0 = np.concatenate([theta_present, np.zeros(len(traced))])
     if jacobian == "surrogate":

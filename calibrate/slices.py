@@ -58,10 +58,16 @@ DELTA_CHI2 = 4.0  # chi² above the minimum at the edge of a one-parameter 2σ i
 
 def slice_points(theta, lower, upper, k: int, fractions=SLICE_FRACTIONS) -> np.ndarray:
     """[len(fractions) + 1, P]: ``theta`` first, then ``theta`` with parameter k at each fraction of its range."""
-    theta = np.asarray(theta, float)
     lo, hi = float(np.asarray(lower, float)[k]), float(np.asarray(upper, float)[k])
-    points = np.tile(theta, (len(fractions) + 1, 1))
-    points[1:, k] = lo + np.asarray(fractions, float) * (hi - lo)
+    return points_along(
+        theta, k, np.concatenate([[np.asarray(theta, float)[k]], lo + np.asarray(fractions) * (hi - lo)])
+    )
+
+
+def points_along(theta, k: int, values) -> np.ndarray:
+    """[len(values), P]: ``theta`` with parameter k at each of ``values``."""
+    points = np.tile(np.asarray(theta, float), (len(values), 1))
+    points[:, k] = values
     return points
 
 
@@ -172,8 +178,7 @@ def refine_slice(problem, theta, k: int, s: dict, seeds, *, progress=False, cach
     lower, upper = problem.space.arrays()
     name = problem.space.names[k]
     values = refine_values(s, float(lower[k]), float(upper[k]))
-    points = np.tile(np.asarray(theta, float), (len(values), 1))
-    points[:, k] = values
+    points = points_along(theta, k, values)
     rows, cost = complete_runs(
         problem, points, seeds, progress=progress, desc=f"identifiability: {name} refined", cache=cache
     )
@@ -237,6 +242,7 @@ __all__ = [
     "MISFIT_FRACTIONS",
     "SLICE_FRACTIONS",
     "chi2_slices",
+    "points_along",
     "refine_slice",
     "refine_values",
     "ruled_out_point",

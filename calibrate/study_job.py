@@ -114,6 +114,14 @@ def _use_slices(ident: dict, free) -> None:
     ident["param_std_source"] = source
 
 
+def _fitted_chi2(comparison: dict, n_free: int) -> tuple[float, int, float, float]:
+    """chi², dof (the values compared less the ``n_free`` fitted parameters), chi²/dof and the upper-tail
+    probability of chi² for that dof, of a compare run of a calibrated model."""
+    chi2 = comparison["chi2"]["total"]
+    dof = max(1, comparison["chi2"]["n_compared"] - n_free)
+    return chi2, dof, chi2 / dof, float(chi2_distribution.sf(chi2, dof))
+
+
 def _scale_for_misfit(ident: dict, chi2_dof: float) -> None:
     """Multiply every std that the data give (not a prior's) by max(1, sqrt(chi2_dof)): see the module docstring."""
     scale = max(1.0, float(np.sqrt(chi2_dof)))
@@ -165,10 +173,7 @@ def calibrate_study(
     n_free = problem.space.size
     chi2_before = before["chi2"]["total"]
     dof_before = max(1, before["chi2"]["n_compared"])
-    chi2_after = after["chi2"]["total"]
-    dof_after = max(1, after["chi2"]["n_compared"] - n_free)
-    chi2_dof_after = chi2_after / dof_after
-    p_after = float(chi2_distribution.sf(chi2_after, dof_after))
+    chi2_after, dof_after, chi2_dof_after, p_after = _fitted_chi2(after, n_free)
     identify = functools.partial(
         identifiability,
         history,
@@ -234,10 +239,7 @@ def calibrate_study(
                 shutil.rmtree(out / "after-fit", ignore_errors=True)
                 (out / "after").rename(out / "after-fit")
             after = compare_again(fitted, out / "after")
-            chi2_after = after["chi2"]["total"]
-            dof_after = max(1, after["chi2"]["n_compared"] - n_free)
-            chi2_dof_after = chi2_after / dof_after
-            p_after = float(chi2_distribution.sf(chi2_after, dof_after))
+            chi2_after, dof_after, chi2_dof_after, p_after = _fitted_chi2(after, n_free)
             free.add(moved)
         _use_slices(ident, free)
     else:
