@@ -16,9 +16,24 @@ than the older elemental emitter (2-core machine, pile of 2000 spheres,
 alternating runs: 2.5-3.2e6 -> 2.7-3.7e6 particle-steps/s for one member,
 2.5-3.4e6 -> 4.2e6 for a batch of 8, compile 4.1 -> 2.8 s, peak RSS 800 -> 480 MB;
 ``jaxdem verify --quick`` without cache 122 -> 99 s, identical pass/fail, values
-equal to the last bits). ``JAXDEM_KEEP_XLA_FLAGS=1`` leaves XLA_FLAGS untouched;
-a flag already present in XLA_FLAGS is not overridden. This only works if jaxdem
-is imported before JAX runs its first computation.
+equal to the last bits).
+
+The host is also split into one CPU device per usable core
+(``--xla_force_host_platform_device_count``), so that a batch runs its members on
+all cores side by side (:mod:`jaxdem.distributed` shards every batch over the
+devices) instead of one member at a time with every core on each of its small
+loops: XLA's thread pool gains little on a step of a few thousand particles (one
+member on one core: 0.64 ms per step; on two cores: 0.54-0.73 ms, varying from
+process to process). Measured on the 2-core machine, pile of 2000 spheres, float32,
+ms per step of the whole batch, one device -> two: B = 2 1.33 -> 0.76, B = 3
+2.13 -> 1.60, B = 4 2.74 -> 1.46, B = 8 3.73 -> 2.85. A run of one member stays
+on one device. ``JAXDEM_CPU_DEVICES=N`` sets the count (1: one device, the former
+default); results of a sharded batch equal the unsharded ones in every discrete
+quantity and to a few ulps in floating point (``tests/test_sharding.py``).
+
+``JAXDEM_KEEP_XLA_FLAGS=1`` leaves XLA_FLAGS untouched; a flag already present in
+XLA_FLAGS is not overridden. This only works if jaxdem is imported before JAX
+runs its first computation.
 
 The ``jaxdem`` commands keep XLA's persistent compilation cache
 (:mod:`jaxdem.compile_cache`); library code gets it when
@@ -40,6 +55,19 @@ if not os.environ.get("JAXDEM_KEEP_XLA_FLAGS"):
         _flags = os.environ.get("XLA_FLAGS", "")
         _add = [f"--{name}={value}" for name, value in _CPU_FLAGS if name not in _flags]
         os.environ["XLA_FLAGS"] = " ".join([_flags, *_add]).strip()
+    _flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in _flags:
+        _cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        try:
+            _cpu_devices = int(os.environ.get("JAXDEM_CPU_DEVICES", _cores))
+        except ValueError:
+            raise ValueError(
+                f"JAXDEM_CPU_DEVICES must be a whole number, got {os.environ['JAXDEM_CPU_DEVICES']!r}"
+            ) from None
+        if _cpu_devices < 1:
+            raise ValueError(f"JAXDEM_CPU_DEVICES must be at least 1, got {_cpu_devices}")
+        if _cpu_devices > 1:
+            os.environ["XLA_FLAGS"] = f"{_flags} --xla_force_host_platform_device_count={_cpu_devices}".strip()
 
 import jax  # noqa: E402
 

@@ -10,6 +10,10 @@ import matplotlib
 
 matplotlib.use("Agg")
 os.environ.setdefault("TQDM_DISABLE", "1")
+# one CPU device per test process: the suite already runs one xdist worker per core, and the small
+# fixtures' expected outcomes were set on single-device rounding (a sharded batch differs in the last
+# bits); tests/test_sharding.py runs its workers with the device counts it tests
+os.environ.setdefault("JAXDEM_CPU_DEVICES", "1")
 
 import jaxdem  # noqa: E402,F401  (enables x64 and the XLA CPU flags before JAX starts)
 from jaxdem import compile_cache  # noqa: E402

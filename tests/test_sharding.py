@@ -481,6 +481,34 @@ def test_cli_refuses_more_devices_than_present(capsys):
     assert "64 devices requested but only 1 present" in capsys.readouterr().err
 
 
+def _devices_at_import(**env_vars):
+    """(return code, stdout, stderr) of a fresh process that imports jaxdem and prints its device count."""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXDEM_CPU_DEVICES", "JAX_PLATFORMS")}
+    env.update(env_vars)
+    code = "import jaxdem, jax; print(len(jax.devices()), jax.default_backend())"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    return proc.returncode, proc.stdout.split(), proc.stderr
+
+
+def test_the_host_is_split_into_one_cpu_device_per_usable_core():
+    """Without XLA_FLAGS, importing jaxdem makes one CPU device per core this process may use (so a batch
+    runs its members side by side, jaxdem/__init__.py); JAXDEM_CPU_DEVICES sets the count; a device count
+    already in XLA_FLAGS wins; a bad JAXDEM_CPU_DEVICES is refused with its value named."""
+    cores = len(os.sched_getaffinity(0))
+    rc, out, err = _devices_at_import()
+    assert rc == 0, err
+    if out[1] == "cpu":
+        assert int(out[0]) == cores
+    rc, out, err = _devices_at_import(JAXDEM_CPU_DEVICES="3")
+    assert rc == 0 and (out[1] != "cpu" or int(out[0]) == 3), err
+    rc, out, err = _devices_at_import(JAXDEM_CPU_DEVICES="3", XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    assert rc == 0 and (out[1] != "cpu" or int(out[0]) == 2), err
+    rc, out, err = _devices_at_import(JAXDEM_CPU_DEVICES="many")
+    assert rc != 0 and "JAXDEM_CPU_DEVICES must be a whole number, got 'many'" in err
+    rc, out, err = _devices_at_import(JAXDEM_CPU_DEVICES="0")
+    assert rc != 0 and "JAXDEM_CPU_DEVICES must be at least 1, got 0" in err
+
+
 def test_padding_repeats_the_last_member():
     from jaxdem import distributed
 
