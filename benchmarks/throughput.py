@@ -134,14 +134,17 @@ def run_case(case: str, n: int) -> dict:
     sim, params, _ = scene(n, "float32")
     params = broadcast_batch(params, batch)
     state = sim.init(params, position)
-    p = sim.check_params(params)
     t = time.perf_counter()
     state = sim.run(params, state, 10, chunk=10)
     jax.block_until_ready(state.position)
     compile_s = time.perf_counter() - t
     steps = 200 if batch == 1 else 50
+    # through Simulation.run, as every command runs: a batch is sharded over the CPU devices (one per
+    # core since session 16, jaxdem/__init__.py); the first call of each size compiles, the second is timed
+    out = sim.run(params, state, steps, chunk=steps)
+    jax.block_until_ready(out.position)
     t = time.perf_counter()
-    out = sim._jit_chunk(p, state, steps)
+    out = sim.run(params, state, steps, chunk=steps)
     jax.block_until_ready(out.position)
     wall = time.perf_counter() - t
     rebuilds = int(np.asarray(out.n_rebuilds)[0] - np.asarray(state.n_rebuilds)[0])
@@ -155,6 +158,7 @@ def run_case(case: str, n: int) -> dict:
         "particle_steps_per_s": n * batch * steps / wall,
         "rebuilds": rebuilds,
         "neighbor_capacity": int(state.nbrs.idx.shape[-1]),
+        "devices": len(jax.devices()),
         "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
 
@@ -194,7 +198,8 @@ def main():
                 f"{case:9s} N={row['particles']} B={row['batch']:3d}  "
                 f"{row['particle_steps_per_s']:.3e} particle-steps/s  "
                 f"({row['step_ms']:.2f} ms/step, compile {row['compile_s']:.1f} s, K={row['neighbor_capacity']}, "
-                f"rebuilds {row['rebuilds']}/{row['steps']})  peak RSS {row['peak_rss_MB']:7.0f} MB",
+                f"rebuilds {row['rebuilds']}/{row['steps']}, {row['devices']} devices)  "
+                f"peak RSS {row['peak_rss_MB']:7.0f} MB",
                 flush=True,
             )
     if args.json:

@@ -82,13 +82,34 @@ def dense_packing_capacity(spec: NeighborSpec, min_radius: float, n_particles: i
     return int(min(max(1, n_particles - 1), math.ceil(0.74 * (d / min_radius) ** 3)))
 
 
-def allocate_batch(fns, spec: NeighborSpec, positions, extra_capacity: int = 0, min_capacity: int = 0):
+def dense_cell_capacity(spec: NeighborSpec, min_radius: float) -> int:
+    """Centres a cell of the cell list can hold when spheres of radius ``min_radius`` pack densely.
+
+    A cell is a cube of side ``cutoff + skin``; at the densest packing (0.74) it holds
+    ``0.74 a^3 / (4/3 pi r^3)`` centres on average, 3.9 for the funnel's sawdust. Where the
+    cube's faces cut the lattice a cube holds more than the average: x 1.5, plus one. A run
+    whose cells still overflow is reallocated like any overflow (a larger list, the chunk again).
+    """
+    a = spec.cutoff + spec.skin
+    mean = 0.74 * a**3 / (4.0 / 3.0 * math.pi * min_radius**3)
+    return int(math.ceil(1.5 * mean)) + 1
+
+
+def allocate_batch(
+    fns, spec: NeighborSpec, positions, extra_capacity: int = 0, min_capacity: int = 0, min_radius: float | None = None
+):
     """Allocate one list per member with a common capacity (host side, not jittable).
 
     positions: [B, N, 3]. The member with the most neighbours sets the capacity,
     and all others are built with *its* update function so that the static
     fields agree and the lists stack into one batched pytree. ``min_capacity``:
-    at least this many slots per particle (see :func:`dense_packing_capacity`).
+    at least this many slots per particle (see :func:`dense_packing_capacity`);
+    the cell list keeps the capacity the positions need (jax-md: their largest cell
+    occupancy x ``capacity_multiplier``), at least :func:`dense_cell_capacity` for
+    spheres of ``min_radius``. Before session 16 the rows' top-up went into every
+    cell too (jax-md adds ``extra_capacity`` to both): 14 slots per cell instead of
+    6 on the 600-particle funnel, 378 candidates per particle to sort through at
+    every rebuild instead of 162.
     """
     positions = jnp.asarray(positions)
     boxed = [to_box(spec, p) for p in positions]
@@ -98,7 +119,13 @@ def allocate_batch(fns, spec: NeighborSpec, positions, extra_capacity: int = 0, 
     worst = int(np.argmax(occupancy))
     base = fns.allocate(boxed[worst], extra_capacity=extra_capacity)
     if base.idx.shape[1] < min_capacity:
+        cells = base.cell_list_capacity
         base = fns.allocate(boxed[worst], extra_capacity=extra_capacity + min_capacity - base.idx.shape[1])
+        if cells is not None:
+            # jax-md adds the same extra capacity to every CELL of its cell list, and each particle's
+            # candidates are 27 cells x that capacity: the rows' top-up must not inflate the cells
+            cells = max(cells, dense_cell_capacity(spec, float(min_radius)) if min_radius else cells)
+            base = dataclasses.replace(base, cell_list_capacity=min(cells, base.cell_list_capacity))
     lists = [_update(p, base) for p in boxed]
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
 

@@ -164,7 +164,9 @@ class Simulation:
         )
         dt = self.dtype
         min_k = neighbors.dense_packing_capacity(self.spec, float(self.radius.min()), self.n_particles)
-        nbrs = neighbors.allocate_batch(self._nbr_fns, self.spec, jnp.asarray(position, dt), min_capacity=min_k)
+        nbrs = neighbors.allocate_batch(
+            self._nbr_fns, self.spec, jnp.asarray(position, dt), min_capacity=min_k, min_radius=float(self.radius.min())
+        )
         self._check_initial_overlaps(position, nbrs, overlap_tolerance)
         K = nbrs.idx.shape[-1]
         N = self.n_particles
