@@ -39,7 +39,7 @@ import jax
 import numpy as np
 import optax
 
-from jaxdem.io.results import atomic_write, write_json
+from jaxdem.io.results import atomic_write, code_fingerprint, warn_other_code, write_json
 
 from .rollout import WindowGradient, forward, observable_sensitivities, window_starts
 from .scene import build_scene, member_theta
@@ -203,11 +203,20 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
         "fixed": None if fixed is None else np.asarray(fixed, float).tolist(),
     }
     key = json.dumps(identity, sort_keys=True, default=str)
-    meta = {"key": key, "iteration": 0, "history": [], "cost": _zero_cost(), "stopped": None}
+    # "code": the code that started the fit (a resumed checkpoint keeps the fingerprint of its first iterations)
+    meta = {
+        "key": key,
+        "code": code_fingerprint(),
+        "iteration": 0,
+        "history": [],
+        "cost": _zero_cost(),
+        "stopped": None,
+    }
     if ckpt.exists():
         u_saved, state_saved, meta_saved = _load(ckpt, opt_state)
         if meta_saved.get("key") == key:
             u, opt_state, meta = u_saved, state_saved, meta_saved
+            warn_other_code(f"the checkpoint {ckpt} (iteration {meta['iteration']})", meta.get("code"))
     log = Log(out / "log.h5", description, space.names)
     while meta["iteration"] < o.iterations and meta["stopped"] is None:
         it = meta["iteration"]

@@ -7,7 +7,9 @@ problem: study, model, parameters, bounds, targets, optimiser). :meth:`RunCache.
 observables of every member, and the particle-steps spent -- in a file named by the SHA-256 of
 identity, points and seeds (the points to 17 significant digits, so a point hits only itself).
 Writes are atomic (a file is whole or absent). A file of another identity never matches: it has
-another name, and its stored key is checked on reading too.
+another name, and its stored key is checked on reading too. Each file records the
+:func:`~jaxdem.io.results.code_fingerprint` of the code that simulated it; a file of other code is
+still read, with one warning per cache naming how it differs (delete the folder to re-simulate).
 
 Why: after the fit, ``calibrate --study`` runs paired finite differences and chi² scans of
 complete runs (up to about 150 runs on the small designs, half an hour on two cores); before this
@@ -22,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxdem.io.results import atomic_write
+from jaxdem.io.results import atomic_write, code_fingerprint, warn_other_code
 
 
 def _plain(value):
@@ -37,6 +39,7 @@ class RunCache:
     def __init__(self, folder, identity: dict):
         self.folder = Path(folder)
         self.identity = json.dumps(identity, sort_keys=True, default=str)
+        self.warned = False  # one warning per cache about runs of other code
 
     def _key(self, points, seeds) -> str:
         pts = [[float(f"{x:.17g}") for x in row] for row in np.atleast_2d(np.asarray(points, float))]
@@ -54,11 +57,14 @@ class RunCache:
         stored = json.loads(path.read_text())
         if stored.get("key") != key:
             return None
+        if not self.warned:
+            self.warned = warn_other_code(f"a cached run in {self.folder}", stored.get("code"))
         return stored["per_task"], int(stored["particle_steps"])
 
     def put(self, points, seeds, per_task, particle_steps: int) -> None:
         key = self._key(points, seeds)
-        text = json.dumps({"key": key, "per_task": per_task, "particle_steps": int(particle_steps)}, default=_plain)
+        entry = {"key": key, "code": code_fingerprint(), "per_task": per_task, "particle_steps": int(particle_steps)}
+        text = json.dumps(entry, default=_plain)
         atomic_write(self._path(key), lambda f: f.write(text + "\n"))
 
 

@@ -493,6 +493,30 @@ def test_complete_runs_already_done_are_read_back_not_run_again(tmp_path, monkey
     assert RunCache(tmp_path / "cache", {"study": "another"}).get([[1.0], [2.0]], (0,)) is None
 
 
+def test_a_cached_run_of_other_code_is_read_back_with_a_warning(tmp_path, capsys):
+    """A run-cache entry records the code fingerprint that simulated it (jaxdem.io.results.code_fingerprint);
+    an entry of the same code is read silently, one of other code is read with one warning per cache on
+    stderr that names both fingerprints and the folder (a user decides whether to delete it); no simulation."""
+    from calibrate.run_cache import RunCache
+    from jaxdem.io.results import code_fingerprint
+
+    cache = RunCache(tmp_path / "cache", {"study": "s"})
+    for x in (1.0, 2.0):
+        cache.put([[x]], (0,), [[{"aor_formula_deg": x}]], 10)
+    assert cache.get([[1.0]], (0,)) == ([[{"aor_formula_deg": 1.0}]], 10)
+    assert "warning" not in capsys.readouterr().err
+    for f in (tmp_path / "cache").glob("*.json"):
+        stored = json.loads(f.read_text())
+        assert stored["code"] == code_fingerprint()
+        f.write_text(json.dumps({**stored, "code": "0123456789abcdef"}))
+    cache = RunCache(tmp_path / "cache", {"study": "s"})
+    assert cache.get([[1.0]], (0,)) == ([[{"aor_formula_deg": 1.0}]], 10)
+    assert cache.get([[2.0]], (0,)) == ([[{"aor_formula_deg": 2.0}]], 10)
+    err = capsys.readouterr().err
+    assert err.count("warning:") == 1
+    assert "0123456789abcdef" in err and code_fingerprint() in err and str(tmp_path / "cache") in err
+
+
 def test_calibrate_study_command_prints_each_std_with_its_source(tmp_path):
     """`jaxdem calibrate --study STUDY --model MODEL --no-misfit-scan`: exit 0, the before/after line, one line
     per calibrated parameter naming where its std comes from, calibration.json with its promised keys, and no

@@ -65,7 +65,7 @@ import numpy as np
 from .. import checkpoint, distributed
 from ..contact.law import ContactLaw
 from ..errors import ParameterError
-from ..io.results import provenance, write_json
+from ..io.results import code_fingerprint, provenance, warn_other_code, write_json
 from ..materials import MATERIALS, MaterialPreset, ParticleSet, material_params, particle_set, preset
 from ..params import stack
 from ..simulation import Simulation
@@ -448,10 +448,13 @@ def _run_aor(config, out, overwrite, progress, prepared) -> dict:
 
     state = sim.init(params, run.positions)
     record = {"time_s": [], "fraction_in_funnel": [], "kinetic_energy_J": []}
+    code = code_fingerprint()
     wall_before = 0.0
     if resume:
         state, meta = checkpoint.load(ckpt_path, sim, state)
         record, wall_before = meta["record"], meta["wall_time_s"]
+        warn_other_code(f"the checkpoint {ckpt_path}", meta.get("code"))
+        code = meta.get("code", code_fingerprint())  # the code that ran the steps before the checkpoint
     done = int(np.asarray(state.step)[0])
 
     from ..io.trajectory import TrajectoryWriter, write_xdmf
@@ -494,7 +497,12 @@ def _run_aor(config, out, overwrite, progress, prepared) -> dict:
             checkpoint.save(
                 out / "checkpoint.npz",
                 state,
-                {"config_key": key, "record": record, "wall_time_s": wall_before + time.perf_counter() - t0},
+                {
+                    "config_key": key,
+                    "code": code,
+                    "record": record,
+                    "wall_time_s": wall_before + time.perf_counter() - t0,
+                },
             )
             bar.update(n)
         complete = True
