@@ -469,7 +469,11 @@ def fingerprint(tree) -> np.ndarray:
 def add_distributed_arguments(parser: argparse.ArgumentParser) -> None:
     """``--devices``, ``--coordinator``, ``--num-processes``, ``--process-id``, ``--coordinator-timeout``."""
     g = parser.add_argument_group("scale-out (see docs/scale_out.md)")
-    g.add_argument("--devices", type=int, help="shard the batch over this many devices (default: all present)")
+    g.add_argument(
+        "--devices",
+        type=int,
+        help="shard the batch over this many devices (default: all present; a CPU is one per core, JAXDEM_CPU_DEVICES)",
+    )
     g.add_argument("--coordinator", help="HOST:PORT of process 0 for a multi-host run (or JAX_COORDINATOR_ADDRESS)")
     g.add_argument("--num-processes", type=int, help="number of processes (hosts) of a multi-host run")
     g.add_argument("--process-id", type=int, help="this process's id, 0 .. N-1 (0 writes the results)")
