@@ -6,7 +6,9 @@ SIGTERM, and SIGINT where Python's own handler is in place, call
 previous handlers back and clears the request. Long loops call
 :func:`raise_if_requested` between compiled chunks
 (:meth:`jaxdem.simulation.Simulation.run` does after every chunk), which
-raises ``KeyboardInterrupt`` again while a request is pending.
+raises ``KeyboardInterrupt`` again while a request is pending. :func:`deferred`
+holds signals off for a block that must finish (a run's final result files)
+and raises on leaving it.
 
 Why: Python runs a signal handler in whatever Python frame is current, and an
 exception raised there while Python is inside a callback that C code called
@@ -17,7 +19,9 @@ to its end and exited 0 as if never stopped (seen once in CI, session 10).
 
 from __future__ import annotations
 
+import contextlib
 import signal
+import threading
 
 _requested: int | None = None
 _previous: dict = {}
@@ -41,6 +45,34 @@ def clear() -> None:
 def raise_if_requested() -> None:
     if _requested is not None:
         raise KeyboardInterrupt(f"signal {_requested}")
+
+
+@contextlib.contextmanager
+def deferred():
+    """Within the block, SIGINT and SIGTERM only record a stop request, so that the block completes
+    (a second Ctrl-C while ``jaxdem aor`` writes its result must not leave result.json unwritten);
+    a signal that arrived inside raises ``KeyboardInterrupt`` on leaving. An ignored signal stays
+    ignored. Outside the main thread (where Python delivers no signals) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived = []
+
+    def hold(signum, frame):
+        request(signum)
+        arrived.append(signum)
+
+    before = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(signum) is not signal.SIG_IGN:
+            before[signum] = signal.signal(signum, hold)
+    try:
+        yield
+    finally:
+        for signum, handler in before.items():
+            signal.signal(signum, handler)
+    if arrived:
+        raise KeyboardInterrupt(f"signal {arrived[0]}")
 
 
 def _handler(signum, frame):

@@ -253,6 +253,33 @@ def test_huge_domain_is_refused_with_the_reason():
     assert not Simulation(model.replace(cell_list=None), [R], [0]).spec.cell_list
 
 
+def test_a_signal_during_a_deferred_block_waits_for_its_end():
+    """interrupts.deferred(): SIGINT sent to this process inside the block raises nothing there, the block
+    runs to its end, and KeyboardInterrupt comes on leaving it; the previous handler is back afterwards;
+    a block without a signal leaves quietly."""
+    import os
+    import signal
+
+    from jaxdem import interrupts
+
+    before = signal.getsignal(signal.SIGINT)
+    finished = []
+    try:
+        with pytest.raises(KeyboardInterrupt, match="signal 2"):
+            with interrupts.deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(1000):  # Python runs the handler between bytecodes: give it some
+                    pass
+                finished.append(True)
+        assert finished == [True]
+        assert signal.getsignal(signal.SIGINT) is before
+        with interrupts.deferred():
+            finished.append(True)
+        assert finished == [True, True]
+    finally:
+        interrupts.clear()
+
+
 def test_a_stop_request_whose_keyboard_interrupt_was_swallowed_still_stops_the_run():
     """SIGTERM's handler raises KeyboardInterrupt in whatever Python frame is current; inside a callback
     that C code called (JAX's gc callback) Python prints and drops it. The request stays pending and the

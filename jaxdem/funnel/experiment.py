@@ -62,7 +62,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from .. import checkpoint, distributed
+from .. import checkpoint, distributed, interrupts
 from ..contact.law import ContactLaw
 from ..errors import ParameterError
 from ..io.results import code_fingerprint, provenance, warn_other_code, write_json
@@ -511,12 +511,14 @@ def _run_aor(config, out, overwrite, progress, prepared) -> dict:
     finally:
         bar.close()
         writer.close()
-    write_xdmf(traj_path, out / "trajectory.xdmf")
-    wall = wall_before + time.perf_counter() - t0
-    result = _result(config, run, state, record, done, n_settle, wall, complete, out)
-    write_json(out / "result.json", result)
-    if complete:
-        (out / "checkpoint.npz").unlink(missing_ok=True)
+    # a Ctrl-C while the final files are written waits until result.json is there (then exits 130)
+    with interrupts.deferred():
+        write_xdmf(traj_path, out / "trajectory.xdmf")
+        wall = wall_before + time.perf_counter() - t0
+        result = _result(config, run, state, record, done, n_settle, wall, complete, out)
+        write_json(out / "result.json", result)
+        if complete:
+            (out / "checkpoint.npz").unlink(missing_ok=True)
     return result
 
 
