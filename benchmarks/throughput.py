@@ -140,9 +140,7 @@ def run_case(case: str, n: int) -> dict:
     compile_s = time.perf_counter() - t
     steps = 200 if batch == 1 else 50
     # through Simulation.run, as every command runs: a batch is sharded over the CPU devices (one per
-    # core since session 16, jaxdem/__init__.py); the first call of each size compiles, the second is timed
-    out = sim.run(params, state, steps, chunk=steps)
-    jax.block_until_ready(out.position)
+    # core since session 16, jaxdem/__init__.py); the step count is traced, so the call above compiled it
     t = time.perf_counter()
     out = sim.run(params, state, steps, chunk=steps)
     jax.block_until_ready(out.position)

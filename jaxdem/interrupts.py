@@ -58,8 +58,7 @@ def deferred():
         return
     arrived = []
 
-    def hold(signum, frame):
-        request(signum)
+    def hold(signum, frame):  # no request(): a library caller's later runs must not see it pending
         arrived.append(signum)
 
     before = {}

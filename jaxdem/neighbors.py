@@ -108,8 +108,8 @@ def allocate_batch(
     occupancy x ``capacity_multiplier``), at least :func:`dense_cell_capacity` for
     spheres of ``min_radius``. Before session 16 the rows' top-up went into every
     cell too (jax-md adds ``extra_capacity`` to both): 14 slots per cell instead of
-    6 on the 600-particle funnel, 378 candidates per particle to sort through at
-    every rebuild instead of 162.
+    7 on the 600-particle funnel, 378 candidates per particle to sort through at
+    every rebuild instead of 189.
     """
     positions = jnp.asarray(positions)
     boxed = [to_box(spec, p) for p in positions]
@@ -124,7 +124,8 @@ def allocate_batch(
         if cells is not None:
             # jax-md adds the same extra capacity to every CELL of its cell list, and each particle's
             # candidates are 27 cells x that capacity: the rows' top-up must not inflate the cells
-            cells = max(cells, dense_cell_capacity(spec, float(min_radius)) if min_radius else cells)
+            if min_radius:
+                cells = max(cells, dense_cell_capacity(spec, float(min_radius)))
             base = dataclasses.replace(base, cell_list_capacity=min(cells, base.cell_list_capacity))
     lists = [_update(p, base) for p in boxed]
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)

@@ -163,9 +163,10 @@ class Simulation:
             zeros if angular_velocity is None else np.broadcast_to(np.asarray(angular_velocity, float), position.shape)
         )
         dt = self.dtype
-        min_k = neighbors.dense_packing_capacity(self.spec, float(self.radius.min()), self.n_particles)
+        r_min = float(self.radius.min())
+        min_k = neighbors.dense_packing_capacity(self.spec, r_min, self.n_particles)
         nbrs = neighbors.allocate_batch(
-            self._nbr_fns, self.spec, jnp.asarray(position, dt), min_capacity=min_k, min_radius=float(self.radius.min())
+            self._nbr_fns, self.spec, jnp.asarray(position, dt), min_capacity=min_k, min_radius=r_min
         )
         self._check_initial_overlaps(position, nbrs, overlap_tolerance)
         K = nbrs.idx.shape[-1]

@@ -273,6 +273,7 @@ def test_a_signal_during_a_deferred_block_waits_for_its_end():
                 finished.append(True)
         assert finished == [True]
         assert signal.getsignal(signal.SIGINT) is before
+        assert interrupts.requested() is None  # nothing left pending for a library caller's next run
         with interrupts.deferred():
             finished.append(True)
         assert finished == [True, True]

@@ -454,7 +454,7 @@ def _run_aor(config, out, overwrite, progress, prepared) -> dict:
         state, meta = checkpoint.load(ckpt_path, sim, state)
         record, wall_before = meta["record"], meta["wall_time_s"]
         warn_other_code(f"the checkpoint {ckpt_path}", meta.get("code"))
-        code = meta.get("code", code_fingerprint())  # the code that ran the steps before the checkpoint
+        code = meta.get("code", code)  # the code that ran the steps before the checkpoint
     done = int(np.asarray(state.step)[0])
 
     from ..io.trajectory import TrajectoryWriter, write_xdmf
