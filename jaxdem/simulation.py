@@ -53,6 +53,13 @@ from .params import Params, batch_size, broadcast_batch, validate
 from .state import State, WallState  # noqa: F401  (WallState: built in init)
 from .timestep import check_time_step
 
+# ``tighten_pair_list``: the half list is cut back when it holds at least this many times the slots
+# its pairs need (capacity multiplier x the count, as at init) ...
+TIGHTEN_SLACK = 1.5
+# ... and the slots saved over the steps left (x members) are worth a recompile of the step loop:
+# ~100 ns per pair slot and step on a 2-core CPU, a few seconds per compile
+TIGHTEN_MIN_SLOT_STEPS = 1e8
+
 
 def _tree_where(pred, a, b):
     return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
@@ -60,6 +67,12 @@ def _tree_where(pred, a, b):
 
 def _batch_fingerprint(params, state):
     return np.concatenate([distributed.fingerprint(params), distributed.fingerprint(state.position)])
+
+
+@jax.jit
+def _list_use(pair_slots, empty, active):
+    """Per member: half-list slots in use, active particles."""
+    return jnp.sum(pair_slots < empty, axis=-1), jnp.sum(active, axis=-1)
 
 
 class Simulation:
@@ -121,6 +134,7 @@ class Simulation:
             distributed._check_device_count(devices)
         self.devices = devices
         self._sharded_chunks = {}  # mesh -> jitted shard_map of _chunk
+        self._tightened_rebuilds = {}  # half-list capacity -> jitted rebuild at it (tighten_pair_list)
 
     # ------------------------------------------------------------------ set-up
     def _parking_positions(self, spacing: float) -> np.ndarray:
@@ -277,11 +291,12 @@ class Simulation:
         N = self.n_particles
         return jax.tree_util.tree_map(lambda h: neighbors.remap_slots(old_idx, new_idx, h, N), history)
 
-    def _rebuild(self, state: State) -> State:
+    def _rebuild(self, state: State, pair_capacity: int | None = None) -> State:
+        """Fresh lists for the current positions; ``pair_capacity`` (static): another size for the
+        half list (default: its present one)."""
         nbrs = state.nbrs.update(neighbors.to_box(self.spec, state.position))
-        pair_slots, pairs_over = neighbors.pair_slots(
-            nbrs.idx, state.pair_slots.shape[-1], state.position, state.radius, self.pair_reach
-        )
+        P = state.pair_slots.shape[-1] if pair_capacity is None else pair_capacity
+        pair_slots, pairs_over = neighbors.pair_slots(nbrs.idx, P, state.position, state.radius, self.pair_reach)
         history = self._carry_history(state.nbrs.idx, state.pair_slots, nbrs.idx, pair_slots, state.history)
         error = jnp.where(neighbors.overflowed(nbrs), ErrorCode.NEIGHBOR_OVERFLOW, 0) | jnp.where(
             pairs_over, ErrorCode.PAIR_OVERFLOW, 0
@@ -508,6 +523,44 @@ class Simulation:
             error_step=jnp.where(clean, -1, state.error_step),
             error_particle=jnp.where(clean, -1, state.error_particle),
         )
+
+    def tighten_pair_list(self, state: State, steps_left: int) -> State:
+        """``state`` with a smaller half list where it pays, else ``state`` itself (host side).
+
+        The half list is sized on the pairs present at the start (a funnel fill: every particle
+        packed) and never shrinks on its own, but the step's pair laws run on all of its slots:
+        after a discharge that lost half the sample over the pad's rim, 3457 of 7563 slots were
+        in use and the pair laws took 0.83 of 0.98 ms per step (sawdust, 1946 particles). When
+        the list holds :data:`TIGHTEN_SLACK` times the capacity its pairs need and the slots
+        saved over ``steps_left`` (x members) reach :data:`TIGHTEN_MIN_SLOT_STEPS`, the lists
+        are rebuilt at that capacity (the history carried by particle ids, as in every rebuild;
+        the rebuild also renews the reference positions, so the list's gap filter holds until
+        the next one). The capacity is rounded up to 1/8 of a power of two, and the step loop
+        recompiles once for each new one (similar runs share it). Should the pairs
+        not fit (they rarely can: the count is the last rebuild's, with the multiplier's
+        headroom), the state is returned unchanged. The pairs and their order are those of the
+        larger list, so forces agree with the untightened run up to the summation of padding.
+        ``checkpoint.load`` sizes the list the same way (multiplier x count) when resuming."""
+        if not self.pair_history:
+            return state
+        N, K = state.nbrs.idx.shape[-2:]
+        P = state.pair_slots.shape[-1]
+        used, active = (int(np.max(x)) for x in distributed.gather(_list_use(state.pair_slots, N * K, state.active)))
+        # as init's floor (four neighbours per particle), over the particles left: parked ones have no pairs
+        want = max(int(math.ceil(self.spec.capacity_multiplier * used)) + 1, 2 * active)
+        # rounded up to 1/8 of a power of two: runs of similar heaps reuse the compiled loop
+        step = 2 ** max(0, int(math.log2(want)) - 3)
+        want = min(step * int(math.ceil(want / step)), max(1, (N * K) // 2))
+        B = state.position.shape[0]
+        if P < TIGHTEN_SLACK * want or B * (P - want) * steps_left < TIGHTEN_MIN_SLOT_STEPS:
+            return state
+        rebuild = self._tightened_rebuilds.get(want)
+        if rebuild is None:
+            rebuild = self._tightened_rebuilds[want] = jax.jit(jax.vmap(lambda s: self._rebuild(s, pair_capacity=want)))
+        tight = rebuild(distributed.to_local(state))
+        if int(np.bitwise_or.reduce(np.asarray(tight.error))) & ~int(np.bitwise_or.reduce(np.asarray(state.error))):
+            return state  # the rebuild raised an error bit (an overflow): keep the larger lists
+        return tight
 
     def _grow_wall_list(self, k: int, state: State, grow: float, seen: State | None) -> WallState:
         ws = state.walls[k]

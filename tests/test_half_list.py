@@ -10,6 +10,8 @@
 * EPSD with the contact-point lever (two springs per pair) takes the rows path.
 * The half list holds only the pairs that can touch before the next rebuild (gap below
   skin + attraction margin); the forces are those of every pair of the rows.
+* A half list mostly left empty (particles lost) is cut back by ``tighten_pair_list``
+  without changing the trajectory.
 """
 
 from __future__ import annotations
@@ -175,6 +177,33 @@ def test_half_list_drops_only_pairs_that_cannot_touch():
         x = jnp.array([[0.0, 0.0, 0.0], [3.0 + gap, 0.0, 0.0]])
         slots, _ = neighbors.pair_slots(idx, 1, x, jnp.array([1.0, 2.0]), 0.5)
         assert int(jnp.sum(slots < 2)) == expected, gap
+
+
+def test_a_half_list_left_mostly_empty_is_tightened_and_the_run_unchanged():
+    """Two thirds of a cluster parked (as particles lost over a pad's rim are): ``tighten_pair_list``
+    cuts the half list to what the rest needs and the trajectory stays that of the larger list
+    (float64; the same pairs in the same order, so only padding is summed differently: 1e-12 of
+    the radius after 60 steps). A list in full use, or too few steps left to pay for a recompile,
+    keeps its size."""
+    law = ContactLaw(normal="jkr", rolling="constant_torque")
+    sim, params, state = _scene(law, n=120)
+    N, K = state.nbrs.idx.shape[-2:]
+    assert sim.tighten_pair_list(state, 10**9) is state  # in full use: 178 of 240 slots
+    keep = np.zeros((1, N), bool)
+    keep[:, :40] = True
+    parked = jnp.where(jnp.asarray(keep)[..., None], state.position, jnp.asarray(sim.parking))
+    sparse = sim._jit_rebuild(state.replace(active=jnp.asarray(keep), position=parked))
+    P = sparse.pair_slots.shape[-1]
+    assert sim.tighten_pair_list(sparse, 10) is sparse  # 10 steps do not pay for a compile
+    tight = sim.tighten_pair_list(sparse, 10**9)
+    used = int(jnp.sum(sparse.pair_slots < N * K))
+    assert tight.pair_slots.shape[-1] * 1.5 <= P  # the slack that triggers it
+    assert used <= tight.pair_slots.shape[-1]
+    assert int(jnp.sum(tight.pair_slots < N * K)) == used and int(tight.error[0]) == 0
+    ref, out = sim.run(params, sparse, 60, chunk=30), sim.run(params, tight, 60, chunk=30)
+    assert out.pair_slots.shape[-1] == tight.pair_slots.shape[-1]  # nothing overflowed
+    np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
+    np.testing.assert_allclose(out.angular_velocity, ref.angular_velocity, rtol=1e-12, atol=1e-12)
 
 
 def test_pair_capacity_bounds():

@@ -481,6 +481,7 @@ def _run_aor(config, out, overwrite, progress, prepared) -> dict:
             n = min(chunk, limit - done)
             state = sim.run(params, state, n, chunk=n)
             done += n
+            state = sim.tighten_pair_list(state, total - done)  # e.g. after the heap lost particles over the rim
             if done > n_settle:
                 t = (done - n_settle) * dt
                 record["time_s"].append(t)
