@@ -538,9 +538,13 @@ class Simulation:
         the next one). The capacity is rounded up to 1/8 of a power of two, and the step loop
         recompiles once for each new one (similar runs share it). Should the pairs
         not fit (they rarely can: the count is the last rebuild's, with the multiplier's
-        headroom), the state is returned unchanged. The pairs and their order are those of the
-        larger list, so forces agree with the untightened run up to the summation of padding.
-        ``checkpoint.load`` sizes the list the same way (multiplier x count) when resuming."""
+        headroom), the state is returned unchanged. Right after it the pairs, their order and the
+        forces are those of the larger list (bit for bit on the funnel above), but the extra
+        rebuild shifts every later one, whose rows jax-md orders afresh: over a long run the
+        trajectory agrees to round-off, not bit for bit (the 6 s sawdust cross-check's heap: 18.96°
+        instead of 18.22° by the formula, tightened 1.16 s after release; 474 s instead of 524 s).
+        The decision itself is deterministic. ``checkpoint.load`` sizes the list the same way
+        (multiplier x count) when resuming."""
         if not self.pair_history:
             return state
         N, K = state.nbrs.idx.shape[-2:]

@@ -11,7 +11,7 @@
 * The half list holds only the pairs that can touch before the next rebuild (gap below
   skin + attraction margin); the forces are those of every pair of the rows.
 * A half list mostly left empty (particles lost) is cut back by ``tighten_pair_list``
-  without changing the trajectory.
+  without changing the trajectory; a checkpointed state loads with the lists of a fresh one.
 """
 
 from __future__ import annotations
@@ -204,6 +204,25 @@ def test_a_half_list_left_mostly_empty_is_tightened_and_the_run_unchanged():
     assert out.pair_slots.shape[-1] == tight.pair_slots.shape[-1]  # nothing overflowed
     np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
     np.testing.assert_allclose(out.angular_velocity, ref.angular_velocity, rtol=1e-12, atol=1e-12)
+
+
+def test_a_resumed_state_has_the_lists_of_a_fresh_one(tmp_path):
+    """``checkpoint.load`` sizes the rows as ``Simulation.init`` does (for a dense packing), so a
+    resumed run does not overflow and recompile as its heap packs; the forces of the loaded state
+    are those of the saved one (float64; the history remapped by partner id: 1e-12 relative)."""
+    from jaxdem import checkpoint
+
+    sim, params, state = _scene(ContactLaw(normal="jkr", rolling="constant_torque"), n=120)
+    checkpoint.save(tmp_path / "c.npz", state, {"note": "x"})
+    loaded, meta = checkpoint.load(tmp_path / "c.npz", sim, state)
+    assert meta == {"note": "x"}
+    assert loaded.nbrs.idx.shape[-1] == state.nbrs.idx.shape[-1]
+    assert loaded.nbrs.cell_list_capacity == state.nbrs.cell_list_capacity
+    p = B._member(sim.check_params(broadcast_batch(params, 1)))
+    a = forces.compute(sim.model, p, B._member(state), sim.wall_aux)
+    b = forces.compute(sim.model, p, B._member(loaded), sim.wall_aux)
+    for x, y in ((a.force, b.force), (a.torque, b.torque)):
+        np.testing.assert_allclose(y, x, rtol=0, atol=1e-12 * float(jnp.abs(x).max()))
 
 
 def test_pair_capacity_bounds():
