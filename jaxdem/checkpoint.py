@@ -65,16 +65,7 @@ def load(path, sim, template: State) -> tuple[State, dict]:
     meta = json.loads(bytes(d.pop("meta")).decode())
     dt = template.position.dtype
     values = {f: jnp.asarray(d[f], getattr(template, f).dtype) for f in _STATE_FIELDS}
-    # sized as in Simulation.init (rows for a dense packing, cells no deeper than needed), so that a
-    # resumed run neither overflows and recompiles as its heap packs nor sorts through inflated cells
-    r_min = float(sim.radius.min())
-    nbrs = neighbors.allocate_batch(
-        sim._nbr_fns,
-        sim.spec,
-        values["position"],
-        min_capacity=neighbors.dense_packing_capacity(sim.spec, r_min, sim.n_particles),
-        min_radius=r_min,
-    )
+    nbrs = sim.allocate_neighbors(values["position"])  # as Simulation.init sizes them
     old_idx = jnp.asarray(d["nbr_idx"])
     B, N, K = old_idx.shape
     old_history = ContactHistory(jnp.asarray(d["history_tangential"], dt), jnp.asarray(d["history_rolling"], dt))

@@ -177,11 +177,7 @@ class Simulation:
             zeros if angular_velocity is None else np.broadcast_to(np.asarray(angular_velocity, float), position.shape)
         )
         dt = self.dtype
-        r_min = float(self.radius.min())
-        min_k = neighbors.dense_packing_capacity(self.spec, r_min, self.n_particles)
-        nbrs = neighbors.allocate_batch(
-            self._nbr_fns, self.spec, jnp.asarray(position, dt), min_capacity=min_k, min_radius=r_min
-        )
+        nbrs = self.allocate_neighbors(jnp.asarray(position, dt))
         self._check_initial_overlaps(position, nbrs, overlap_tolerance)
         K = nbrs.idx.shape[-1]
         N = self.n_particles
@@ -229,6 +225,20 @@ class Simulation:
             state = self._jit_rebuild(self.reallocate(state, overflow=overflow))
         self.check(state)
         return state
+
+    def allocate_neighbors(self, position):
+        """Neighbour lists for ``position`` [B, N, 3] (host side): rows for a dense packing of the
+        smallest spheres, cells no deeper than such a packing needs (``neighbors.allocate_batch``),
+        so that a run that starts loose (a fill, a resumed checkpoint) does not overflow and
+        recompile as its particles pack."""
+        r_min = float(self.radius.min())
+        return neighbors.allocate_batch(
+            self._nbr_fns,
+            self.spec,
+            position,
+            min_capacity=neighbors.dense_packing_capacity(self.spec, r_min, self.n_particles),
+            min_radius=r_min,
+        )
 
     def _check_initial_overlaps(self, position, nbrs, tolerance):
         idx = np.asarray(nbrs.idx)
