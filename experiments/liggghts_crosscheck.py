@@ -160,6 +160,8 @@ def build_scene(
     restitution: float = DEFAULT_RESTITUTION,
     normal: str = "hertz",
     rolling_radius: str = "effective",
+    rolling_variant: str = "jaxdem",
+    friction_rule: str = "elastic_load",
     dtype: str = "float32",
     record_s: float = 0.02,
     mesh_capacity: int = MESH_CAPACITY,
@@ -187,7 +189,15 @@ def build_scene(
     particles = base.particles
     dt = float(base.sim.model.dt)
     fill_top = max(f["fill_top_z_m"] for f in base.fill_info)
-    law = ContactLaw(normal=normal, rolling="constant_torque", rolling_radius=rolling_radius)
+    cdt = rolling_variant == "liggghts"
+    law = ContactLaw(
+        normal=normal,
+        rolling="constant_torque",
+        rolling_radius=rolling_radius,
+        rolling_hold=not cdt,
+        rolling_twist=not cdt,
+        friction_rule=friction_rule,
+    )
     model = build_model(
         config.geometry,
         float(particles.radius.max()),
@@ -642,6 +652,20 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="jaxdem CDT lever arm; 'effective' (R*) is what LIGGGHTS cdt uses (default)",
     )
     ap.add_argument(
+        "--rolling-variant",
+        choices=("jaxdem", "liggghts"),
+        default="jaxdem",
+        help="jaxdem's constant torque: its own (static hold near rest, resists twisting) or LIGGGHTS' cdt "
+        "(plain -mu_r F R* w/|w|, normal component removed)",
+    )
+    ap.add_argument(
+        "--friction-rule",
+        choices=("elastic_load", "liggghts"),
+        default="elastic_load",
+        help="jaxdem's Coulomb limit: mu_s x elastic Hertz load on spring + damping, or LIGGGHTS' "
+        "mu_s x |total normal force| on the spring alone",
+    )
+    ap.add_argument(
         "--mesh-capacity",
         type=int,
         default=MESH_CAPACITY,
@@ -711,6 +735,8 @@ def main(argv=None) -> int:
             restitution=args.restitution,
             normal=args.normal,
             rolling_radius=args.rolling_radius,
+            rolling_variant=args.rolling_variant,
+            friction_rule=args.friction_rule,
             dtype=args.dtype,
             mesh_capacity=args.mesh_capacity,
             jaxdem_funnel=args.jaxdem_funnel,

@@ -20,7 +20,16 @@ Tangential (Mindlin no-slip with history)::
 the repulsive part of the JKR force. While sliding, ξ is rescaled so that the
 spring plus damping force equals the Coulomb limit (the LIGGGHTS rule). When the
 contact normal turns, ξ is projected onto the new tangent plane and rescaled to
-keep its length. References: Tsuji et al. (1992) Powder Technol. 71:239; EDEM
+keep its length.
+
+``friction_rule="liggghts"`` (static, :class:`~jaxdem.contact.law.ContactLaw`)
+is LIGGGHTS 3.8's ``tangential_model history`` instead, for cross-checks: ξ is
+advanced and then projected (not length-preserving), the limit is μ_s |F_n|
+with the *total* normal force (elastic + damping), and only the spring force
+-S_t ξ is compared with it; while sliding the force is the rescaled spring alone
+(no damping), while sticking it is spring + damping, which may exceed the limit.
+
+References: Tsuji et al. (1992) Powder Technol. 71:239; EDEM
 Hertz–Mindlin (no slip) theory guide; Di Renzo & Di Maio (2004).
 """
 
@@ -75,9 +84,18 @@ def project_history(xi, normal):
     return projected * safe_divide(length, safe_norm(projected))
 
 
-def mindlin_tangential(g: ContactGeometry, c: PairConstants, normal: NormalResult, xi, dt):
-    """Tangential force on *i* and the new accumulated tangential displacement."""
+FRICTION_RULES = ("elastic_load", "liggghts")
+
+
+def mindlin_tangential(g: ContactGeometry, c: PairConstants, normal: NormalResult, xi, dt, rule="elastic_load"):
+    """Tangential force on *i* and the new accumulated tangential displacement.
+
+    ``rule`` is one of :data:`FRICTION_RULES` (module docstring)."""
     v_t = g.rel_velocity - vdot(g.rel_velocity, g.normal) * g.normal
+    if rule == "liggghts":
+        return _liggghts_tangential(g, c, normal, xi, v_t, dt)
+    if rule != "elastic_load":
+        raise ValueError(f"unknown friction rule '{rule}', choose from {list(FRICTION_RULES)}")
     xi = project_history(xi, g.normal) + v_t * dt
     stiffness = 8.0 * c.shear_eff * normal.contact_radius
     damping = damping_coefficient(c.beta, stiffness, g.mass_eff)
@@ -89,5 +107,20 @@ def mindlin_tangential(g: ContactGeometry, c: PairConstants, normal: NormalResul
     # while sliding, the spring stores exactly what the Coulomb limit allows
     xi_sliding = -safe_divide(force + damping * v_t, stiffness)
     xi = jnp.where(sliding, xi_sliding, xi)
+    zero = jnp.zeros_like(xi)
+    return jnp.where(normal.active, force, zero), jnp.where(normal.active, xi, zero)
+
+
+def _liggghts_tangential(g, c, normal, xi, v_t, dt):
+    xi = xi + v_t * dt
+    xi = xi - vdot(xi, g.normal) * g.normal
+    stiffness = 8.0 * c.shear_eff * normal.contact_radius
+    damping = damping_coefficient(c.beta, stiffness, g.mass_eff)
+    spring = -stiffness * xi
+    limit = c.static_friction * jnp.abs(normal.force)
+    magnitude = safe_norm(spring)
+    sliding = magnitude > limit
+    force = jnp.where(sliding, spring * safe_divide(limit, magnitude), spring - damping * v_t)
+    xi = jnp.where(sliding, -safe_divide(force, stiffness), xi)
     zero = jnp.zeros_like(xi)
     return jnp.where(normal.active, force, zero), jnp.where(normal.active, xi, zero)

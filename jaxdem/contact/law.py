@@ -19,7 +19,7 @@ import dataclasses
 import jax.numpy as jnp
 
 from .geometry import ContactGeometry, ContactHistory, PairConstants
-from .hertz_mindlin import hertz_normal, mindlin_tangential
+from .hertz_mindlin import FRICTION_RULES, hertz_normal, mindlin_tangential
 from .jkr import jkr_normal
 from .rolling import constant_torque, epsd
 
@@ -30,11 +30,20 @@ ROLLING_LAWS = ("none", "constant_torque", "epsd")
 @dataclasses.dataclass(frozen=True)
 class ContactLaw:
     """Static choice of laws. ``rolling_radius='auto'`` means EDEM's contact
-    distance for constant torque and R* for EPSD (their original papers)."""
+    distance for constant torque and R* for EPSD (their original papers).
+
+    ``rolling_hold`` and ``rolling_twist`` select the constant-torque variant
+    (:mod:`jaxdem.contact.rolling`): the defaults hold a sphere at rest exactly
+    and resist relative spin about the normal too; ``False, False`` is
+    LIGGGHTS' ``cdt``. ``friction_rule`` is ``"elastic_load"`` (jaxdem's
+    Coulomb limit) or ``"liggghts"`` (:mod:`jaxdem.contact.hertz_mindlin`)."""
 
     normal: str = "hertz"
     rolling: str = "constant_torque"
     rolling_radius: str = "auto"
+    rolling_hold: bool = True
+    rolling_twist: bool = True
+    friction_rule: str = "elastic_load"
 
     def __post_init__(self):
         if self.normal not in NORMAL_LAWS:
@@ -43,6 +52,8 @@ class ContactLaw:
             raise ValueError(f"unknown rolling law '{self.rolling}', choose from {list(ROLLING_LAWS)}")
         if self.rolling_radius not in ("auto", "contact", "effective"):
             raise ValueError(f"unknown rolling radius '{self.rolling_radius}' (auto, contact, effective)")
+        if self.friction_rule not in FRICTION_RULES:
+            raise ValueError(f"unknown friction rule '{self.friction_rule}', choose from {list(FRICTION_RULES)}")
 
     @property
     def radius_convention(self) -> str:
@@ -113,17 +124,19 @@ def pair_interaction_both(
 def _interaction(law, g, lever_j, c, history, dt, pair_effects):
     both = lever_j is not None
     normal = NORMAL_LAWS[law.normal](g, c)
-    f_t, xi = mindlin_tangential(g, c, normal, history.tangential, dt)
+    f_t, xi = mindlin_tangential(g, c, normal, history.tangential, dt, law.friction_rule)
     force = -normal.force * g.normal + f_t
     n_cross_f = cross(g.normal, f_t)
     torque = g.lever * n_cross_f
     torque_j = lever_j * n_cross_f if both else None
     spring = history.rolling
     if law.rolling == "constant_torque":
-        t_r = constant_torque(g, c, normal, dt, law.radius_convention, tangential_torque=torque)
+        variant = dict(hold=law.rolling_hold, twist=law.rolling_twist)
+        t_r = constant_torque(g, c, normal, dt, law.radius_convention, tangential_torque=torque, **variant)
         if both:
             g_j = g._replace(lever=lever_j, rel_angular_velocity=-g.rel_angular_velocity)
-            torque_j = torque_j + constant_torque(g_j, c, normal, dt, law.radius_convention, tangential_torque=torque_j)
+            t_j = constant_torque(g_j, c, normal, dt, law.radius_convention, tangential_torque=torque_j, **variant)
+            torque_j = torque_j + t_j
         torque = torque + t_r
     elif law.rolling == "epsd":
         if both and not half_list_supported(law):

@@ -19,6 +19,18 @@ resistance and holds a sphere on a slope exactly, instead of flipping sign every
 step around ω = 0 (the known creep/oscillation of type-A models, Ai et al.
 2011). For |ω| dt ≫ μ_r F_c R_r / I* this is the plain constant torque.
 
+Two static switches (:class:`~jaxdem.contact.law.ContactLaw`) give the other
+codes' variants of the same model:
+
+* ``rolling_hold=False``: no stopping torque near rest, the torque is
+  ``-μ_r F_c R_r ω̂`` whenever ω ≠ 0 and zero at ω = 0 (the model as written by
+  EDEM and LIGGGHTS' ``cdt``). A resting sphere then chatters: ω changes sign
+  every few steps and the torque with it.
+* ``rolling_twist=False``: the component of the torque along the contact normal
+  is removed, so nothing resists relative spin about the normal (LIGGGHTS
+  ``cdt`` projects the torque after scaling it by ω̂, so its magnitude is
+  μ_r F_c R_r |ω̂ - (ω̂·n) n|).
+
 **EPSD** (Ai et al. 2011, model C; as LIGGGHTS ``epsd2``)::
 
     k_r = 2.25 S_n μ_r² R_r²                 (S_n: normal contact stiffness)
@@ -48,15 +60,33 @@ def rolling_radius(g: ContactGeometry, convention: str):
 
 
 def constant_torque(
-    g: ContactGeometry, c: PairConstants, normal: NormalResult, dt, convention="contact", tangential_torque=None
+    g: ContactGeometry,
+    c: PairConstants,
+    normal: NormalResult,
+    dt,
+    convention="contact",
+    tangential_torque=None,
+    hold=True,
+    twist=True,
 ):
-    """Rolling torque on *i*; ``tangential_torque`` is this contact's l_i n × F_t on *i*."""
+    """Rolling torque on *i*; ``tangential_torque`` is this contact's l_i n × F_t on *i*.
+
+    ``hold`` and ``twist`` are the static switches of the module docstring."""
     limit = c.rolling_friction * normal.coulomb_load * rolling_radius(g, convention)
-    stopping = -g.inertia_eff * g.rel_angular_velocity / dt
-    if tangential_torque is not None:
-        stopping = stopping - tangential_torque
-    size = safe_norm(stopping)
-    torque = stopping * jnp.minimum(1.0, safe_divide(limit, size))
+    omega = g.rel_angular_velocity
+    if hold:
+        if not twist:
+            omega = omega - vdot(omega, g.normal) * g.normal
+        stopping = -g.inertia_eff * omega / dt
+        if tangential_torque is not None:
+            # n × F_t has no normal component, so this keeps a twist-free torque twist-free
+            stopping = stopping - tangential_torque
+        size = safe_norm(stopping)
+        torque = stopping * jnp.minimum(1.0, safe_divide(limit, size))
+    else:
+        torque = -limit * safe_divide(omega, safe_norm(omega, keepdims=True))
+        if not twist:
+            torque = torque - vdot(torque, g.normal) * g.normal
     return jnp.where(normal.active, torque, jnp.zeros_like(torque))
 
 

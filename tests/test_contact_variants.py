@@ -1,0 +1,156 @@
+"""The LIGGGHTS-compatible variants of the contact laws, against their closed forms.
+
+``ContactLaw(rolling_hold=False, rolling_twist=False)`` must be LIGGGHTS 3.8's
+``cdt`` rolling torque and ``friction_rule="liggghts"`` its ``tangential_model
+history`` (see :mod:`jaxdem.contact.rolling` and
+:mod:`jaxdem.contact.hertz_mindlin`). Each case evaluates one contact in float64
+and compares with the formula written out here: the tolerance is 1e-12
+relative (a few ulps of float64 after a handful of operations).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem.contact.geometry import ContactGeometry, ContactHistory, PairConstants, restitution_to_beta
+from jaxdem.contact.hertz_mindlin import hertz_normal, mindlin_tangential
+from jaxdem.contact.law import ContactLaw, pair_interaction, pair_interaction_both
+
+jax.config.update("jax_enable_x64", True)
+
+RTOL = 1e-12
+R_STAR, DELTA, MASS, INERTIA, LEVER = 1.0e-3, 2.0e-6, 1.0e-5, 4.0e-12, 0.999e-3
+E_STAR, G_STAR, MU_S, MU_R, E_REST = 5.0e7, 2.0e7, 0.5, 0.2, 0.3
+DT = 1.0e-6
+
+
+def geometry(omega, v_rel=(0.0, 0.0, 0.0)):
+    return ContactGeometry(
+        overlap=jnp.float64(DELTA),
+        normal=jnp.array([0.0, 0.0, 1.0]),
+        rel_velocity=jnp.array(v_rel, dtype=jnp.float64),
+        rel_angular_velocity=jnp.array(omega, dtype=jnp.float64),
+        radius_eff=jnp.float64(R_STAR),
+        mass_eff=jnp.float64(MASS),
+        inertia_eff=jnp.float64(INERTIA),
+        rolling_inertia=jnp.float64(INERTIA),
+        lever=jnp.float64(LEVER),
+        in_range=jnp.bool_(True),
+    )
+
+
+def constants():
+    f = jnp.float64
+    return PairConstants(
+        youngs_eff=f(E_STAR),
+        shear_eff=f(G_STAR),
+        beta=restitution_to_beta(f(E_REST)),
+        static_friction=f(MU_S),
+        rolling_friction=f(MU_R),
+        surface_energy=f(0.0),
+        rolling_damping=f(0.3),
+    )
+
+
+def hertz_elastic():
+    return 4.0 / 3.0 * E_STAR * np.sqrt(R_STAR) * DELTA**1.5
+
+
+def rolling_torque(law, omega):
+    """Total torque on i minus the tangential force's torque (zero here: v_rel = 0, ξ = 0)."""
+    g = geometry(omega)
+    _, torque, _, _ = pair_interaction(law, g, constants(), ContactHistory.zeros((), jnp.float64), DT)
+    return np.asarray(torque)
+
+
+CDT = ContactLaw(rolling="constant_torque", rolling_radius="effective", rolling_hold=False, rolling_twist=False)
+
+
+def test_liggghts_cdt_is_the_plain_constant_torque_without_its_normal_part():
+    omega = np.array([3.0, 0.0, 4.0])  # rad/s, 4 of them about the contact normal
+    limit = MU_R * hertz_elastic() * R_STAR
+    expected = -limit * np.array([3.0, 0.0, 0.0]) / 5.0  # -L ω̂, then (ω̂·n) n removed
+    np.testing.assert_allclose(rolling_torque(CDT, omega), expected, rtol=RTOL, atol=0)
+    # with the twist kept it is -L ω̂ in full, whatever |ω| (no stopping torque near rest)
+    with_twist = ContactLaw(rolling_radius="effective", rolling_hold=False)
+    for scale in (1.0, 1e-9):
+        np.testing.assert_allclose(rolling_torque(with_twist, scale * omega), -limit * omega / 5.0, rtol=RTOL, atol=0)
+    assert np.all(rolling_torque(CDT, np.zeros(3)) == 0.0)
+
+
+def test_without_twisting_resistance_a_spin_about_the_normal_is_free():
+    spin = np.array([0.0, 0.0, 7.0])
+    assert np.all(rolling_torque(CDT, spin) == 0.0)
+    held = ContactLaw(rolling_radius="effective", rolling_twist=False)
+    assert np.all(rolling_torque(held, spin) == 0.0)
+    # the default resists it: the stopping torque -I* ω / dt, capped at μ_r F R*
+    default = rolling_torque(ContactLaw(rolling_radius="effective"), spin)
+    limit = MU_R * hertz_elastic() * R_STAR
+    assert INERTIA * 7.0 / DT > limit  # so the cap applies
+    np.testing.assert_allclose(default, [0.0, 0.0, -limit], rtol=RTOL, atol=1e-30)
+
+
+def test_the_half_list_evaluation_gives_the_cdt_torque_on_both_particles():
+    # LIGGGHTS: i gets -τ, j gets +τ (a couple, R* is the same lever for both)
+    g = geometry([1.0, 2.0, 2.0])
+    _, t_i, t_j, _, _ = pair_interaction_both(
+        CDT, g, jnp.float64(LEVER), constants(), ContactHistory.zeros((), jnp.float64), DT
+    )
+    np.testing.assert_allclose(np.asarray(t_j), -np.asarray(t_i), rtol=RTOL, atol=0)
+    limit = MU_R * hertz_elastic() * R_STAR
+    np.testing.assert_allclose(np.asarray(t_i), -limit * np.array([1.0, 2.0, 0.0]) / 3.0, rtol=RTOL, atol=0)
+
+
+def liggghts_case(xi0, v_t, v_n):
+    g = geometry([0.0, 0.0, 0.0], v_rel=(v_t[0], v_t[1], v_n))
+    c = constants()
+    normal = hertz_normal(g, c)
+    force, xi = mindlin_tangential(g, c, normal, jnp.array(xi0, dtype=jnp.float64), DT, rule="liggghts")
+    a = np.sqrt(R_STAR * DELTA)
+    s_t = 8.0 * G_STAR * a
+    beta = float(restitution_to_beta(E_REST))
+    gamma_n = -2.0 * np.sqrt(5.0 / 6.0) * beta * np.sqrt(2.0 * E_STAR * a * MASS)
+    gamma_t = -2.0 * np.sqrt(5.0 / 6.0) * beta * np.sqrt(s_t * MASS)
+    f_total = hertz_elastic() + gamma_n * v_n
+    xi_new = np.array(xi0) + DT * np.array([v_t[0], v_t[1], 0.0])
+    return np.asarray(force), np.asarray(xi), s_t, gamma_t, f_total, xi_new
+
+
+def test_liggghts_friction_rule_sticking_keeps_spring_plus_damping_even_above_the_limit():
+    v_t, v_n = (
+        (5.0e-2, 0.0),
+        0.05,
+    )  # loading, damping above the limit
+    force, xi, s_t, gamma_t, f_total, xi_new = liggghts_case([1.0e-8, 0.0, 0.0], v_t, v_n)
+    assert f_total > hertz_elastic()
+    expected = -s_t * xi_new - gamma_t * np.array([v_t[0], v_t[1], 0.0])
+    np.testing.assert_allclose(force, expected, rtol=RTOL, atol=0)
+    np.testing.assert_allclose(xi, xi_new, rtol=RTOL, atol=0)
+    assert s_t * np.linalg.norm(xi_new) < MU_S * f_total  # the spring alone is below the limit
+    assert np.linalg.norm(force) > MU_S * hertz_elastic()  # the default rule would have capped this
+
+
+@pytest.mark.parametrize("v_n", [0.05, -0.3])  # loading, and unloading fast enough that F_n < 0
+def test_liggghts_friction_rule_sliding_is_the_spring_rescaled_to_mu_abs_fn(v_n):
+    force, xi, s_t, _, f_total, xi_new = liggghts_case([3.0e-5, 1.0e-5, 0.0], (1.0e-3, 0.0), v_n)
+    limit = MU_S * abs(f_total)
+    assert s_t * np.linalg.norm(xi_new) > limit
+    expected = -s_t * xi_new * limit / (s_t * np.linalg.norm(xi_new))
+    np.testing.assert_allclose(force, expected, rtol=RTOL, atol=0)
+    np.testing.assert_allclose(xi, -expected / s_t, rtol=RTOL, atol=0)
+    if v_n < 0:
+        assert f_total < 0  # |F_n| is what limits friction, as in LIGGGHTS
+
+
+def test_liggghts_history_is_projected_without_keeping_its_length():
+    # ξ with a normal component (the normal turned): LIGGGHTS drops that part
+    force, xi, *_ = liggghts_case([1.0e-9, 0.0, 1.0e-9], (0.0, 0.0), 0.0)
+    np.testing.assert_allclose(xi, [1.0e-9, 0.0, 0.0], rtol=RTOL, atol=0)
+
+
+def test_unknown_variants_are_refused():
+    with pytest.raises(ValueError, match="friction rule"):
+        ContactLaw(friction_rule="coulomb")
