@@ -154,3 +154,63 @@ def test_liggghts_history_is_projected_without_keeping_its_length():
 def test_unknown_variants_are_refused():
     with pytest.raises(ValueError, match="friction rule"):
         ContactLaw(friction_rule="coulomb")
+
+
+def spin_on_floor(law, steps=4000):
+    """A sphere resting on a floor, spun about the floor's normal: ω_z after ``steps`` steps."""
+    from jaxdem.model import Model
+    from jaxdem.params import make_params
+    from jaxdem.simulation import Simulation
+    from jaxdem.timestep import rayleigh_time
+    from jaxdem.walls import PlaneWall
+
+    radius, shear, poisson, density = 1.0e-3, 1.0e7, 0.3, 1000.0
+    dt = 0.2 * float(rayleigh_time(radius, density, shear, poisson))
+    model = Model(
+        dt=dt,
+        domain_lower=(-0.01,) * 3,
+        domain_upper=(0.01,) * 3,
+        law=law,
+        walls=(PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)),),
+        dtype="float64",
+        cell_list=False,
+    )
+    params = make_params(
+        shear_modulus=[shear],
+        poisson=[poisson],
+        density=[density],
+        restitution=0.5,
+        static_friction=0.5,
+        rolling_friction=0.3,
+        wall_rolling_friction=0.3,
+    )
+    sim = Simulation(model, [radius], [0])
+    # resting at its gravity overlap already, so nothing bounces
+    weight = density * 4.0 / 3.0 * np.pi * radius**3 * 9.81
+    e_eff = 2.0 * shear * (1.0 + poisson) / (1.0 - poisson**2)  # the floor is rigid
+    overlap = (weight / (4.0 / 3.0 * e_eff * np.sqrt(radius))) ** (2.0 / 3.0)
+    state = sim.init(
+        params,
+        np.array([[0.0, 0.0, radius - overlap]]),
+        angular_velocity=np.array([[0.0, 0.0, 50.0]]),
+    )
+    state = sim.run(params, state, steps)
+    return np.asarray(state.angular_velocity)[0, 0], steps * dt
+
+
+@pytest.mark.parametrize("hold", [True, False])
+def test_a_resting_sphere_keeps_its_spin_about_the_normal_without_twisting_resistance(hold):
+    # LIGGGHTS' cdt: resting particles keep spinning about the vertical. The spin about the
+    # contact normal moves the contact point nowhere, so no tangential force acts either:
+    # ω_z must stay 50 rad/s to round-off (1e-9 relative over 4000 float64 steps).
+    law = ContactLaw(rolling="constant_torque", rolling_radius="effective", rolling_hold=hold, rolling_twist=False)
+    omega, _ = spin_on_floor(law)
+    np.testing.assert_allclose(omega, [0.0, 0.0, 50.0], rtol=1e-9, atol=1e-9)
+
+
+def test_the_default_constant_torque_stops_a_spin_about_the_normal_and_holds_it():
+    # -μ_r F R ω̂ decelerates ω_z at μ_r F R / I; from 50 rad/s it stops within
+    # t = 50 I / (μ_r m g R*) = 50 · 0.4 R / (0.3 g) = 6.8 ms, well inside the run
+    omega, t = spin_on_floor(ContactLaw(rolling="constant_torque", rolling_radius="effective"))
+    assert t > 2.0 * 50.0 * 0.4 * 1.0e-3 / (0.3 * 9.81)
+    assert np.all(np.abs(omega) < 1e-6)  # held at rest, not oscillating about zero
