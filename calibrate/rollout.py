@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.errors import LIST_OVERFLOW, ErrorCode
+from jaxdem.errors import LIST_OVERFLOW, ErrorCode, union_code
 from jaxdem.funnel.experiment import _discharge_time, _fraction_in_funnel
 from jaxdem.funnel.measure import heap_metrics
 
@@ -172,7 +172,7 @@ class WindowGradient:
         theta = jnp.asarray(theta_members, self.scene.sim.dtype)
         for _ in range(4):
             d_soft, err = self._fn(theta, state)
-            code = int(np.bitwise_or.reduce(np.asarray(err)))
+            code = union_code(err)
             if not code & (LIST_OVERFLOW | ErrorCode.WALL_OVERFLOW):
                 break
             state = self.scene.sim.reallocate(state, overflow=code & LIST_OVERFLOW or LIST_OVERFLOW)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import enum
 
+import numpy as np
+
 
 class ParameterError(ValueError):
     """A parameter is outside its physical range or has the wrong shape."""
@@ -60,6 +62,14 @@ _CAUSES = {
     ErrorCode.TOO_FAST: "a particle moved more than the allowed fraction of its radius in one step (it could pass "
     "through another body unseen: time step too large for the velocities)",
 }
+
+
+def union_code(error) -> int:
+    """The error bits set in any batch member: the bitwise OR of a host array of codes ``[B]``.
+
+    The drivers decide one thing for the whole batch (reallocate, rerun, stop), so they read the union.
+    """
+    return int(np.bitwise_or.reduce(np.asarray(error).ravel(), initial=0))
 
 
 def describe(code: int) -> str:

@@ -47,7 +47,7 @@ from . import forces as forces_mod
 from .contact.geometry import ContactHistory
 from .contact.jkr import attraction_reach
 from .contact.law import half_list_supported
-from .errors import LIST_OVERFLOW, ErrorCode, ParameterError, SimulationError, describe
+from .errors import LIST_OVERFLOW, ErrorCode, ParameterError, SimulationError, describe, union_code
 from .model import Model
 from .params import Params, batch_size, broadcast_batch, validate
 from .state import State, WallState  # noqa: F401  (WallState: built in init)
@@ -219,7 +219,7 @@ class Simulation:
         )
         state = self._jit_rebuild(state)  # chooses mesh candidates, keeps the fresh list
         for _ in range(8):  # a member with more crowded cells than the sampled ones: grow the list
-            overflow = int(np.bitwise_or.reduce(np.asarray(state.error))) & LIST_OVERFLOW
+            overflow = union_code(state.error) & LIST_OVERFLOW
             if not overflow:
                 break
             state = self._jit_rebuild(self.reallocate(state, overflow=overflow))
@@ -572,7 +572,7 @@ class Simulation:
         if rebuild is None:
             rebuild = self._tightened_rebuilds[want] = jax.jit(jax.vmap(lambda s: self._rebuild(s, pair_capacity=want)))
         tight = rebuild(distributed.to_local(state))
-        if int(np.bitwise_or.reduce(np.asarray(tight.error))) & ~int(np.bitwise_or.reduce(np.asarray(state.error))):
+        if union_code(tight.error) & ~union_code(state.error):
             return state  # the rebuild raised an error bit (an overflow): keep the larger lists
         return tight
 
@@ -654,7 +654,7 @@ class Simulation:
             interrupts.raise_if_requested()  # a stop request whose KeyboardInterrupt was swallowed
             n = min(chunk, n_steps - done)
             new = advance(params, state, n)
-            code = int(np.bitwise_or.reduce(distributed.gather(new.error)))
+            code = union_code(distributed.gather(new.error))
             # an overflow comes first even with a fatal bit: a contact the full list would have held was missed
             # (a particle left out of a wall's list falls through the wall and overlaps what lies beyond);
             # the rerun with larger lists shows whether the fatal error is real
