@@ -265,8 +265,15 @@ def pair_capacity(
         radius = np.broadcast_to(np.asarray(radius, float), (len(idx), N))
         counts = [int(_half_mask(row, x, r, reach, np).sum()) for row, x, r in zip(idx, position, radius, strict=True)]
     count = max(counts) if counts else 0
-    want = max(int(np.ceil(multiplier * count)) + 1, minimum, 2 * N)
-    return max(min(want, (N * K) // 2), count)
+    return max(min(headroom_capacity(count, multiplier, N, minimum), (N * K) // 2), count)
+
+
+def headroom_capacity(count: int, multiplier: float, n_particles: int, minimum: int = 0) -> int:
+    """Half-list slots for ``count`` pairs: ``multiplier`` x count + 1, at least ``minimum`` and
+    two slots per particle (four neighbours each: headroom for particles that pack closer).
+    Shared by the initial sizing (:func:`pair_capacity`) and ``Simulation.tighten_pair_list``,
+    so that a tightened list keeps the headroom of a fresh one."""
+    return max(int(np.ceil(multiplier * count)) + 1, minimum, 2 * n_particles)
 
 
 def max_displacement(spec: NeighborSpec, position, nbrs, active):

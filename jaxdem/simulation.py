@@ -560,8 +560,8 @@ class Simulation:
         N, K = state.nbrs.idx.shape[-2:]
         P = state.pair_slots.shape[-1]
         used, active = (int(np.max(x)) for x in distributed.gather(_list_use(state.pair_slots, N * K, state.active)))
-        # as init's floor (four neighbours per particle), over the particles left: parked ones have no pairs
-        want = max(int(math.ceil(self.spec.capacity_multiplier * used)) + 1, 2 * active)
+        # init's headroom over the particles left: parked ones have no pairs
+        want = neighbors.headroom_capacity(used, self.spec.capacity_multiplier, active)
         # rounded up to 1/8 of a power of two: runs of similar heaps reuse the compiled loop
         step = 2 ** max(0, int(math.log2(want)) - 3)
         want = min(step * int(math.ceil(want / step)), max(1, (N * K) // 2))
