@@ -17,23 +17,35 @@ The same scene runs in both codes, for several fill seeds:
   friction and no cohesion (surface energy 0 particle-particle and
   particle-wall). LIGGGHTS' ``cdt`` model multiplies the rolling torque by
   R* (half EDEM's lever arm for equal spheres), so jaxdem runs with
-  ``ContactLaw(rolling_radius="effective")`` here;
+  ``ContactLaw(rolling_radius="effective")`` here. Since session 19 jaxdem also
+  runs LIGGGHTS' form of the torque and of the Coulomb limit by default
+  (``--rolling-variant liggghts --friction-rule liggghts``, below);
 * the same time step (jaxdem's ``sim.model.dt``), settling time with the plug
   closed, release by removing the plug, and total simulated time;
 * the same measurement: ``jaxdem.funnel.measure.heap_metrics`` on the final
   positions of both codes (LIGGGHTS: its final dump).
 
-Known, unavoidable differences (see also the report in crosscheck.json):
+Differences between the two codes' contact laws, now switchable in jaxdem
+(session 19; ``ContactLaw`` fields in brackets). They were the cause of the
+session-17 gap (jaxdem's own law: heap +17 %, formula +2.75°, 11 % more particles
+on the pad; the matched law: +5.7 %, +0.91°, +0.2 %, docs/liggghts_crosscheck.md):
+
+* ``--rolling-variant``: LIGGGHTS' ``cdt`` is the plain torque -mu_r F_n R* w/|w|
+  with the component along the contact normal removed (no resistance to
+  twisting) and no cap (``rolling_hold=False, rolling_twist=False``: ``liggghts``,
+  the default here); jaxdem's own constant torque acts on the whole relative
+  spin and is capped at I|w|/dt, so a particle at rest stays at rest
+  (``jaxdem``). Resting LIGGGHTS particles keep spinning about the vertical.
+* ``--friction-rule``: LIGGGHTS' Coulomb limit is mu_s |F_n| with the normal
+  damping included, compared with the tangential spring force alone
+  (``friction_rule="liggghts"``, the default here); jaxdem's own uses the
+  elastic Hertz load and spring + damping (``elastic_load``).
+
+Differences that remain, and cannot be removed:
 
 * LIGGGHTS 3.8 takes only one mesh ``wall/gran`` fix, so the plug is a primitive
   plane in the outlet plane (removed at release); jaxdem's plug is a disc there.
   The pad is the 48-gon pad.stl in LIGGGHTS and an analytic disc in jaxdem.
-* LIGGGHTS' ``cdt`` removes the torque component along the contact normal (no
-  resistance to twisting) and has no cap; jaxdem's constant torque acts along
-  the full relative spin and is capped at I*|w|/dt. Resting LIGGGHTS particles
-  keep spinning about the vertical.
-* LIGGGHTS' Coulomb limit uses |F_n| including damping and compares only the
-  tangential spring force; jaxdem uses the elastic Hertz force and spring + damping.
 * LIGGGHTS needs ``hard_particles yes`` for the steel wall (E > 1e9 Pa).
 
 LIGGGHTS refuses a coefficient of restitution <= 0.05, so the matched scene uses
@@ -160,8 +172,8 @@ def build_scene(
     restitution: float = DEFAULT_RESTITUTION,
     normal: str = "hertz",
     rolling_radius: str = "effective",
-    rolling_variant: str = "jaxdem",
-    friction_rule: str = "elastic_load",
+    rolling_variant: str = "liggghts",
+    friction_rule: str = "liggghts",
     dtype: str = "float32",
     record_s: float = 0.02,
     mesh_capacity: int = MESH_CAPACITY,
@@ -654,16 +666,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument(
         "--rolling-variant",
         choices=("jaxdem", "liggghts"),
-        default="jaxdem",
-        help="jaxdem's constant torque: its own (static hold near rest, resists twisting) or LIGGGHTS' cdt "
-        "(plain -mu_r F R* w/|w|, normal component removed)",
+        default="liggghts",
+        help="jaxdem's constant torque: LIGGGHTS' cdt (plain -mu_r F R* w/|w|, normal component removed; "
+        "default) or jaxdem's own (static hold near rest, resists twisting)",
     )
     ap.add_argument(
         "--friction-rule",
         choices=("elastic_load", "liggghts"),
-        default="elastic_load",
-        help="jaxdem's Coulomb limit: mu_s x elastic Hertz load on spring + damping, or LIGGGHTS' "
-        "mu_s x |total normal force| on the spring alone",
+        default="liggghts",
+        help="jaxdem's Coulomb limit: LIGGGHTS' mu_s x |total normal force| on the spring alone (default), "
+        "or jaxdem's own mu_s x elastic Hertz load on spring + damping",
     )
     ap.add_argument(
         "--mesh-capacity",

@@ -69,6 +69,8 @@ def test_scene_is_the_matched_jaxdem_scene(xc, scene):
 
     law = scene.prepared.sim.model.law
     assert (law.normal, law.rolling, law.rolling_radius) == ("hertz", "constant_torque", "effective")
+    # LIGGGHTS' cdt (no static hold, no twisting resistance) and its Coulomb rule: the matched law by default
+    assert (law.rolling_hold, law.rolling_twist, law.friction_rule) == (False, False, "liggghts")
     funnel = next(w for w in scene.prepared.sim.model.walls if w.name == "funnel")
     assert isinstance(funnel, MeshWall)  # the mesh funnel, as in LIGGGHTS, not the analytic cone
     v = scene.values
