@@ -102,6 +102,7 @@ def _aor(args) -> int:
         duration_s=args.duration,
         settle_s=args.settle,
         rolling=args.rolling,
+        contact_variant=args.contact_variant,
         dtype=args.dtype,
         stop_at_rest=args.stop_at_rest,
         funnel_stl=args.funnel_stl,
@@ -249,6 +250,13 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--duration", type=float, default=6.0, help="simulated time after release, s (default 6)")
     a.add_argument("--settle", type=float, default=0.3, help="settling time before release, s (default 0.3)")
     a.add_argument("--rolling", default="constant_torque", choices=["constant_torque", "epsd", "none"])
+    a.add_argument(
+        "--contact-variant",
+        default="jaxdem",
+        choices=["jaxdem", "liggghts"],  # jaxdem.contact.law.CONTACT_VARIANTS (not imported: start-up time)
+        help="'liggghts': LIGGGHTS' cdt rolling torque (lever R*, no static hold, no twisting resistance) and its "
+        "Coulomb rule, for parameters calibrated in LIGGGHTS (default: jaxdem's own law)",
+    )
     a.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     a.add_argument("--outlet-diameter-mm", type=float, default=45.0)
     a.add_argument("--outlet-height-mm", type=float, default=150.0)

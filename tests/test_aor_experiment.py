@@ -57,6 +57,15 @@ def test_result_file_has_every_member_and_key(run_dir):
     assert [m["seed"] for m in result["members"]] == [0, 1]
     for key in ("wall_time_s", "steps", "particle_steps_per_s", "versions"):
         assert key in result
+    # the law the run used, every static switch (jaxdem's own unless --contact-variant says otherwise)
+    law = result["contact_law"]
+    assert (law["normal"], law["rolling"], law["rolling_hold"], law["friction_rule"]) == (
+        "jkr",
+        "constant_torque",
+        True,
+        "elastic_load",
+    )
+    assert result["config"]["contact_variant"] == "jaxdem"
     assert result["versions"]["jax"]
 
 

@@ -10,6 +10,8 @@ relative (a few ulps of float64 after a handful of operations).
 
 from __future__ import annotations
 
+import argparse
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -214,3 +216,44 @@ def test_the_default_constant_torque_stops_a_spin_about_the_normal_and_holds_it(
     omega, t = spin_on_floor(ContactLaw(rolling="constant_torque", rolling_radius="effective"))
     assert t > 2.0 * 50.0 * 0.4 * 1.0e-3 / (0.3 * 9.81)
     assert np.all(np.abs(omega) < 1e-6)  # held at rest, not oscillating about zero
+
+
+def test_the_liggghts_variant_sets_every_switch_and_reaches_the_funnel_model():
+    """``ContactLaw.variant('liggghts')`` is cdt (lever R*, no hold, no twist) with LIGGGHTS' Coulomb rule,
+    and ``AorConfig(contact_variant=...)`` (``jaxdem aor --contact-variant``) builds the model with it."""
+    from jaxdem.cli import build_parser
+    from jaxdem.contact.law import CONTACT_VARIANTS
+    from jaxdem.errors import ParameterError
+    from jaxdem.funnel.experiment import AorConfig, prepare
+    from jaxdem.funnel.geometry import FunnelGeometry
+
+    law = ContactLaw.variant("liggghts", normal="jkr")
+    assert (law.normal, law.radius_convention, law.rolling_hold, law.rolling_twist, law.friction_rule) == (
+        "jkr",
+        "effective",
+        False,
+        False,
+        "liggghts",
+    )
+    assert ContactLaw.variant("jaxdem") == ContactLaw()
+    with pytest.raises(ValueError, match="unknown contact variant"):
+        ContactLaw.variant("edem")
+    commands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    choices = next(a.choices for a in commands.choices["aor"]._actions if a.dest == "contact_variant")
+    assert tuple(choices) == CONTACT_VARIANTS  # the CLI's literal list stays in step with the library
+
+    small = dict(
+        material="sawdust",
+        geometry=FunnelGeometry(
+            outlet_diameter_m=0.024, outlet_height_m=0.04, pad_diameter_m=0.072, top_diameter_m=0.06
+        ),
+        n_particles=8,
+        duration_s=0.2,
+        settle_s=0.0,
+        particle_radius_m=2e-3,
+        members=[{"seed": 0}],
+    )
+    run = prepare(AorConfig(**small, contact_variant="liggghts"))
+    assert run.sim.model.law == ContactLaw.variant("liggghts", normal="jkr")
+    with pytest.raises(ParameterError, match="unknown contact variant"):
+        prepare(AorConfig(**small, contact_variant="edem"))

@@ -250,6 +250,7 @@ def test_model_parameters_effects_and_calibration(tmp_path):
         air_density = 1.1
         [settings]
         dtype = "float64"
+        contact_variant = "liggghts"
         """)
     (tmp_path / "model.toml").write_text(text)
     m = load_model(tmp_path / "model.toml")
@@ -261,6 +262,7 @@ def test_model_parameters_effects_and_calibration(tmp_path):
         "effects.rolling_friction": (0.0, 0.3),
     }
     assert m.n_calibrated == 3 and m.dtype == "float64"
+    assert m.contact_variant == "liggghts" and m.identity()["contact_variant"] == "liggghts"
     assert m.engine_effects() == {"air_drag": {"air_density": 1.1}}
     member = m.member({"static_friction": 0.7, "effects.rolling_friction": 0.1}, label="x")
     assert member == {"params": {"static_friction": 0.7}, "effects": {"rolling_friction": 0.1}, "label": "x"}
@@ -275,6 +277,7 @@ BAD_MODELS = [
     ("[effects.cohesion]\nstrength = 0.1\ncolour = 2\n", "colour", "effects.cohesion.colour"),
     ("[effects.cohesion]\nstrength = 0.5\nbounds = [0, 0.3]\n", "strength = 0.5", "effects.cohesion.strength"),
     ('[settings]\nrolling = "sticky"\n', "rolling", "settings.rolling"),
+    ('[settings]\ncontact_variant = "edem"\n', "contact_variant", "settings.contact_variant"),
     ('units = "SI"\n', "units", "units"),
     ('plugins = ["no/such/file.py"]\n', "plugins", "plugins"),
 ]
@@ -545,3 +548,20 @@ def test_compare_refuses_an_existing_comparison_and_bad_input(compared, tmp_path
     err = capsys.readouterr().err
     assert "measurements.csv:2: unit: unit 'degrees F' is not allowed" in err
     assert not (tmp_path / "o").exists()  # refused before anything ran
+
+
+def test_the_model_files_contact_variant_reaches_every_run(tmp_path):
+    """``[settings] contact_variant`` is static: it is in every run's configuration, hence in its cache key."""
+    import dataclasses
+
+    from jaxdem.contact.law import CONTACT_VARIANTS
+    from jaxdem.study import modelspec
+
+    assert modelspec.CONTACT_VARIANTS == CONTACT_VARIANTS  # the literal copy stays in step with the library
+    study = load_study(write(tmp_path / "s"))
+    model = dataclasses.replace(load_model(tmp_path / "s" / "model.toml"), contact_variant="liggghts")
+    plan = plan_experiment(study.experiments[0], model, [{"label": "a"}], prepare_runs=False)
+    assert [g.config.contact_variant for g in plan.groups] == ["liggghts"]
+    plain = plan_experiment(study.experiments[0], load_model(None), [{"label": "a"}], prepare_runs=False)
+    assert plain.groups[0].config.contact_variant == "jaxdem"
+    assert plain.groups[0].config.key() != plan.groups[0].config.key()

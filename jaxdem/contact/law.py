@@ -27,6 +27,9 @@ NORMAL_LAWS = {"hertz": hertz_normal, "jkr": jkr_normal}
 ROLLING_LAWS = ("none", "constant_torque", "epsd")
 
 
+CONTACT_VARIANTS = ("jaxdem", "liggghts")  # named sets of the switches below (ContactLaw.variant)
+
+
 @dataclasses.dataclass(frozen=True)
 class ContactLaw:
     """Static choice of laws. ``rolling_radius='auto'`` means EDEM's contact
@@ -54,6 +57,28 @@ class ContactLaw:
             raise ValueError(f"unknown rolling radius '{self.rolling_radius}' (auto, contact, effective)")
         if self.friction_rule not in FRICTION_RULES:
             raise ValueError(f"unknown friction rule '{self.friction_rule}', choose from {list(FRICTION_RULES)}")
+
+    @classmethod
+    def variant(cls, name: str, normal: str = "hertz", rolling: str = "constant_torque") -> ContactLaw:
+        """The law of a named code, for parameters calibrated there.
+
+        ``"jaxdem"``: the defaults (EDEM's contact-point lever for constant torque, static hold,
+        twisting resisted, Coulomb limit on the elastic load). ``"liggghts"``: LIGGGHTS 3.8's
+        granular models -- ``cdt`` rolling (lever R*, no hold, no twisting resistance) and its
+        Coulomb rule; on the cross-check funnel this law reproduces LIGGGHTS' heaps
+        (docs/liggghts_crosscheck.md, session 19), where jaxdem's own gives them ~17 % taller."""
+        if name not in CONTACT_VARIANTS:
+            raise ValueError(f"unknown contact variant '{name}', choose from {list(CONTACT_VARIANTS)}")
+        if name == "jaxdem":
+            return cls(normal=normal, rolling=rolling)
+        return cls(
+            normal=normal,
+            rolling=rolling,
+            rolling_radius="effective",
+            rolling_hold=False,
+            rolling_twist=False,
+            friction_rule="liggghts",
+        )
 
     @property
     def radius_convention(self) -> str:

@@ -97,6 +97,7 @@ class AorConfig:
     radius_spread: float = 0.10
     size_seed: int = 0
     rolling: str = "constant_torque"
+    contact_variant: str = "jaxdem"  # "liggghts": LIGGGHTS' cdt rolling and Coulomb rule (ContactLaw.variant)
     dtype: str = "float32"
     frames: int = 61
     chunk_s: float = 0.02
@@ -330,7 +331,10 @@ def prepare(config: AorConfig) -> PreparedRun:
     fills = [random_packing(geometry, particles.radius, seed=s) for s in seeds]
     positions = np.stack([f[0] for f in fills])
     fill_top = max(f[1]["fill_top_z_m"] for f in fills)
-    law = ContactLaw(normal="jkr", rolling=config.rolling)
+    try:
+        law = ContactLaw.variant(config.contact_variant, normal="jkr", rolling=config.rolling)
+    except ValueError as e:
+        raise ParameterError(str(e)) from None
     margin = _attraction_margin(params, particles)
     model = build_model(
         geometry,
@@ -656,6 +660,7 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
         "particles": particles.describe(),
         "geometry": dataclasses.asdict(geometry),
         "config": {k: v for k, v in dataclasses.asdict(config).items() if k not in ("geometry",)},
+        "contact_law": dataclasses.asdict(sim.model.law),
         "warnings": run.warnings,
         "record": record,
         "n_neighbor_capacity": int(state.nbrs.idx.shape[-1]),

@@ -118,6 +118,7 @@ def _model_summary(model: ModelSpec) -> dict:
         "effects": {n: {"strength": s.strength, "bounds": s.bounds, **s.options} for n, s in model.effects.items()},
         "calibrated": {k: list(v) for k, v in model.free_parameters().items()},
         "rolling": model.rolling,
+        "contact_variant": model.contact_variant,
         "dtype": model.dtype,
     }
 

@@ -28,6 +28,7 @@ from . import catalog
 from .source import TomlLines, read_toml
 
 ROLLING = ("constant_torque", "epsd", "none")
+CONTACT_VARIANTS = ("jaxdem", "liggghts")  # jaxdem.contact.law.CONTACT_VARIANTS (tested equal; no jax import here)
 DTYPES = ("float32", "float64")
 _IMPORTED: dict = {}  # plug-in source -> module (a file registers its effects once per process)
 
@@ -47,6 +48,7 @@ class ModelSpec:
     calibrate: dict = dataclasses.field(default_factory=dict)  # SI key -> (low, high)
     effects: dict = dataclasses.field(default_factory=dict)  # name -> EffectSetting (file order)
     rolling: str = "constant_torque"
+    contact_variant: str = "jaxdem"
     dtype: str = "float32"
     plugins: tuple = ()
     path: str | None = None
@@ -85,6 +87,7 @@ class ModelSpec:
                 for n, e in self.effects.items()
             },
             "rolling": self.rolling,
+            "contact_variant": self.contact_variant,
             "dtype": self.dtype,
             "plugins": [str(p) for p in self.plugins],
         }
@@ -156,9 +159,11 @@ def model_from_table(data: dict, lines, base_path: Path, label: str, unknown: st
     if not isinstance(settings, dict):
         raise lines.error(("settings",), "settings", "must be a table")
     for key, value in settings.items():
-        choices = {"rolling": ROLLING, "dtype": DTYPES}.get(key)
+        choices = {"rolling": ROLLING, "contact_variant": CONTACT_VARIANTS, "dtype": DTYPES}.get(key)
         if choices is None:
-            raise lines.error(("settings", key), f"settings.{key}", "unknown key; settings are rolling, dtype")
+            raise lines.error(
+                ("settings", key), f"settings.{key}", "unknown key; settings are rolling, contact_variant, dtype"
+            )
         if value not in choices:
             raise lines.error(("settings", key), f"settings.{key}", f"must be one of {', '.join(choices)}")
     return ModelSpec(
@@ -167,6 +172,7 @@ def model_from_table(data: dict, lines, base_path: Path, label: str, unknown: st
         calibrate=calibrate,
         effects=effects,
         rolling=settings.get("rolling", "constant_torque"),
+        contact_variant=settings.get("contact_variant", "jaxdem"),
         dtype=settings.get("dtype", "float32"),
         plugins=plugins,
         path=label,

@@ -174,6 +174,7 @@ def plan_experiment(
             sample_mass_kg=mass,  # fixed: size_spread keeps count and mass (module docstring)
             radius_spread=spread,
             rolling=model.rolling,
+            contact_variant=model.contact_variant,
             dtype=model.dtype,
             effects=model.engine_effects(),
         )

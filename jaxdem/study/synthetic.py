@@ -540,6 +540,7 @@ def synthesize(
             "strengths": design.truth.strengths(),
             "hidden_effects": [n for n, e in design.truth.effects.items() if e.strength != 0.0],
             "rolling": design.truth.rolling,
+            "contact_variant": design.truth.contact_variant,
             "dtype": design.truth.dtype,
             "plugins": list(design.truth.plugins),
         },
