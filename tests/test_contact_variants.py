@@ -122,10 +122,7 @@ def liggghts_case(xi0, v_t, v_n):
 
 
 def test_liggghts_friction_rule_sticking_keeps_spring_plus_damping_even_above_the_limit():
-    v_t, v_n = (
-        (5.0e-2, 0.0),
-        0.05,
-    )  # loading, damping above the limit
+    v_t, v_n = (5.0e-2, 0.0), 0.05  # loading, the damping above the limit
     force, xi, s_t, gamma_t, f_total, xi_new = liggghts_case([1.0e-8, 0.0, 0.0], v_t, v_n)
     assert f_total > hertz_elastic()
     expected = -s_t * xi_new - gamma_t * np.array([v_t[0], v_t[1], 0.0])
