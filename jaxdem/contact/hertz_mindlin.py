@@ -90,15 +90,23 @@ FRICTION_RULES = ("elastic_load", "liggghts")
 def mindlin_tangential(g: ContactGeometry, c: PairConstants, normal: NormalResult, xi, dt, rule="elastic_load"):
     """Tangential force on *i* and the new accumulated tangential displacement.
 
-    ``rule`` is one of :data:`FRICTION_RULES` (module docstring)."""
+    ``rule`` is one of :data:`FRICTION_RULES` (module docstring): both share the
+    spring and damping of Mindlin's no-slip model and differ in the Coulomb limit."""
     v_t = g.rel_velocity - vdot(g.rel_velocity, g.normal) * g.normal
-    if rule == "liggghts":
-        return _liggghts_tangential(g, c, normal, xi, v_t, dt)
-    if rule != "elastic_load":
-        raise ValueError(f"unknown friction rule '{rule}', choose from {list(FRICTION_RULES)}")
-    xi = project_history(xi, g.normal) + v_t * dt
     stiffness = 8.0 * c.shear_eff * normal.contact_radius
     damping = damping_coefficient(c.beta, stiffness, g.mass_eff)
+    if rule == "elastic_load":
+        force, xi = _elastic_load_rule(g, c, normal, xi, v_t, dt, stiffness, damping)
+    elif rule == "liggghts":
+        force, xi = _liggghts_rule(g, c, normal, xi, v_t, dt, stiffness, damping)
+    else:
+        raise ValueError(f"unknown friction rule '{rule}', choose from {list(FRICTION_RULES)}")
+    zero = jnp.zeros_like(xi)
+    return jnp.where(normal.active, force, zero), jnp.where(normal.active, xi, zero)
+
+
+def _elastic_load_rule(g, c, normal, xi, v_t, dt, stiffness, damping):
+    xi = project_history(xi, g.normal) + v_t * dt
     trial = -stiffness * xi - damping * v_t
     limit = c.static_friction * normal.coulomb_load
     magnitude = safe_norm(trial)
@@ -106,21 +114,15 @@ def mindlin_tangential(g: ContactGeometry, c: PairConstants, normal: NormalResul
     force = jnp.where(sliding, trial * safe_divide(limit, magnitude), trial)
     # while sliding, the spring stores exactly what the Coulomb limit allows
     xi_sliding = -safe_divide(force + damping * v_t, stiffness)
-    xi = jnp.where(sliding, xi_sliding, xi)
-    zero = jnp.zeros_like(xi)
-    return jnp.where(normal.active, force, zero), jnp.where(normal.active, xi, zero)
+    return force, jnp.where(sliding, xi_sliding, xi)
 
 
-def _liggghts_tangential(g, c, normal, xi, v_t, dt):
+def _liggghts_rule(g, c, normal, xi, v_t, dt, stiffness, damping):
     xi = xi + v_t * dt
     xi = xi - vdot(xi, g.normal) * g.normal
-    stiffness = 8.0 * c.shear_eff * normal.contact_radius
-    damping = damping_coefficient(c.beta, stiffness, g.mass_eff)
     spring = -stiffness * xi
     limit = c.static_friction * jnp.abs(normal.force)
     magnitude = safe_norm(spring)
     sliding = magnitude > limit
     force = jnp.where(sliding, spring * safe_divide(limit, magnitude), spring - damping * v_t)
-    xi = jnp.where(sliding, -safe_divide(force, stiffness), xi)
-    zero = jnp.zeros_like(xi)
-    return jnp.where(normal.active, force, zero), jnp.where(normal.active, xi, zero)
+    return force, jnp.where(sliding, -safe_divide(force, stiffness), xi)
