@@ -74,7 +74,7 @@ from jaxdem.errors import ParameterError
 from jaxdem.io.results import provenance, write_json
 
 from . import score_test as stats  # ALPHA, ONE_SIDED read when used, so that a patch of them reaches the verdict
-from .candidates import DEFAULT_BOUNDS, SIZE_SPREAD_STEP, default_candidates
+from .candidates import DEFAULT_BOUNDS, SIZE_SPREAD_STEP, candidate_bounds, default_candidates
 from .config import OptimizerConfig
 from .diagnosis_budget import (
     BUDGET_CALIBRATIONS,
@@ -256,6 +256,16 @@ def diagnose(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     candidates = list(candidates or default_candidates(model))
+    # every candidate checked before anything runs: a known effect, not already on, with bounds to try it in
+    for c in candidates:
+        try:
+            entry = get_entry(c)
+        except KeyError as e:
+            raise ParameterError(f"candidate '{c}': {e.args[0]}") from None
+        if c in model.effects:
+            raise ParameterError(f"candidate '{c}' is already on in the model; a diagnosis tests absent effects")
+        if entry.traced:
+            candidate_bounds(c)
     seeds = tuple(range(optimizer.seeds)) if seeds is None else tuple(seeds)
     confirm = ConfirmConfig(top=1, seeds=max(2, len(seeds)), full=False)
     cost = {"fit": 0, "score": 0, "refit": 0}
@@ -273,7 +283,7 @@ def diagnose(
             f"({', '.join(candidates)}) is static; add a traced candidate (e.g. air_drag) or free a parameter"
         )
     static = [c for c in candidates if not get_entry(c).traced]
-    extra = [(c, DEFAULT_BOUNDS.get(c, (-1.0, 1.0))) for c in traced]
+    extra = [(c, candidate_bounds(c)) for c in traced]
     full = from_study(study, model, optimizer, confirm, extra_effects=extra)
     # complete runs already done are read back when the diagnosis is rerun in the same folder (run_cache.py)
     cache = RunCache(

@@ -9,8 +9,10 @@ effect at (also what :mod:`calibrate.proof` calibrates from); :func:`explain` wr
 
 from __future__ import annotations
 
+from jaxdem.study.catalog import get_entry
+
 from . import score_test as stats  # RIVAL_MARGIN read when used, so that a patch of it reaches the words
-from .candidates import DEFAULT_BOUNDS
+from .candidates import candidate_bounds
 
 
 def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, close: list = (), tie=None) -> str:
@@ -43,7 +45,8 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
     if verdict != "none":
         top = ranking[0]
         direction = "positive" if top["z"] > 0 else "negative"
-        lo, hi = DEFAULT_BOUNDS.get(verdict, (-1.0, 1.0))
+        # a traced candidate's own bounds (a plug-in's: those it declared); the static size_spread has none
+        lo, hi = candidate_bounds(verdict) if get_entry(verdict).traced else (-1.0, 1.0)
         guess = recommended_strength(top, (lo, hi))
         lines.append(
             f"The misfit points to '{verdict}': score z = {top['z']:.2f} (p = {top['p_value']:.2g}), "

@@ -31,7 +31,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .candidates import DEFAULT_BOUNDS as BOUNDS  # the bounds the verdict's effect is calibrated within
+from .candidates import candidate_bounds  # the bounds the verdict's effect is calibrated within
 from .diagnosis_report import recommended_strength
 
 CANDIDATES = ("air_drag", "wall_friction", "rolling_friction", "cohesion")
@@ -96,7 +96,7 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
     }
     if diag["verdict"] != "none":
         name = diag["verdict"]
-        bounds = BOUNDS.get(name, (-1.0, 1.0))
+        bounds = candidate_bounds(name)
         start = recommended_strength(next(r for r in diag["ranking"] if r["effect"] == name), bounds)
         row["calibrate_start"] = start
         with_effect = model.with_effect(name, start, bounds)
@@ -148,4 +148,4 @@ def score_row(row: dict) -> dict:
     return row
 
 
-__all__ = ["BOUNDS", "CANDIDATES", "prove_design", "score_row"]
+__all__ = ["CANDIDATES", "prove_design", "score_row"]

@@ -10,7 +10,13 @@ from jaxdem.params import make_params
 from jaxdem.simulation import Simulation
 
 
-@register_effect("capillary", kind="pair", parameters={"tension": 0.0, "bridge_range": 3e-4}, replace=True)
+@register_effect(
+    "capillary",
+    kind="pair",
+    parameters={"tension": 0.0, "bridge_range": 3e-4},
+    strength_bounds=(0.0, 0.08),  # N/m: up to about water's surface tension, the range a diagnosis tries
+    replace=True,
+)
 def capillary(g, c, normal, p):
     """Constant bridge force 2π R* σcosθ (``tension`` = σcosθ, N/m) while the gap is below ``bridge_range``."""
     within = g.in_range & (-g.overlap < p["bridge_range"])

@@ -55,6 +55,8 @@ class Effect:
     kind: str
     fn: Callable
     parameters: dict
+    # (low, high) of the strength that a diagnosis may fit within, in the strength's unit; None: undeclared
+    strength_bounds: tuple | None = None
 
     @property
     def strength(self) -> str:
@@ -74,17 +76,31 @@ class Effect:
 REGISTRY: dict[str, Effect] = {}
 
 
-def register_effect(name: str, *, kind: str, parameters: dict, replace: bool = False):
-    """Decorator registering ``fn`` as effect ``name`` (see module docstring)."""
+def register_effect(
+    name: str, *, kind: str, parameters: dict, strength_bounds: tuple | None = None, replace: bool = False
+):
+    """Decorator registering ``fn`` as effect ``name`` (see module docstring).
+
+    ``strength_bounds`` (low, high), in the strength's unit, is the range a diagnosis tries the effect
+    in when it is a candidate (``jaxdem diagnose``): the engine cannot guess the scale of a user's
+    parameter (a surface tension of 0.07 N/m, a fluid density of 1000 kg/m³)."""
     if kind not in ("body", "pair"):
         raise ValueError(f"effect kind must be 'body' or 'pair', got '{kind}'")
     if not parameters:
         raise ValueError(f"effect '{name}' needs at least one parameter (its strength)")
+    if strength_bounds is not None:
+        lo, hi = (float(b) for b in strength_bounds)
+        if not (lo < hi and lo <= 0.0 <= hi):
+            raise ValueError(
+                f"effect '{name}': strength_bounds must be (low, high) with low < high and 0 inside "
+                f"(0 is the effect switched off), got {tuple(strength_bounds)}"
+            )
+        strength_bounds = (lo, hi)
 
     def decorate(fn):
         if name in REGISTRY and not replace:
             raise ValueError(f"an effect named '{name}' is already registered (pass replace=True)")
-        REGISTRY[name] = Effect(name, kind, fn, dict(parameters))
+        REGISTRY[name] = Effect(name, kind, fn, dict(parameters), strength_bounds)
         return fn
 
     return decorate

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from jaxdem.cli import main
-from jaxdem.effects import BodyContext, get_effect
+from jaxdem.effects import BodyContext, get_effect, register_effect
 from jaxdem.errors import ParameterError
 from jaxdem.funnel.experiment import AorConfig, make_particles, mean_particle_mass, particle_budget, prepare
 from jaxdem.funnel.geometry import FunnelGeometry
@@ -367,6 +367,46 @@ def test_a_users_plugin_is_a_catalog_candidate(tmp_path):
     assert entry.apply(BASE, 0.0).effects == {"test_buoyancy": {"fluid_density": 0.0}}
     assert m.free_parameters() == {"effects.test_buoyancy": (0.0, 2.0)}
     assert m.engine_effects() == {"test_buoyancy": {}}
+
+
+def test_a_plugin_a_model_loads_is_a_default_candidate_with_its_declared_bounds(tmp_path):
+    from calibrate.candidates import candidate_bounds, default_candidates
+    from calibrate.diagnose import diagnose
+
+    (tmp_path / "bridges.py").write_text(
+        textwrap.dedent("""\
+        import jax.numpy as jnp
+        from jaxdem.effects import register_effect
+
+        @register_effect("test_bridge", kind="pair", parameters={"tension": 0.0}, strength_bounds=(0.0, 0.08),
+                         replace=True)
+        def bridge(g, c, normal, p):
+            return jnp.where(g.in_range, 2 * jnp.pi * g.radius_eff * p["tension"], 0.0) * g.normal, jnp.zeros(3)
+
+        @register_effect("test_unbounded", kind="body", parameters={"push": 0.0}, replace=True)
+        def push(ctx, p):
+            return p["push"] * jnp.ones_like(ctx.velocity), None
+        """)
+    )
+    (tmp_path / "model.toml").write_text('plugins = ["bridges.py"]\n')
+    model = load_model(tmp_path / "model.toml")
+    assert model.plugin_effects == ("test_bridge", "test_unbounded")
+    assert load_model(tmp_path / "model.toml").plugin_effects == model.plugin_effects  # imported once, still named
+    # not switched on, so a diagnosis tries them after the catalog's effects
+    assert default_candidates(model) == [*CATALOG, "test_bridge", "test_unbounded"]
+    assert candidate_bounds("test_bridge") == (0.0, 0.08)
+    assert candidate_bounds("cohesion") == (0.0, 0.5)
+    # a plug-in without declared bounds, an unknown name, an effect already on: refused before any run
+    # (the optimizer argument is never reached: nothing may simulate)
+    with pytest.raises(ParameterError, match="strength_bounds"):
+        diagnose(None, model, tmp_path / "d", candidates=["test_unbounded"], optimizer=None)
+    with pytest.raises(ParameterError, match="unknown effect 'no_such'"):
+        diagnose(None, model, tmp_path / "d", candidates=["no_such"], optimizer=None)
+    on = load_model(None).with_effect("air_drag", 0.5, None)
+    with pytest.raises(ParameterError, match="already on"):
+        diagnose(None, on, tmp_path / "d", candidates=["air_drag"], optimizer=None)
+    with pytest.raises(ValueError, match="0 inside"):
+        register_effect("test_bad", kind="body", parameters={"s": 0.0}, strength_bounds=(0.1, 1.0))
 
 
 # ---------------------------------------------------- explicit particles, per-member effects

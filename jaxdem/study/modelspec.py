@@ -30,7 +30,7 @@ from .source import TomlLines, read_toml
 ROLLING = ("constant_torque", "epsd", "none")
 CONTACT_VARIANTS = ("jaxdem", "liggghts")  # jaxdem.contact.law.CONTACT_VARIANTS (tested equal; no jax import here)
 DTYPES = ("float32", "float64")
-_IMPORTED: dict = {}  # plug-in source -> module (a file registers its effects once per process)
+_IMPORTED: dict = {}  # plug-in source -> names it registered (a file registers its effects once per process)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +51,7 @@ class ModelSpec:
     contact_variant: str = "jaxdem"
     dtype: str = "float32"
     plugins: tuple = ()
+    plugin_effects: tuple = ()  # names of the effects the plug-ins registered (candidates of a diagnosis)
     path: str | None = None
 
     def free_parameters(self) -> dict:
@@ -151,7 +152,7 @@ def model_from_table(data: dict, lines, base_path: Path, label: str, unknown: st
     for key in data:
         if key not in MODEL_KEYS:
             raise lines.error((key,), key, f"{unknown} {', '.join(sorted(MODEL_KEYS))}")
-    plugins = _plugins(data.get("plugins", []), base_path, lines)
+    plugins, plugin_effects = _plugins(data.get("plugins", []), base_path, lines)
     parameters, per_material = _parameters(data.get("parameters", {}), lines)
     calibrate = _calibrate(data.get("calibrate", {}), lines)
     effects = _effects(data.get("effects", {}), lines)
@@ -175,34 +176,42 @@ def model_from_table(data: dict, lines, base_path: Path, label: str, unknown: st
         contact_variant=settings.get("contact_variant", "jaxdem"),
         dtype=settings.get("dtype", "float32"),
         plugins=plugins,
+        plugin_effects=plugin_effects,
         path=label,
     )
 
 
-def _plugins(raw, path: Path, lines: TomlLines) -> tuple:
-    """Import plug-in modules (dotted names) or files (paths relative to the model file) once each."""
+def _plugins(raw, path: Path, lines: TomlLines) -> tuple[tuple, tuple]:
+    """Import plug-in modules (dotted names) or files (paths relative to the model file) once each;
+    returns the sources and the names of the effects they registered (or re-registered)."""
+    from ..effects import REGISTRY
+
     if not isinstance(raw, list) or not all(isinstance(p, str) for p in raw):
         raise lines.error(("plugins",), "plugins", "must be a list of module names or .py file paths")
+    names: list = []
     for source in raw:
         key = str((path.parent / source).resolve()) if source.endswith(".py") else source
-        if key in _IMPORTED:
-            continue
-        try:
-            if source.endswith(".py"):
-                file = Path(key)
-                if not file.is_file():
-                    raise FileNotFoundError(f"no file {file}")
-                name = f"jaxdem_plugin_{abs(hash(str(file)))}"
-                spec = importlib.util.spec_from_file_location(name, file)
-                module = importlib.util.module_from_spec(spec)
-                sys.modules[name] = module
-                spec.loader.exec_module(module)
-            else:
-                module = importlib.import_module(source)
-        except Exception as e:  # any failure of a user's file is an input error at this line
-            raise lines.error(("plugins",), "plugins", f"cannot import '{source}': {type(e).__name__}: {e}") from None
-        _IMPORTED[key] = module
-    return tuple(raw)
+        if key not in _IMPORTED:
+            before = dict(REGISTRY)
+            try:
+                if source.endswith(".py"):
+                    file = Path(key)
+                    if not file.is_file():
+                        raise FileNotFoundError(f"no file {file}")
+                    name = f"jaxdem_plugin_{abs(hash(str(file)))}"
+                    spec = importlib.util.spec_from_file_location(name, file)
+                    module = importlib.util.module_from_spec(spec)
+                    sys.modules[name] = module
+                    spec.loader.exec_module(module)
+                else:
+                    importlib.import_module(source)
+            except Exception as e:  # any failure of a user's file is an input error at this line
+                raise lines.error(
+                    ("plugins",), "plugins", f"cannot import '{source}': {type(e).__name__}: {e}"
+                ) from None
+            _IMPORTED[key] = tuple(n for n, effect in REGISTRY.items() if before.get(n) is not effect)
+        names += [n for n in _IMPORTED[key] if n not in names]
+    return tuple(raw), tuple(names)
 
 
 def _si_value(key: str, value, lines: TomlLines, where: tuple, field: str) -> tuple[str, float]:
