@@ -15,6 +15,7 @@ from jaxdem.simulation import Simulation
     kind="pair",
     parameters={"tension": 0.0, "bridge_range": 3e-4},
     strength_bounds=(0.0, 0.08),  # N/m: up to about water's surface tension, the range a diagnosis tries
+    reach="bridge_range",  # acts across gaps: the neighbour lists' attraction_margin must cover it
     replace=True,
 )
 def capillary(g, c, normal, p):

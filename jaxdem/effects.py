@@ -57,6 +57,9 @@ class Effect:
     parameters: dict
     # (low, high) of the strength that a diagnosis may fit within, in the strength's unit; None: undeclared
     strength_bounds: tuple | None = None
+    # a pair effect acting across gaps: the name of its parameter that holds how far beyond contact it
+    # reaches (m); the neighbour lists must cover it (Model.attraction_margin), None: contact only
+    reach: str | None = None
 
     @property
     def strength(self) -> str:
@@ -77,7 +80,13 @@ REGISTRY: dict[str, Effect] = {}
 
 
 def register_effect(
-    name: str, *, kind: str, parameters: dict, strength_bounds: tuple | None = None, replace: bool = False
+    name: str,
+    *,
+    kind: str,
+    parameters: dict,
+    strength_bounds: tuple | None = None,
+    reach: str | None = None,
+    replace: bool = False,
 ):
     """Decorator registering ``fn`` as effect ``name`` (see module docstring).
 
@@ -96,11 +105,13 @@ def register_effect(
                 f"(0 is the effect switched off), got {tuple(strength_bounds)}"
             )
         strength_bounds = (lo, hi)
+    if reach is not None and (kind != "pair" or reach not in parameters):
+        raise ValueError(f"effect '{name}': reach must name one of its parameters of a pair effect, got {reach!r}")
 
     def decorate(fn):
         if name in REGISTRY and not replace:
             raise ValueError(f"an effect named '{name}' is already registered (pass replace=True)")
-        REGISTRY[name] = Effect(name, kind, fn, dict(parameters), strength_bounds)
+        REGISTRY[name] = Effect(name, kind, fn, dict(parameters), strength_bounds, reach)
         return fn
 
     return decorate
@@ -119,3 +130,17 @@ def air_drag(ctx: BodyContext, p):
     speed = safe_norm(ctx.velocity, keepdims=True)
     area = jnp.pi * ctx.radius[:, None] ** 2
     return -0.5 * p["air_density"] * p["drag_coefficient"] * area * speed * ctx.velocity, None
+
+
+def effect_reach(effects: dict) -> float:
+    """How far beyond contact the pair effects in ``effects`` ({name: {parameter: value or array}}, as in
+    ``Params.effects``) act, m: the largest value of each one's ``reach`` parameter (0 if none)."""
+    import numpy as np
+
+    reach = 0.0
+    for name, values in effects.items():
+        key = get_effect(name).reach
+        value = values.get(key) if key is not None else None
+        if value is not None and not isinstance(value, jax.core.Tracer):  # a traced reach: checked where concrete
+            reach = max(reach, float(np.max(np.asarray(value))))
+    return reach

@@ -275,6 +275,7 @@ class Simulation:
                 raise ParameterError(
                     f"parameters name effect '{name}' which the model does not enable {self.model.effects}"
                 )
+        self._check_effect_reach(params)
         return params.astype(self.dtype)
 
     def _check_attraction_range(self, params):
@@ -283,6 +284,17 @@ class Simulation:
             raise ParameterError(
                 f"JKR attraction reaches {reach:.3e} m beyond contact, more than the model's attraction_margin "
                 f"{self.model.attraction_margin:.3e} m: raise Model.attraction_margin (e.g. to {1.2 * reach:.2e})"
+            )
+
+    def _check_effect_reach(self, params):
+        from .effects import effect_reach
+
+        reach = effect_reach(params.effects)
+        if reach > self.model.attraction_margin * (1 + 1e-6):
+            raise ParameterError(
+                f"a pair effect reaches {reach:.3e} m beyond contact ({sorted(params.effects)}), more than the "
+                f"model's attraction_margin {self.model.attraction_margin:.3e} m: pairs beyond it would drop out "
+                f"of the neighbour list; raise Model.attraction_margin (e.g. to {1.2 * reach:.2e})"
             )
 
     # ------------------------------------------------------------- one member

@@ -6,6 +6,7 @@ funnel (24 mm outlet 40 mm above a 72 mm pad; a soft 0.1 MPa shear modulus for
 a long Rayleigh step), 2 seeds, 0.2 s after release: about 30 s.
 """
 
+import dataclasses
 import json
 import math
 import textwrap
@@ -20,6 +21,7 @@ from jaxdem.errors import ParameterError
 from jaxdem.funnel.experiment import AorConfig, make_particles, mean_particle_mass, particle_budget, prepare
 from jaxdem.funnel.geometry import FunnelGeometry
 from jaxdem.materials import particle_set, preset, seed_facts
+from jaxdem.simulation import Simulation
 from jaxdem.study import CATALOG, StudyError, get_entry, load_model, load_study
 from jaxdem.study.catalog import apply_all
 from jaxdem.study.compare import observable_stats, score
@@ -474,6 +476,51 @@ def test_per_member_effect_values_are_batched():
     bad = AorConfig(material="sawdust", members=[{"effects": {"capillary": 1.0}}], n_particles=8)
     with pytest.raises(ParameterError, match="does not enable"):
         prepare(bad)
+
+
+def test_a_pair_effect_acting_across_gaps_widens_the_neighbour_reach():
+    # a bridge that pulls across gaps up to 'bridge_range': pairs farther apart than the neighbour lists'
+    # reach beyond contact (attraction_margin) are never evaluated, so the reach must be declared and covered
+    @register_effect(
+        "test_bridge_reach",
+        kind="pair",
+        parameters={"tension": 0.0, "bridge_range": 1e-3},
+        reach="bridge_range",
+        strength_bounds=(0.0, 0.1),
+        replace=True,
+    )
+    def bridge(g, c, normal, p):
+        within = g.in_range & (-g.overlap < p["bridge_range"])
+        return jnp.where(within, 2 * jnp.pi * g.radius_eff * p["tension"], 0.0) * g.normal, jnp.zeros(3)
+
+    config = AorConfig(
+        material="sawdust",
+        geometry=SMALL_GEOMETRY,
+        n_particles=8,
+        duration_s=0.2,
+        settle_s=0.0,
+        particle_radius_m=2e-3,
+        effects={"test_bridge_reach": {"tension": 0.01}},
+        members=[
+            {"params": {"shear_modulus": 1e5, "surface_energy": 0.0}, "seed": 0},
+            {
+                "params": {"shear_modulus": 1e5, "surface_energy": 0.0},
+                "seed": 0,
+                "effects": {"test_bridge_reach": {"bridge_range": 2e-3}},
+            },
+        ],
+    )
+    run = prepare(config)
+    # the longest member's reach, with the same 1.5x headroom as the JKR attraction's
+    assert run.sim.model.attraction_margin == pytest.approx(1.5 * 2e-3)
+    # the Python API: a model whose margin does not cover the reach is refused, naming the fix
+    narrow = Simulation(
+        dataclasses.replace(run.sim.model, attraction_margin=1e-3), run.particles.radius, run.particles.type_id
+    )
+    with pytest.raises(ParameterError, match="pair effect reaches 2.000e-03 m"):
+        narrow.check_params(run.params)
+    with pytest.raises(ValueError, match="reach must name"):
+        register_effect("test_bad_reach", kind="body", parameters={"s": 0.0}, reach="s")
 
 
 def test_size_spread_is_static_and_mass_exact(tmp_path):

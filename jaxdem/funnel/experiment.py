@@ -391,9 +391,11 @@ def cohesive_arching_warnings(params, particles: ParticleSet, geometry: FunnelGe
 
 
 def _attraction_margin(params, particles) -> float:
+    """The neighbour lists' reach beyond contact: the JKR attraction's or a pair effect's, whichever is longer."""
     from ..contact.jkr import attraction_reach
+    from ..effects import effect_reach
 
-    reach = attraction_reach(params, float(particles.radius.max()))
+    reach = max(attraction_reach(params, float(particles.radius.max())), effect_reach(params.effects))
     return max(1.5 * reach, 1e-3 * float(particles.radius.min()))
 
 
