@@ -233,7 +233,11 @@ def add_commands(sub) -> None:
     d.add_argument("study", help="study folder (study.toml + measurements.csv)")
     d.add_argument("--model", help="model.toml (default: the presets, no effects)")
     d.add_argument("--out", required=True)
-    d.add_argument("--candidates", help="comma-separated effects to test (default: every catalog effect the model lacks, then every effect its plug-ins register and it does not switch on)")
+    d.add_argument(
+        "--candidates",
+        help="comma-separated effects to test (default: every catalog effect the model lacks, then every "
+        "effect its plug-ins register and it does not switch on)",
+    )
     d.add_argument("--no-progress", action="store_true")
     d.add_argument(
         "--jacobian",

@@ -98,7 +98,6 @@ def from_study(study, model, optimizer: OptimizerConfig, confirm: ConfirmConfig,
         model = model.with_effect(name, 0.0, tuple(bounds))
         free[f"effects.{name}"] = tuple(bounds)
     names = tuple(free)
-    space = ParameterSpace(names, tuple(float(b[0]) for b in free.values()), tuple(float(b[1]) for b in free.values()))
     tasks = []
     for experiment in study.experiments:
         measured = study.measured(experiment.id)
@@ -114,6 +113,47 @@ def from_study(study, model, optimizer: OptimizerConfig, confirm: ConfirmConfig,
         # 300-step window is comparable to the parameter effect being measured)
         aor = dataclasses.replace(group.config, dtype="float64")
         tasks.append(Task(experiment.id, aor, targets, r["base"], strengths, model.options()))
+    free = _within_domain(free, tasks, automatic={n for n, _ in extra_effects})
+    space = ParameterSpace(names, tuple(float(b[0]) for b in free.values()), tuple(float(b[1]) for b in free.values()))
     initial = {n: float(model.effects[n.removeprefix("effects.")].strength) for n in names if n.startswith("effects.")}
     label = label or str(getattr(study, "path", "study"))
     return Problem(space, tuple(tasks), optimizer, confirm, label, initial=initial)
+
+
+def _within_domain(free: dict, tasks, *, automatic=()) -> dict:
+    """Effect-strength bounds raised to where every experiment's parameters stay valid.
+
+    A strength is an offset from each experiment's base (``rolling_friction``: μ_r = μ_r,base + s), so a
+    catalog bound such as -0.1 runs a base of 0.07 to μ_r = -0.03, which the engine refuses mid-run
+    (a new study found this: a diagnosis stopped after five minutes of runs). The lower bound becomes
+    the largest of the experiments' smallest valid strengths; for bounds the user gave (not those of an
+    ``automatic`` diagnosis candidate) a warning says so."""
+    import warnings
+
+    from jaxdem.errors import ParameterError
+    from jaxdem.study.catalog import get_entry
+
+    out = dict(free)
+    for key, (lo, hi) in free.items():
+        if not key.startswith("effects.") or not tasks:
+            continue
+        name = key.removeprefix("effects.")
+        entry = get_entry(name)
+        if entry.lower is None:
+            continue
+        floor = max(float(entry.lower(t.base_values)) for t in tasks)
+        if lo >= floor:
+            continue
+        if floor >= hi:
+            raise ParameterError(
+                f"effect '{name}': bounds [{lo:g}, {hi:g}] lie below {floor:g}, where {entry.definition} leaves "
+                "its valid range for some experiment of the study"
+            )
+        if name not in automatic:
+            warnings.warn(
+                f"effect '{name}': lower bound {lo:g} raised to {floor:g}, where {entry.definition} leaves its "
+                "valid range for some experiment of the study",
+                stacklevel=3,
+            )
+        out[key] = (floor, hi)
+    return out

@@ -652,3 +652,26 @@ def test_the_model_files_contact_variant_reaches_every_run(tmp_path):
     plain = plan_experiment(study.experiments[0], load_model(None), [{"label": "a"}], prepare_runs=False)
     assert plain.groups[0].config.contact_variant == "jaxdem"
     assert plain.groups[0].config.key() != plan.groups[0].config.key()
+
+
+def test_effect_bounds_are_kept_where_every_experiments_parameters_are_valid(tmp_path):
+    """A strength is an offset from each experiment's base: the catalog's rolling-friction bound -0.1 would
+    run the tree-leaves preset's mu_r = 0.07 to -0.03 (a new study's diagnosis stopped there after five
+    minutes of runs). from_study raises the lower bound to -0.07 -- silently for a diagnosis candidate,
+    with a warning for bounds the user gave -- and refuses bounds that lie wholly below it."""
+    from calibrate.config import ConfirmConfig, OptimizerConfig
+    from calibrate.problem import from_study
+
+    study = load_study(write(tmp_path / "s", study=STUDY.replace('material = "sawdust"', 'material = "tree_leaves"')))
+    opt, conf = OptimizerConfig(starts=1, seeds=1), ConfirmConfig(1, 1)
+    problem = from_study(study, load_model(None), opt, conf, extra_effects=[("rolling_friction", (-0.1, 0.3))])
+    assert problem.space.names == ("effects.rolling_friction",)
+    assert problem.space.lower == (pytest.approx(-0.07),) and problem.space.upper == (0.3,)
+    user = load_model(None).with_effect("rolling_friction", 0.0, (-0.1, 0.3))
+    with pytest.warns(UserWarning, match="raised to -0.07"):
+        assert from_study(study, user, opt, conf).space.lower == (pytest.approx(-0.07),)
+    with pytest.raises(ParameterError, match="lie below"):
+        from_study(study, load_model(None), opt, conf, extra_effects=[("rolling_friction", (-0.3, -0.1))])
+    # cohesion's floor is -sqrt(gamma_base) = -0.316 for the preset's 0.1 J/m^2: (0, 0.5) is untouched
+    cohesion = from_study(study, load_model(None), opt, conf, extra_effects=[("cohesion", (0.0, 0.5))])
+    assert cohesion.space.lower == (0.0,)
