@@ -26,6 +26,7 @@ xfails with the measured reason: they turn red when fixed.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import numpy as np
@@ -163,6 +164,49 @@ def test_diagnose_command_with_a_free_parameter(tmp_path, capsys, monkeypatch):
     # nor for the whole gradient refit: it runs the iterations the budget leaves (here fewer than asked)
     assert cut["cost"]["refit_iterations_cut"]["run"] < cut["cost"]["refit_iterations_cut"]["requested"] == 2
     assert "the budget cut the gradient refit" in (tmp_path / "diag-cut" / "diagnosis.md").read_text()
+
+
+LIFT_PLUGIN = """\
+import jax.numpy as jnp
+from jaxdem.effects import register_effect
+
+
+@register_effect("test_lift", kind="body", parameters={"weight_fraction": 0.0}, strength_bounds=(0.0, 0.6),
+                 replace=True)
+def lift(ctx, p):
+    # an upward pull of a fraction of each particle's weight (an updraught through the funnel, say)
+    up = jnp.zeros_like(ctx.velocity).at[:, 2].set(1.0)
+    return (p["weight_fraction"] * 9.81 * ctx.mass)[:, None] * up, None
+"""
+
+
+def test_a_users_plugin_as_hidden_truth_and_as_candidate(tmp_path, capsys):
+    """A user's own effect end to end: a design whose truth is a plug-in registered from a file next to
+    it, synthesized; then `jaxdem diagnose` with a model that loads the same file tries it beside a
+    catalog effect, fits it within the bounds it declared, and reports it like a built-in one
+    (one experiment of 20 particles: the plumbing, not the verdict)."""
+    from jaxdem.cli import main
+    from jaxdem.study.synthetic import synthesize
+
+    (tmp_path / "lift.py").write_text(LIFT_PLUGIN)
+    design = ONE_EXPERIMENT.replace(
+        "[truth.effects.air_drag]\nstrength = 3.0", '[truth]\nplugins = ["lift.py"]\n[truth.effects.test_lift]\nstrength = 0.4'
+    )
+    assert "test_lift" in design and "air_drag" not in design
+    (tmp_path / "design.toml").write_text(design)
+    synthesize(tmp_path / "design.toml", tmp_path / "study", progress=False, overwrite=True)
+    truth = json.loads((tmp_path / "study" / "truth.json").read_text())
+    assert truth["truth"]["strengths"] == {"test_lift": 0.4}
+    (tmp_path / "model.toml").write_text('plugins = ["lift.py"]\n')
+    argv = ["diagnose", str(tmp_path / "study"), "--model", str(tmp_path / "model.toml"), "--out", str(tmp_path / "d")]
+    argv += ["--candidates", "air_drag,test_lift", "--seeds", "1", "--iterations", "1", "--windows", "1"]
+    argv += ["--window-steps", "30", "--no-progress", "--tie-break-fills", "0"]
+    assert main(argv) == 0
+    assert "verdict:" in capsys.readouterr().out
+    d = json.loads((tmp_path / "d" / "diagnosis.json").read_text())
+    lift = next(r for r in d["ranking"] if r["effect"] == "test_lift")
+    assert lift["refit_chi2_dof"] is not None and math.isfinite(lift["p_value"])
+    assert all(0.0 <= t["strength"] <= 0.6 for t in lift["refit_points"])  # inside its declared bounds
 
 
 @pytest.fixture(scope="module")
