@@ -293,7 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     y.add_argument(
         "design",
         help="design TOML ([[experiment]] or a factorial [design], [truth] model, [noise] stds), or a shipped "
-        "design: hidden_air_drag, hidden_wall_friction, control",
+        "design: " + ", ".join(sorted(f.stem for f in (Path(__file__).parent / "data" / "designs").glob("*.toml"))),
     )
     y.add_argument("--out", required=True, help="study folder to write: study.toml, measurements.csv, truth.json")
     y.add_argument("--runs", help="folder of the truth's runs (default OUT/truth_runs; complete runs are reused)")
