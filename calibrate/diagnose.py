@@ -29,7 +29,10 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
    linearised single-effect fit (strength ``U*/V``, the present parameters
    moved by ``-I_pp⁻¹ I_pk U*/V``) at 0.5, 1 and 2 times its step
    (:func:`line_points`); the best point gives ``refit_chi2_dof`` and
-   ``refit_strength`` (all of them: ``refit_points``). While the leading
+   ``refit_strength`` (all of them: ``refit_points``). A static candidate
+   (``size_spread``: the radii are static arrays) gets the same line, each
+   strength a batch of its own, within the strengths that keep every
+   experiment's radius spread in [0, 0.9]. While the leading
    significant candidate's best point is its largest step and its chi²/dof is
    above 1.5, its line goes on at 4x, then 8x (:func:`extension_multiple`:
    one more complete run per experiment each, only when needed, and only while the diagnosis stays
@@ -38,8 +41,8 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
    parameters a short gradient refit from that point follows (``refit_iterations``);
 5. ranks the significant candidates (p < ``alpha / K``, Bonferroni over the K
    candidates, alpha = 0.05) by the chi²/dof that adding each reaches
-   (``fitted_chi2_dof``: the confirmation runs, for static candidates the
-   linearised fit), the others after them by p (:func:`calibrate.score_test.rank`), and says
+   (``fitted_chi2_dof``: the confirmation runs; the linearised fit where the
+   budget left no room for them), the others after them by p (:func:`calibrate.score_test.rank`), and says
    ``verdict``: the first if it is significant and lowers χ²/dof, else ``none``.
    Why the confirmation decides the order: the score is a slope at zero, and on
    small_air_drag a steeper but worse-fitting effect outscored the hidden one;
@@ -203,6 +206,15 @@ def _static_shift(study, model, optimizer, confirm, name, extra, theta0, seeds, 
     shifted_model = model.with_effect(name, SIZE_SPREAD_STEP)
     problem = from_study(study, shifted_model, optimizer, confirm, extra_effects=extra)
     return evaluate(problem, theta0, seeds, gradients=False, progress=progress, desc=f"diagnose: {name} step")
+
+
+def _static_bounds(study, name: str) -> tuple:
+    """Where a static candidate's strength keeps every experiment valid: ``size_spread`` adds to each
+    experiment's relative radius half-spread s0, and s0 + s must stay in [0, 0.9] (at 1 a radius reaches 0)."""
+    if name != "size_spread":
+        raise ParameterError(f"no confirmation range for the static candidate '{name}'")
+    spreads = [float(e.radius_spread) for e in study.experiments]
+    return (-min(spreads), 0.9 - max(spreads))
 
 
 def _fit_present(study, model, optimizer, confirm, out, progress):
@@ -419,6 +431,64 @@ def diagnose(
                     refit_chi2_se=se_m,
                 )
                 best_theta[lead["effect"]] = ext[0]
+
+    # 3c. a static candidate (size_spread) is confirmed like a traced one, by complete runs along its
+    # linearised fit; each strength is its own problem (the radii are static arrays), each one batch per
+    # experiment over the same fills, the traced candidates at zero
+    if static:
+        lo_s, hi_s = full.space.arrays()
+        ext_lo = np.concatenate([lo_s, [_static_bounds(study, n)[0] for n in static]])
+        ext_hi = np.concatenate([hi_s, [_static_bounds(study, n)[1] for n in static]])
+        theta_ext = np.concatenate([theta0, np.zeros(len(static))])
+        n_traced = p0 + len(traced)
+        if not traced:
+            per_point = at["particle_steps"] / (1 + theta0.size)  # one point of the score test's batch
+        for j, name in enumerate(static):
+            entry = by_name[name]
+            col = n_traced + j
+            pts, _, mults = line_points(
+                J[good], sigma[good], present_names, traced + static, ranking, theta_ext, ext_lo, ext_hi, only=[name]
+            )
+            if not affordable(sum(cost.values()), per_point * len(pts), 0.0, reference, budget_calibrations):
+                entry["confirmation_skipped"] = (
+                    f"its {len(pts)} complete runs would take the diagnosis past {budget_calibrations:g} "
+                    "calibrations' worth of particle-steps"
+                )
+                continue
+            tried = []
+            for point, m in zip(pts, mults, strict=True):
+                strength = float(point[col])
+                shifted = from_study(study, model.with_effect(name, strength), optimizer, confirm, extra_effects=extra)
+                own_cache = RunCache(
+                    out / "runs_cache",
+                    problem_identity(shifted, {"diagnose": str(study.path), "model_identity": model.identity()}),
+                )
+                rows, steps = complete_runs(
+                    shifted,
+                    point[None, :n_traced],
+                    seeds,
+                    progress=progress,
+                    desc=f"diagnose: confirm {name} at {strength:.3g}",
+                    cache=own_cache,
+                )
+                cost["refit"] += steps
+                tried.append(
+                    {
+                        "multiple": m,
+                        "strength": strength,
+                        "chi2": point_chi2(rows[0][0], keys, measured, sigma, good),
+                        "chi2_se": chi2_se(rows[0][0], rows[0][1], keys, measured, sigma, good, len(seeds)),
+                    }
+                )
+            if tried:
+                b = int(np.argmin([t["chi2"] for t in tried]))
+                entry["refit_points"] = [{**t, "chi2_dof": t["chi2"] / refit_dof} for t in tried]
+                entry.update(
+                    refit_chi2=tried[b]["chi2"],
+                    refit_chi2_dof=tried[b]["chi2"] / refit_dof,
+                    refit_strength=tried[b]["strength"],
+                    refit_chi2_se=tried[b]["chi2_se"],
+                )
 
     # 3b. with free present parameters, polish each candidate's best point with a short gradient refit
     # (all candidates in one batch: start k frees candidate k only)

@@ -77,7 +77,11 @@ def test_the_whole_workflow_runs_on_a_tiny_design(tmp_path):
     design.write_text(PIPELINE)
     optimizer = OptimizerConfig(starts=1, seeds=1, iterations=2, windows=1, window_steps=30)
     row = prove_design(
-        design, tmp_path / "proof", optimizer=optimizer, candidates=("air_drag", "wall_friction"), progress=False
+        design,
+        tmp_path / "proof",
+        optimizer=optimizer,
+        candidates=("air_drag", "wall_friction", "size_spread"),
+        progress=False,
     )
     assert row["hidden"] == {"air_drag": 3.0} and set(row["checks"]) >= {"ranked_first", "flagged_by_compare"}
     diagnosis = json.loads((tmp_path / "proof" / "diagnose" / "diagnosis.json").read_text())
@@ -85,7 +89,11 @@ def test_the_whole_workflow_runs_on_a_tiny_design(tmp_path):
     assert [r["effect"] for r in diagnosis["ranking"]] and all(
         {"effect", "statistic", "p_value", "refit_chi2_dof"} <= set(r) for r in diagnosis["ranking"]
     )
-    assert all(r["refit_chi2_dof"] is not None for r in diagnosis["ranking"])  # both traced: both refitted
+    # every candidate confirmed by complete runs, the static size_spread too (a batch per strength, each
+    # inside the strengths that keep the experiments' radius spread of 0.1 in [0, 0.9])
+    assert all(r["refit_chi2_dof"] is not None for r in diagnosis["ranking"])
+    spread = next(r for r in diagnosis["ranking"] if r["effect"] == "size_spread")
+    assert spread["refit_points"] and all(-0.1 <= t["strength"] <= 0.8 for t in spread["refit_points"])
     assert (tmp_path / "proof" / "diagnose" / "diagnosis.png").exists()
     # the calibration step, whatever the verdict was
     study = load_study(tmp_path / "proof" / "study")
@@ -190,7 +198,8 @@ def test_a_users_plugin_as_hidden_truth_and_as_candidate(tmp_path, capsys):
 
     (tmp_path / "lift.py").write_text(LIFT_PLUGIN)
     design = ONE_EXPERIMENT.replace(
-        "[truth.effects.air_drag]\nstrength = 3.0", '[truth]\nplugins = ["lift.py"]\n[truth.effects.test_lift]\nstrength = 0.4'
+        "[truth.effects.air_drag]\nstrength = 3.0",
+        '[truth]\nplugins = ["lift.py"]\n[truth.effects.test_lift]\nstrength = 0.4',
     )
     assert "test_lift" in design and "air_drag" not in design
     (tmp_path / "design.toml").write_text(design)
