@@ -218,6 +218,19 @@ def ruled_out_point(slices: dict) -> str | None:
     return max(out, key=out.get) if out else None
 
 
+def better_point(slices: dict) -> str | None:
+    """The parameter whose scan found a value that beats the calibrated point by more than ``DELTA_CHI2``
+    on the same fills (None if none does), the widest margin first.
+
+    Weaker than :func:`ruled_out_point` (which also asks for the gap to clear twice its simulation noise),
+    and used only where the model still misfits after its fit: there staying put is no safer than moving.
+    Session 20's small_cohesion calibration stopped at 0.193 (truth 0.13), where its scan over the
+    confirmation fills read chi² 40.8 against 19.5 at 0.125, a gap inside the noise allowance (24.8)."""
+    out = {n: s["theta_chi2"] - min(s["chi2"]) for n, s in slices.items()}
+    out = {n: gap for n, gap in out.items() if gap > DELTA_CHI2}
+    return max(out, key=out.get) if out else None
+
+
 def slice_ends(s: dict) -> tuple[str, str]:
     """("closed" or "open" below, the same above): whether the data end the interval on each side."""
     return ("closed" if s["closed_below"] else "open", "closed" if s["closed_above"] else "open")
@@ -239,6 +252,7 @@ def slice_words(name: str, s: dict, lower: float, upper: float) -> str:
 
 __all__ = [
     "DELTA_CHI2",
+    "better_point",
     "MISFIT_FRACTIONS",
     "SLICE_FRACTIONS",
     "chi2_slices",

@@ -29,10 +29,15 @@ Where the calibrated model still misses the data (chi² after the fit above its
 finer grid (``MISFIT_FRACTIONS``: eighths of the range): a fit
 whose noisy loss stopped it short of the minimum (session 14, small_wall_friction:
 +0.12 for a truth of -0.4, chi²/dof 6.0 after) is found out when a scan rules out
-the calibrated value. Then the scan is refined around its best value, the parameter
-moves to the vertex of the valley (:func:`calibrate.slices.valley_vertex`), the
-``after/`` compare runs again there (the fit's own is kept in ``after-fit/``), and
-``identifiability.moved`` records from where to where and why. Every std that the data give (Laplace or a scan) is then
+the calibrated value, or (session 20) when a scanned value beats it by more than
+``DELTA_CHI2`` on the same fills (:func:`calibrate.slices.better_point`). Then the scan is
+refined around its best value, the parameter moves to the vertex of the valley
+(:func:`calibrate.slices.valley_vertex`), the ``after/`` compare runs again there (the fit's
+own is kept in ``after-fit/``), and ``identifiability.moved`` records from where to where and
+why. Because the scan chose the new value on the confirmation fills, the moved model's
+``chi2_dof_after`` comes from one more compare over fills nothing has used
+(``after-fresh/``, seeds ``VALIDATION_SEED0`` ...); its value on the scan's fills is kept as
+``moved.chi2_dof_on_scan_fills``. Every std that the data give (Laplace or a scan) is then
 multiplied by max(1, sqrt(chi²/dof after)) -- the Particle Data Group's scale
 factor: errors stated for a model that fits, widened by how much it does not
 (``identifiability.misfit_scale``; unscaled in ``param_std_unscaled``). The misfit
@@ -63,8 +68,10 @@ from .problem import from_study
 from .progress import Progress
 from .run_cache import RunCache
 from .slices import (
+    DELTA_CHI2,
     MISFIT_FRACTIONS,
     SLICE_FRACTIONS,
+    better_point,
     chi2_slices,
     refine_slice,
     ruled_out_point,
@@ -73,6 +80,7 @@ from .slices import (
 )
 
 CONFIRM_SEED0 = 2000  # disjoint from the seeds 0... of the fit and 1000... of synthetic studies
+VALIDATION_SEED0 = 3000  # a moved point's own fills: the scan that moved it used CONFIRM_SEED0...
 # below this (1 - posterior std / prior std) for any parameter, the history's local Jacobian is replaced by
 # paired finite differences at the calibrated point (the fit's points may be too close to resolve a slope)
 MIN_CONSTRAINED = 0.5
@@ -216,6 +224,8 @@ def calibrate_study(
         )
         free = {names[k] for k in loose}
         moved = ruled_out_point(ident["slices"])
+        if moved is None and misfit:  # the fit's point misfits: a clearly better scanned value is the better bet
+            moved = better_point(ident["slices"])
         if moved is not None:
             k = names.index(moved)
             scan, cost = refine_slice(problem, theta, k, ident["slices"][moved], seeds, progress=progress, cache=cache)
@@ -229,7 +239,13 @@ def calibrate_study(
                 "chi2_at_fit": scan["theta_chi2"],
                 "chi2_best_scanned": float(min(scan["chi2"])),
                 "chi2_dof_after_fit": chi2_dof_after,
-                "note": "the scan ruled out the fit's value; the Jacobian and the other scans are the fit's point's",
+                "note": (
+                    "the scan ruled out the fit's value"
+                    if not scan.get("theta_allowed", True)
+                    else "the model misfit at the fit's value and the scan found one better by more than "
+                    f"{DELTA_CHI2:g} in chi²"
+                )
+                + "; the Jacobian and the other scans are the fit's point's",
             }
             scan["calibrated"] = new  # the plot marks both: where the fit stopped and where it moved
             theta = theta.copy()
@@ -239,6 +255,14 @@ def calibrate_study(
                 shutil.rmtree(out / "after-fit", ignore_errors=True)
                 (out / "after").rename(out / "after-fit")
             after = compare_again(fitted, out / "after")
+            # the scan chose the new value on the confirmation fills, so chi² there reads it optimistically:
+            # the moved model is judged on fills nothing has seen (after/ stays paired with before/)
+            ident["moved"]["chi2_dof_on_scan_fills"] = _fitted_chi2(after, n_free)[2]
+            fresh = tuple(range(VALIDATION_SEED0, VALIDATION_SEED0 + confirm_seeds))
+            after = compare(
+                study, fitted, out / "after-fresh", seeds=fresh, progress=progress, overwrite=True, keep_runs=True
+            )
+            ident["moved"]["judged_on_seeds"] = list(fresh)
             chi2_after, dof_after, chi2_dof_after, p_after = _fitted_chi2(after, n_free)
             free.add(moved)
         _use_slices(ident, free)

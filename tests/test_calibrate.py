@@ -416,6 +416,10 @@ def test_a_fit_that_stops_short_of_the_minimum_is_moved_by_its_scan(tmp_path, mo
     assert ident["misfit_scale"] == max(1.0, np.sqrt(cal["chi2_dof_after"]))
     assert (out / "after-fit" / "compare.json").exists()  # the fit's own compare, kept
     assert scan["calibrated"] == moved["to"] and (out / "slices.png").exists()
+    # the scan picked the new value on the confirmation fills 2000-2001: chi² after is read on fresh ones
+    fresh = json.loads((out / "after-fresh" / "compare.json").read_text())
+    assert moved["judged_on_seeds"] == [3000, 3001] == list(fresh["settings"]["seeds"])
+    assert cal["chi2_after"] == fresh["chi2"]["total"] and math.isfinite(moved["chi2_dof_on_scan_fills"])
 
     # rerun in the same folder (a job killed at its end): nothing is simulated again, the result is the same
     import calibrate.optimize
@@ -539,3 +543,17 @@ def test_calibrate_study_command_prints_each_std_with_its_source(tmp_path):
     assert {"params", "param_std", "chi2_dof_before", "chi2_dof_after", "chi2_p_after", "cost"} <= set(result)
     assert result["identifiability"]["misfit_scale"] >= 1.0
     assert not result["identifiability"].get("slice_reason", "").startswith("the model still misses")
+
+
+def test_better_point_asks_for_a_gap_beyond_delta_chi2_only():
+    """slices.better_point (used where the model still misfits after its fit): the parameter whose scan beats
+    the calibrated point's chi² by more than DELTA_CHI2 = 4 on the same fills, the widest gap first; a gap
+    of 4 or less, or no scan, moves nothing. The numbers are session 20's small_cohesion scan (40.8 at the
+    fit's 0.193 against 19.5 at 0.125: inside the noise allowance of ruled_out_point, 24.8)."""
+    from calibrate.slices import DELTA_CHI2, better_point, ruled_out_point
+
+    cohesion = {"theta_chi2": 40.8, "chi2": [125.1, 55.0, 19.5, 49.8, 40.8], "theta_allowed": True}
+    close = {"theta_chi2": 10.0, "chi2": [10.0 - DELTA_CHI2, 12.0], "theta_allowed": True}
+    assert ruled_out_point({"effects.cohesion": cohesion}) is None
+    assert better_point({"effects.cohesion": cohesion, "static_friction": close}) == "effects.cohesion"
+    assert better_point({"static_friction": close}) is None and better_point({}) is None
