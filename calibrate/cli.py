@@ -78,8 +78,8 @@ def _calibrate_study(args) -> int:
     if ident.get("moved"):
         m = ident["moved"]
         print(
-            f"  the fit stopped at {m['parameter']} = {m['from']:.4g}; its chi2 scan ruled that out: "
-            f"moved to {m['to']:.4g}"
+            f"  the fit stopped at {m['parameter']} = {m['from']:.4g}; moved to {m['to']:.4g} by its chi2 scan "
+            f"({m['note'].split(';')[0]})"
         )
     if ident.get("misfit_scale", 1.0) > 1.0:
         print(f"  stds widened x{ident['misfit_scale']:.3g}: the model does not fit to within the stated errors")

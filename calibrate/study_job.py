@@ -357,9 +357,15 @@ def _move_and_scale_words(result) -> list[str]:
     if m:
         lines += [
             f"The fit stopped at {m['parameter']} = {m['from']:.4g} (chi2 {m['chi2_at_fit']:.4g} over the "
-            f"confirmation fills, chi2/dof {m['chi2_dof_after_fit']:.3g} after it), which its chi2 scan rules out "
+            f"confirmation fills, chi2/dof {m['chi2_dof_after_fit']:.3g} after it); {m['note'].split(';')[0]} "
             f"(best scanned chi2 {m['chi2_best_scanned']:.4g}): it was moved to the scan's valley, {m['to']:.4g}, "
-            "and the 'after' compare ran there.",
+            "and the 'after' compare ran there"
+            + (
+                f", then again over fresh fills {m['judged_on_seeds']} (the 'after' column below; chi2/dof "
+                f"{m['chi2_dof_on_scan_fills']:.3g} on the scan's own fills)."
+                if "judged_on_seeds" in m
+                else "."
+            ),
             "",
         ]
     scale = ident.get("misfit_scale", 1.0)

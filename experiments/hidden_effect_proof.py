@@ -92,7 +92,7 @@ def main(argv=None) -> int:
                 f" ({ends[0]} below, {ends[1]} above)"
             )
         if "moved_from" in r:
-            print(f"    the fit stopped at {r['moved_from']:.3g}; its chi2 scan ruled that out and moved it")
+            print(f"    the fit stopped at {r['moved_from']:.3g}; its chi2 scan moved it")
         if r.get("misfit_scale", 1.0) > 1.0:
             print(f"    std widened x{r['misfit_scale']:.3g} (sqrt of chi2/dof after)")
     write_json(out / "proof.json", {"rows": rows, "optimizer": dataclasses.asdict(optimizer), **provenance()})

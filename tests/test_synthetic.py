@@ -269,6 +269,17 @@ def test_small_designs_share_the_small_controls_experiments(name, strengths):
         assert leak not in study_text, leak
 
 
+def test_small_cohesion_shares_small_rolling_frictions_experiments():
+    """Session 20's design, the first made after the proof's others: hidden JKR cohesion (sqrt(gamma) = 0.13)
+    on the wider outlets of small_rolling_friction, and nothing of the answer in the study file."""
+    design, other = load_design("small_cohesion"), load_design("small_rolling_friction")
+    assert design.truth.strengths() == {"cohesion": 0.13} and not design.truth.calibrate
+    assert [e.conditions() for e in design.experiments] == [e.conditions() for e in other.experiments]
+    study_text = study_toml(design)
+    for leak in ("cohesion", "JKR", "strength", "hidden"):  # the material's jkr_surface_energy = 0 is its own
+        assert leak not in study_text, leak
+
+
 # ---------------------------------------------------------------- a generated study
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
