@@ -208,6 +208,31 @@ def _static_shift(study, model, optimizer, confirm, name, extra, theta0, seeds, 
     return evaluate(problem, theta0, seeds, gradients=False, progress=progress, desc=f"diagnose: {name} step")
 
 
+def _line_point(multiple, strength, row, fit) -> dict:
+    """One confirmation point: its multiple, strength, chi² and chi²'s standard error (``row``: a
+    :func:`calibrate.optimize.summarize` row; ``fit``: (keys, measured, sigma, good, n_fills))."""
+    keys, measured, sigma, good, n_fills = fit
+    return {
+        "multiple": multiple,
+        "strength": float(strength),
+        "chi2": point_chi2(row[0], keys, measured, sigma, good),
+        "chi2_se": chi2_se(row[0], row[1], keys, measured, sigma, good, n_fills),
+    }
+
+
+def _record_line(entry: dict, tried: list, refit_dof: int) -> int:
+    """Write a candidate's confirmation points and its best one into its ranking entry; the best's index."""
+    b = int(np.argmin([t["chi2"] for t in tried]))
+    entry["refit_points"] = [{**t, "chi2_dof": t["chi2"] / refit_dof} for t in tried]
+    entry.update(
+        refit_chi2=tried[b]["chi2"],
+        refit_chi2_dof=tried[b]["chi2"] / refit_dof,
+        refit_strength=tried[b]["strength"],
+        refit_chi2_se=tried[b]["chi2_se"],
+    )
+    return b
+
+
 def _static_bounds(study, name: str) -> tuple:
     """Where a static candidate's strength keeps every experiment valid: ``size_spread`` adds to each
     experiment's relative radius half-spread s0, and s0 + s must stay in [0, 0.9] (at 1 a radius reaches 0)."""
@@ -363,22 +388,9 @@ def diagnose(
             mine = [i for i in range(len(points)) if owners[i] == k]
             # chi² with the same sigma as the statistic above (measurement and simulation variance), so that
             # "it lowers chi²/dof" compares like with like
-            tried = [
-                {
-                    "multiple": multiples[i],
-                    "strength": float(points[i][p0 + k]),
-                    "chi2": point_chi2(rows[i][0], keys, measured, sigma, good),
-                    "chi2_se": chi2_se(rows[i][0], rows[i][1], keys, measured, sigma, good, len(seeds)),
-                }
-                for i in mine
-            ]
-            b = int(np.argmin([t["chi2"] for t in tried]))
-            entry["refit_points"] = [{**t, "chi2_dof": t["chi2"] / refit_dof} for t in tried]
-            entry["refit_chi2"] = tried[b]["chi2"]
-            entry["refit_chi2_dof"] = tried[b]["chi2"] / refit_dof
-            entry["refit_strength"] = tried[b]["strength"]
-            entry["refit_chi2_se"] = tried[b]["chi2_se"]
-            best_theta[name] = points[mine[b]]
+            fit = (keys, measured, sigma, good, len(seeds))
+            tried = [_line_point(multiples[i], points[i][p0 + k], rows[i], fit) for i in mine]
+            best_theta[name] = points[mine[_record_line(entry, tried, refit_dof)]]
         # 3a. extend the leading significant candidate's line while its best point is the largest step
         threshold = stats.ALPHA / max(1, len(ranking))
         significant = [by_name[n] for n in traced if by_name[n]["p_value"] < threshold]
@@ -432,7 +444,7 @@ def diagnose(
                 )
                 best_theta[lead["effect"]] = ext[0]
 
-    # 3c. a static candidate (size_spread) is confirmed like a traced one, by complete runs along its
+    # 3a'. a static candidate (size_spread) is confirmed like a traced one, by complete runs along its
     # linearised fit; each strength is its own problem (the radii are static arrays), each one batch per
     # experiment over the same fills, the traced candidates at zero
     if static:
@@ -472,23 +484,9 @@ def diagnose(
                     cache=own_cache,
                 )
                 cost["refit"] += steps
-                tried.append(
-                    {
-                        "multiple": m,
-                        "strength": strength,
-                        "chi2": point_chi2(rows[0][0], keys, measured, sigma, good),
-                        "chi2_se": chi2_se(rows[0][0], rows[0][1], keys, measured, sigma, good, len(seeds)),
-                    }
-                )
+                tried.append(_line_point(m, strength, rows[0], (keys, measured, sigma, good, len(seeds))))
             if tried:
-                b = int(np.argmin([t["chi2"] for t in tried]))
-                entry["refit_points"] = [{**t, "chi2_dof": t["chi2"] / refit_dof} for t in tried]
-                entry.update(
-                    refit_chi2=tried[b]["chi2"],
-                    refit_chi2_dof=tried[b]["chi2"] / refit_dof,
-                    refit_strength=tried[b]["strength"],
-                    refit_chi2_se=tried[b]["chi2_se"],
-                )
+                _record_line(entry, tried, refit_dof)
 
     # 3b. with free present parameters, polish each candidate's best point with a short gradient refit
     # (all candidates in one batch: start k frees candidate k only)
