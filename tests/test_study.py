@@ -455,16 +455,24 @@ def test_explicit_particle_specification():
         make_particles(AorConfig(material="mixture", members=[{}], particle_density_kg_m3=300.0))
 
 
-def test_per_member_effect_values_are_batched():
-    config = AorConfig(
+def eight_particles(effects: dict, members: list) -> AorConfig:
+    """A run of eight 2 mm sawdust particles in the small funnel, for checks of what prepare() builds."""
+    return AorConfig(
         material="sawdust",
         geometry=SMALL_GEOMETRY,
         n_particles=8,
         duration_s=0.2,
         settle_s=0.0,
         particle_radius_m=2e-3,
-        effects={"air_drag": {"air_density": 1.0}},
-        members=[
+        effects=effects,
+        members=members,
+    )
+
+
+def test_per_member_effect_values_are_batched():
+    config = eight_particles(
+        {"air_drag": {"air_density": 1.0}},
+        [
             {"params": {"shear_modulus": 1e5}, "seed": 0},
             {"params": {"shear_modulus": 1e5}, "seed": 0, "effects": {"air_drag": {"drag_coefficient": 0.4}}},
         ],
@@ -493,15 +501,9 @@ def test_a_pair_effect_acting_across_gaps_widens_the_neighbour_reach():
         within = g.in_range & (-g.overlap < p["bridge_range"])
         return jnp.where(within, 2 * jnp.pi * g.radius_eff * p["tension"], 0.0) * g.normal, jnp.zeros(3)
 
-    config = AorConfig(
-        material="sawdust",
-        geometry=SMALL_GEOMETRY,
-        n_particles=8,
-        duration_s=0.2,
-        settle_s=0.0,
-        particle_radius_m=2e-3,
-        effects={"test_bridge_reach": {"tension": 0.01}},
-        members=[
+    config = eight_particles(
+        {"test_bridge_reach": {"tension": 0.01}},
+        [
             {"params": {"shear_modulus": 1e5, "surface_energy": 0.0}, "seed": 0},
             {
                 "params": {"shear_modulus": 1e5, "surface_energy": 0.0},
