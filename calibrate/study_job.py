@@ -224,6 +224,7 @@ def calibrate_study(
         )
         free = {names[k] for k in loose}
         moved = ruled_out_point(ident["slices"])
+        ruled_out = moved is not None
         if moved is None and misfit:  # the fit's point misfits: a clearly better scanned value is the better bet
             moved = better_point(ident["slices"])
         if moved is not None:
@@ -241,7 +242,7 @@ def calibrate_study(
                 "chi2_dof_after_fit": chi2_dof_after,
                 "note": (
                     "the scan ruled out the fit's value"
-                    if not scan.get("theta_allowed", True)
+                    if ruled_out
                     else "the model misfit at the fit's value and the scan found one better by more than "
                     f"{DELTA_CHI2:g} in chi²"
                 )
