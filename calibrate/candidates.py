@@ -41,14 +41,14 @@ def candidate_bounds(name: str) -> tuple:
         raise ParameterError(f"candidate '{name}' is stepped by finite differences and has no strength bounds")
     from jaxdem.effects import get_effect
 
-    bounds = get_effect(name).strength_bounds
-    if bounds is None:
+    effect = get_effect(name)
+    if effect.strength_bounds is None:
         raise ParameterError(
             f"candidate '{name}' (a plug-in) declares no strength bounds: register it with "
             f"register_effect(..., strength_bounds=(low, high)) in the unit of its strength "
-            f"'{get_effect(name).strength}', the range a diagnosis may try it in"
+            f"'{effect.strength}', the range a diagnosis may try it in"
         )
-    return bounds
+    return effect.strength_bounds
 
 
 __all__ = ["DEFAULT_BOUNDS", "SIZE_SPREAD_STEP", "candidate_bounds", "default_candidates"]

@@ -294,6 +294,7 @@ def diagnose(
     out.mkdir(parents=True, exist_ok=True)
     candidates = list(candidates or default_candidates(model))
     # every candidate checked before anything runs: a known effect, not already on, with bounds to try it in
+    traced, static, extra = [], [], []
     for c in candidates:
         try:
             entry = get_entry(c)
@@ -302,7 +303,10 @@ def diagnose(
         if c in model.effects:
             raise ParameterError(f"candidate '{c}' is already on in the model; a diagnosis tests absent effects")
         if entry.traced:
-            candidate_bounds(c)
+            traced.append(c)
+            extra.append((c, candidate_bounds(c)))
+        else:
+            static.append(c)
     seeds = tuple(range(optimizer.seeds)) if seeds is None else tuple(seeds)
     confirm = ConfirmConfig(top=1, seeds=max(2, len(seeds)), full=False)
     cost = {"fit": 0, "score": 0, "refit": 0}
@@ -313,14 +317,11 @@ def diagnose(
     )
 
     # 2. residuals and Jacobian at the fitted point, every candidate at 0
-    traced = [c for c in candidates if get_entry(c).traced]
     if not traced and not present_names:
         raise ParameterError(
             "nothing to test against: the model has no free parameter and every candidate "
             f"({', '.join(candidates)}) is static; add a traced candidate (e.g. air_drag) or free a parameter"
         )
-    static = [c for c in candidates if not get_entry(c).traced]
-    extra = [(c, candidate_bounds(c)) for c in traced]
     full = from_study(study, model, optimizer, confirm, extra_effects=extra)
     # complete runs already done are read back when the diagnosis is rerun in the same folder (run_cache.py)
     cache = RunCache(
@@ -449,8 +450,8 @@ def diagnose(
     # experiment over the same fills, the traced candidates at zero
     if static:
         lo_s, hi_s = full.space.arrays()
-        ext_lo = np.concatenate([lo_s, [_static_bounds(study, n)[0] for n in static]])
-        ext_hi = np.concatenate([hi_s, [_static_bounds(study, n)[1] for n in static]])
+        static_lo, static_hi = zip(*(_static_bounds(study, n) for n in static), strict=True)
+        ext_lo, ext_hi = np.concatenate([lo_s, static_lo]), np.concatenate([hi_s, static_hi])
         theta_ext = np.concatenate([theta0, np.zeros(len(static))])
         n_traced = p0 + len(traced)
         if not traced:

@@ -268,33 +268,29 @@ class Simulation:
             if wall.material >= n_mat:
                 raise ParameterError(f"wall '{wall.name}' uses material {wall.material}, parameters have {n_mat}")
         check_time_step(self.model.dt, params, self.radius, self.type_id)
-        if self.model.law.normal == "jkr":
-            self._check_attraction_range(params)
         for name in params.effects:
             if name not in self.model.effects:
                 raise ParameterError(
                     f"parameters name effect '{name}' which the model does not enable {self.model.effects}"
                 )
-        self._check_effect_reach(params)
+        self._check_attraction_range(params)
         return params.astype(self.dtype)
 
     def _check_attraction_range(self, params):
-        reach = attraction_reach(params, self.max_radius)
-        if reach > self.model.attraction_margin * (1 + 1e-6):
-            raise ParameterError(
-                f"JKR attraction reaches {reach:.3e} m beyond contact, more than the model's attraction_margin "
-                f"{self.model.attraction_margin:.3e} m: raise Model.attraction_margin (e.g. to {1.2 * reach:.2e})"
-            )
-
-    def _check_effect_reach(self, params):
+        """What acts across a gap -- the JKR attraction (with the JKR law) and a pair effect that declares its
+        reach -- must lie within the neighbour lists' reach beyond contact: pairs farther apart drop out."""
         from .effects import effect_reach
 
-        reach = effect_reach(params.effects)
+        reaches = {"a pair effect": effect_reach(params.effects)}
+        if self.model.law.normal == "jkr":
+            reaches["JKR attraction"] = attraction_reach(params, self.max_radius)
+        what, reach = max(reaches.items(), key=lambda item: item[1])
         if reach > self.model.attraction_margin * (1 + 1e-6):
+            of = f" ({sorted(params.effects)})" if what == "a pair effect" else ""
             raise ParameterError(
-                f"a pair effect reaches {reach:.3e} m beyond contact ({sorted(params.effects)}), more than the "
-                f"model's attraction_margin {self.model.attraction_margin:.3e} m: pairs beyond it would drop out "
-                f"of the neighbour list; raise Model.attraction_margin (e.g. to {1.2 * reach:.2e})"
+                f"{what} reaches {reach:.3e} m beyond contact{of}, more than the model's attraction_margin "
+                f"{self.model.attraction_margin:.3e} m: pairs beyond it would drop out of the neighbour list; "
+                f"raise Model.attraction_margin (e.g. to {1.2 * reach:.2e})"
             )
 
     # ------------------------------------------------------------- one member
