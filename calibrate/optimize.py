@@ -163,9 +163,24 @@ def _load(path: Path, opt_state_template):
 
 def problem_identity(problem, description: dict) -> dict:
     """What a problem runs, as JSON-able data: the job's description (study, model and its identity),
-    parameters, bounds, targets, optimiser -- the key of a checkpoint and of a run cache."""
+    each experiment's configuration and fixed values, parameters, bounds, targets, optimiser -- the key
+    of a checkpoint and of a run cache.
+
+    The tasks are in the key because the description alone does not tell sub-models apart: a
+    diagnosis builds one problem per ``size_spread`` strength from the same study and model, and
+    before session 21 they shared one key, so every strength read back the first one's runs."""
     return {
         "description": description,
+        "tasks": [
+            {
+                "id": t.id,
+                "aor": t.aor.key(),
+                "base_values": t.base_values,
+                "base_strengths": t.base_strengths,
+                "options": t.options,
+            }
+            for t in problem.tasks
+        ],
         "parameters": list(problem.space.names),
         "bounds": [np.asarray(x, float).tolist() for x in problem.space.arrays()],
         "targets": [[k, float(t.value), float(t.std)] for k, t in problem.targets()],

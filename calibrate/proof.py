@@ -11,7 +11,9 @@ opens the answer key (``truth.json``) to score it:
 4. if it recommends one, add that effect with bounds to the model, at the
    strength the diagnosis recommends (:func:`calibrate.diagnose.recommended_strength`), and ``calibrate``
    it on the study: chi²/dof before and after, the recovered strength and its
-   Laplace std.
+   Laplace std. A static verdict (``size_spread``: no gradient reaches the radii) is not
+   calibrated: it is fixed at the best point of its confirmation line, whose chi² scan gives its
+   std, and compared on fresh fills.
 
 With ``resume=True`` a compare or diagnosis already finished in ``out`` on the same
 study (and, for the diagnosis, the same candidates and fill seeds) is read back instead
@@ -31,10 +33,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from jaxdem.study.catalog import get_entry
+
 from .candidates import candidate_bounds  # the bounds the verdict's effect is calibrated within
 from .diagnosis_report import recommended_strength
 
-CANDIDATES = ("air_drag", "wall_friction", "rolling_friction", "cohesion")
 # the targets of the proof (issue: "from above 5 to below 1.5", "within 2 sigma")
 FLAG_CHI2_DOF = 5.0
 FITTED_CHI2_DOF = 1.5
@@ -58,13 +61,16 @@ def _finished(path: Path, study_dir: Path, **same):
     return result if all(result.get(k) == v for k, v in same.items()) else None
 
 
-def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=True, resume=False) -> dict:
-    """Run the workflow of the module docstring on ``design`` (a shipped name or a design file)."""
+def prove_design(design, out_dir, *, optimizer, candidates=None, progress=True, resume=False) -> dict:
+    """Run the workflow of the module docstring on ``design`` (a shipped name or a design file).
+
+    ``candidates``: the effects the diagnosis tries; None, as for ``jaxdem diagnose``, is every catalog
+    effect (and registered plug-in) the starting model lacks."""
     from jaxdem.study import load_model, load_study
     from jaxdem.study.compare import compare
     from jaxdem.study.synthetic import synthesize
 
-    from .diagnose import diagnose
+    from .diagnose import default_candidates, diagnose
     from .study_job import calibrate_study
 
     out = Path(out_dir)
@@ -73,6 +79,7 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
         synthesize(design, study_dir, progress=progress, overwrite=True)
     study = load_study(study_dir)
     model = load_model(None)
+    candidates = list(candidates or default_candidates(model))
     cmp = _finished(out / "compare" / "compare.json", study_dir, model=None) if resume else None
     if cmp is None:
         cmp = compare(study, model, out / "compare", progress=progress, overwrite=True)
@@ -94,7 +101,9 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
         "ranking": [{k: r.get(k) for k in RANKING_KEYS} for r in diag["ranking"]],
         "diagnose_particle_steps": diag["cost"]["particle_steps"],
     }
-    if diag["verdict"] != "none":
+    if diag["verdict"] != "none" and not get_entry(diag["verdict"]).traced:
+        row.update(_fix_static_verdict(study, model, diag, out, optimizer, progress))
+    elif diag["verdict"] != "none":
         name = diag["verdict"]
         bounds = candidate_bounds(name)
         start = recommended_strength(next(r for r in diag["ranking"] if r["effect"] == name), bounds)
@@ -120,6 +129,37 @@ def prove_design(design, out_dir, *, optimizer, candidates=CANDIDATES, progress=
     truth = json.loads((study_dir / "truth.json").read_text())
     row["hidden"] = {n: truth["truth"]["strengths"][n] for n in truth["truth"]["hidden_effects"]}
     return score_row(row)
+
+
+def _fix_static_verdict(study, model, diag, out, optimizer, progress) -> dict:
+    """A static verdict (``size_spread``: it changes the radii, which no gradient reaches) is not
+    calibrated: its confirmation line of complete runs is already a one-parameter scan. The effect is
+    added at the line's best strength and the model compared on fresh fills (``after-fresh/``, seeds
+    ``VALIDATION_SEED0`` ...); the strength's std is the scan's (:func:`calibrate.slices.slice_summary`,
+    None unless the line's chi² rises on both sides)."""
+    from jaxdem.study.compare import compare
+
+    from .slices import slice_summary
+    from .study_job import VALIDATION_SEED0
+
+    name = diag["verdict"]
+    entry = next(r for r in diag["ranking"] if r["effect"] == name)
+    points = entry["refit_points"]
+    scan = slice_summary([t["strength"] for t in points], [t["chi2"] for t in points], [t["chi2_se"] for t in points])
+    strength = entry["refit_strength"]
+    fresh = list(range(VALIDATION_SEED0, VALIDATION_SEED0 + optimizer.seeds + 1))
+    after = compare(
+        study, model.with_effect(name, strength), out / "after-fresh", seeds=fresh, progress=progress, overwrite=True
+    )
+    return {
+        "calibrate_start": strength,
+        "chi2_dof_before": diag["chi2_dof"],
+        "chi2_dof_after": after["chi2"]["chi2_per_dof"],
+        "recovered": strength,
+        "recovered_std": scan["std"],
+        "recovered_interval": {k: scan[k] for k in ("interval", "closed_below", "closed_above")},
+        "static_verdict": "fixed at its confirmation line's best strength, compared on fresh fills (not calibrated)",
+    }
 
 
 def score_row(row: dict) -> dict:
@@ -148,4 +188,4 @@ def score_row(row: dict) -> dict:
     return row
 
 
-__all__ = ["CANDIDATES", "prove_design", "score_row"]
+__all__ = ["prove_design", "score_row"]

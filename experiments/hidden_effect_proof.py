@@ -30,14 +30,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from calibrate.proof import CANDIDATES  # noqa: E402
-
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True)
     ap.add_argument("--designs", default="hidden_air_drag,hidden_wall_friction,control")
-    ap.add_argument("--candidates", default=",".join(CANDIDATES))
+    ap.add_argument(
+        "--candidates",
+        default=None,
+        help="comma-separated effects to try (default, as for jaxdem diagnose: every catalog effect)",
+    )
     ap.add_argument("--iterations", type=int, default=6)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--no-progress", action="store_true")
@@ -59,7 +61,7 @@ def main(argv=None) -> int:
     rows = []
     for d in args.designs.split(","):
         d = d.strip()
-        candidates = [c.strip() for c in args.candidates.split(",")]
+        candidates = [c.strip() for c in args.candidates.split(",")] if args.candidates else None
         rows.append(
             prove_design(
                 d,

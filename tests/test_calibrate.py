@@ -557,3 +557,25 @@ def test_better_point_asks_for_a_gap_beyond_delta_chi2_only():
     assert ruled_out_point({"effects.cohesion": cohesion}) is None
     assert better_point({"effects.cohesion": cohesion, "static_friction": close}) == "effects.cohesion"
     assert better_point({"static_friction": close}) is None and better_point({}) is None
+
+
+def test_problem_identity_tells_apart_sub_models_of_one_study_and_model():
+    """The key of a checkpoint and of the run cache holds each experiment's configuration and fixed
+    strengths: two problems built from one study and one model that differ only in a fixed effect
+    (a diagnosis's size_spread steps, the cohesion a user fixed) must not share runs. Exact: a JSON
+    comparison."""
+    from calibrate.config import ConfirmConfig, OptimizerConfig
+    from calibrate.optimize import problem_identity
+    from calibrate.problem import from_study
+    from jaxdem.study import load_model, load_study
+
+    study, model = load_study("seed"), load_model(None)
+    extra = [("air_drag", (0.0, 20.0))]
+
+    def identity(m):
+        problem = from_study(study, m, OptimizerConfig(), ConfirmConfig(), extra_effects=extra)
+        return json.dumps(problem_identity(problem, {"same": "description"}), sort_keys=True, default=str)
+
+    assert identity(model.with_effect("size_spread", 0.1)) == identity(model.with_effect("size_spread", 0.1))
+    assert identity(model.with_effect("size_spread", 0.1)) != identity(model.with_effect("size_spread", 0.2))
+    assert identity(model.with_effect("cohesion", 0.1)) != identity(model.with_effect("cohesion", 0.2))

@@ -94,6 +94,9 @@ def test_the_whole_workflow_runs_on_a_tiny_design(tmp_path):
     assert all(r["refit_chi2_dof"] is not None for r in diagnosis["ranking"])
     spread = next(r for r in diagnosis["ranking"] if r["effect"] == "size_spread")
     assert spread["refit_points"] and all(-0.1 <= t["strength"] <= 0.8 for t in spread["refit_points"])
+    # each strength ran its own radii: before session 21 the run cache keyed every strength alike and
+    # all of them read back the first one's chi² (equal to 14 digits on the small designs)
+    assert len({t["chi2"] for t in spread["refit_points"]}) > 1, spread["refit_points"]
     assert (tmp_path / "proof" / "diagnose" / "diagnosis.png").exists()
     # the calibration step, whatever the verdict was
     study = load_study(tmp_path / "proof" / "study")
