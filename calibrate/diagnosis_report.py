@@ -9,6 +9,8 @@ effect at (also what :mod:`calibrate.proof` calibrates from); :func:`explain` wr
 
 from __future__ import annotations
 
+import math
+
 from jaxdem.study.catalog import get_entry
 
 from . import score_test as stats  # RIVAL_MARGIN read when used, so that a patch of it reaches the words
@@ -45,15 +47,25 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
     if verdict != "none":
         top = ranking[0]
         direction = "positive" if top["z"] > 0 else "negative"
-        # a traced candidate's own bounds (a plug-in's: those it declared); the static size_spread has none
-        lo, hi = candidate_bounds(verdict) if get_entry(verdict).traced else (-1.0, 1.0)
-        guess = recommended_strength(top, (lo, hi))
-        lines.append(
+        found = (
             f"The misfit points to '{verdict}': score z = {top['z']:.2f} (p = {top['p_value']:.2g}), "
             f"a {direction} strength would reduce it; the linearised fit puts it at {_g(top.get('one_step_strength'))}"
-            f"{_confirmation(top)}. Add it to model.toml and run jaxdem calibrate on the study:"
+            f"{_confirmation(top)}."
         )
-        lines += ["", "```toml", f"[effects.{verdict}]", f"strength = {guess:.4g}", f"bounds = [{lo:g}, {hi:g}]", "```"]
+        if get_entry(verdict).traced:  # its own bounds (a plug-in's: those it declared)
+            lo, hi = candidate_bounds(verdict)
+            guess = recommended_strength(top, (lo, hi))
+            lines.append(found + " Add it to model.toml and run jaxdem calibrate on the study:")
+            toml = [f"strength = {guess:.4g}", f"bounds = [{lo:g}, {hi:g}]"]
+        else:  # size_spread changes the radii: no gradient reaches it, so it is fixed, not calibrated
+            guess = recommended_strength(top, (-math.inf, math.inf))
+            lines.append(
+                found + f" '{verdict}' changes static quantities (the particle radii) and cannot be calibrated by "
+                "gradient: fix it in model.toml at the best strength its complete runs reached and check it with "
+                "jaxdem compare on other seeds (jaxdem calibrate fits the model's other free parameters with it fixed):"
+            )
+            toml = [f"strength = {guess:.4g}"]
+        lines += ["", "```toml", f"[effects.{verdict}]", *toml, "```"]
         if close:
             names = ", ".join(
                 f"'{r['effect']}' (chi2 gap {r['statistic_gap']:.2g}"

@@ -353,3 +353,31 @@ def test_paired_slopes_cancel_the_fill_noise_and_report_their_own_error():
     assert not zero.any() and not zero_cov.any()
     # the step: a tenth of the range, turned inwards at the upper bound
     np.testing.assert_allclose(fd_steps([0.5, 0.95], [0.0, 0.0], [1.0, 1.0]), [0.1, -0.1])
+
+
+def test_explanation_of_a_static_verdict_fixes_it_instead_of_bounding_it():
+    """diagnosis.md's snippet for a size_spread verdict: the best strength of its complete runs and no
+    bounds -- jaxdem calibrate refuses bounds on a static effect, and the snippet once offered [-1, 1]."""
+    from calibrate.diagnosis_report import explain
+
+    entry = {
+        "effect": "size_spread",
+        "z": 4.0,
+        "statistic": 16.0,
+        "p_value": 6e-5,
+        "one_step_strength": 0.21,
+        "refit_points": [
+            {"multiple": 0.5, "strength": 0.1, "chi2": 20.0, "chi2_dof": 2.0},
+            {"multiple": 1.0, "strength": 0.2, "chi2": 12.0, "chi2_dof": 1.2},
+        ],
+        "refit_strength": 0.2,
+        "refit_chi2_dof": 1.2,
+        "fitted_chi2_dof": 1.2,
+        "method": "finite difference",
+    }
+    text = explain([entry], "size_spread", 3.0, 0.01)
+    snippet = text.split("```toml")[1].split("```")[0]
+    assert "[effects.size_spread]" in snippet and "strength = 0.2" in snippet and "bounds" not in snippet
+    assert "cannot be calibrated by gradient" in text
+    traced = explain([{**entry, "effect": "air_drag"}], "air_drag", 3.0, 0.01)
+    assert "bounds = [" in traced.split("```toml")[1]

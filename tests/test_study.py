@@ -590,6 +590,35 @@ def test_score_z_chi2_and_failures_in_words(tmp_path):
     assert (single["n_seeds"], single["simulated_std"], single["z"]) == (1, 0.0, 2.0)
 
 
+def test_failures_say_why_an_observable_has_no_simulated_value(tmp_path):
+    """A missing simulated value is explained from what the runs did give: a funnel that emptied in no
+    fill, or (the image angle) a heap under two particle diameters high -- session 21's mixture study
+    left one layer of particles on the pad, and the old message blamed the funnel."""
+    study_text = STUDY.split("[[experiment]]")[0]
+    study_text += '[[experiment]]\nid = "flat"\nfunnel_outlet_diameter_mm = 24.0\n'
+    study_text += '[[experiment]]\nid = "arched"\nfunnel_outlet_diameter_mm = 24.0\n'
+    rows = "experiment,observable,value,std,unit\n" + "".join(
+        f"{e},{o},10,1,{u}\n"
+        for e in ("flat", "arched")
+        for o, u in (("aor_image_deg", "deg"), ("heap_height_mm", "mm"))
+    )
+    study = load_study(write(tmp_path / "s", study_text, rows))
+    radius_mm = study.experiments[0].particle_radius_m * 1e3
+
+    def run(seed, height, discharge):
+        values = dict.fromkeys(("aor_formula_deg", "aor_image_deg", "bulk_density_kg_m3", "mass_on_pad_g"))
+        return {"member": 0, "seed": seed, "run_dir": None, "heap_png": None, **values,
+                "heap_height_mm": height, "discharge_time_s": discharge}  # fmt: skip
+
+    runs = {
+        "flat": [run(s, 1.5 * radius_mm, 0.1) for s in range(2)],
+        "arched": [run(s, None, None) for s in range(2)],
+    }
+    text = "\n".join(score(study, runs, n_calibrated=0)["failures"])
+    assert "no simulated AoR (image) in 'flat'" in text and "under two particle diameters" in text
+    assert "no simulated AoR (image) in 'arched'" in text and "the funnel did not empty in any fill" in text
+
+
 # ---------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
 def compared(tmp_path_factory):

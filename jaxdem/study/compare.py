@@ -221,6 +221,23 @@ def _fmt(value, unit: str) -> str:
     return f"{text}{unit}" if unit in ("°", "") else f"{text} {unit}"
 
 
+def _why_no_value(name: str, entry: dict) -> str:
+    """Why no run of an experiment gave observable ``name``, from what its runs did give."""
+    sim = entry.get("simulated", {})
+    if all(v is None for v in sim.get("discharge_time_s", [None])):
+        return "no run gave a value: the funnel did not empty in any fill"
+    if name == "aor_image_deg":
+        heights = [v for v in sim.get("heap_height_mm", []) if v is not None]
+        diameter = 2.0 * entry["conditions"]["particle_radius_mm"]
+        if heights and max(heights) < 2.0 * diameter:
+            return (
+                f"no fill left a heap with flanks to fit (heap height at most {max(heights):.3g} mm, "
+                "under two particle diameters)"
+            )
+        return "no fill left enough of a flank inside the fitting window (20-80 % of the heap height)"
+    return "no run gave a value"
+
+
 def failures(study: Study, result: dict) -> list:
     """Plain-language list of what the model gets wrong (module docstring)."""
     varying = _varying(study)
@@ -232,7 +249,7 @@ def failures(study: Study, result: dict) -> list:
             obs = OBSERVABLES[name]
             unit = "°" if obs.unit == "deg" else obs.unit
             if o["z"] is None:
-                lines.append(f"no simulated {obs.label} {place}: no run gave a value (e.g. the funnel did not empty)")
+                lines.append(f"no simulated {obs.label} {place}: {_why_no_value(name, entry)}")
             elif abs(o["z"]) > FAIL_Z:
                 direction = "too high" if o["z"] > 0 else "too low"
                 lines.append(
