@@ -106,6 +106,23 @@ def test_seed_study_has_the_papers_numbers_and_counts():
         assert plan.sample_mass_kg == pytest.approx(0.1, rel=1e-12)
 
 
+def test_a_particle_count_off_the_sample_mass_is_warned_about(tmp_path):
+    """particle_count wins over sample_mass_g (study format); where the two disagree by more than 5 %
+    the plan says which sample is simulated, since heap height and formula AoR scale with it. The count
+    the mass itself gives (31 for the tiny study) is not warned about."""
+    from jaxdem.study.simulate import COUNT_MASS_TOLERANCE
+
+    model = load_model(None)
+    plain = load_study(write(tmp_path / "a"))
+    n = plan_experiment(plain.experiments[0], model, prepare_runs=False).particle_count
+    for count, warned in ((n, False), (2 * n, True)):
+        study = load_study(write(tmp_path / f"c{count}", STUDY + f"particle_count = {count}\n"))
+        plan = plan_experiment(study.experiments[0], model, prepare_runs=False)
+        assert plan.particle_count == count
+        assert abs(plan.sample_mass_kg / 4e-4 - 1) > COUNT_MASS_TOLERANCE or not warned
+        assert any("particle_count" in w for w in plan.warnings) is warned, plan.warnings
+
+
 # ------------------------------------------------------------------ study parsing
 def test_defaults_material_table_and_replicates(tmp_path):
     study = STUDY + textwrap.dedent("""

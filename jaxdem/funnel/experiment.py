@@ -411,21 +411,33 @@ def _kinetic(state, masses, radius):
 
 
 def run_aor(
-    config: AorConfig, out_dir, *, overwrite: bool = False, progress: bool = True, prepared: PreparedRun | None = None
+    config: AorConfig,
+    out_dir,
+    *,
+    overwrite: bool = False,
+    progress: bool = True,
+    prepared: PreparedRun | None = None,
+    show_warnings: bool | None = None,
 ) -> dict:
     """Run the experiment into ``out_dir`` (see the module docstring); the folder is locked for
-    the run (:mod:`jaxdem.io.folder_lock`): a second run into it fails at once."""
+    the run (:mod:`jaxdem.io.folder_lock`): a second run into it fails at once. The scene's warnings
+    go to stderr before the run when ``show_warnings`` (default: with ``progress``); a study's runs
+    print them with their experiment's name instead."""
     from ..io.folder_lock import folder_lock
 
     out = Path(out_dir)
     if not distributed.is_primary():  # several processes: only process 0 writes into the folder
-        return _run_aor(config, out, overwrite, progress, prepared)
+        return _run_aor(
+            config, out, overwrite, progress, prepared, progress if show_warnings is None else show_warnings
+        )
     out.mkdir(parents=True, exist_ok=True)
     with folder_lock(out):
-        return _run_aor(config, out, overwrite, progress, prepared)
+        return _run_aor(
+            config, out, overwrite, progress, prepared, progress if show_warnings is None else show_warnings
+        )
 
 
-def _run_aor(config, out, overwrite, progress, prepared) -> dict:
+def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
     ckpt_path = out / "checkpoint.npz"
     key = config.key()
     resume = ckpt_path.exists() and checkpoint.read_meta(ckpt_path).get("config_key") == key and not overwrite
@@ -438,7 +450,7 @@ def _run_aor(config, out, overwrite, progress, prepared) -> dict:
         for f in ("checkpoint.npz", "result.json", "trajectory.h5", "trajectory.xdmf"):
             (out / f).unlink(missing_ok=True)
     run = prepared or prepare(config)
-    if progress:  # before hours of running, not only in the summary at the end
+    if show_warnings:  # before hours of running, not only in the summary at the end
         for w in run.warnings:
             print(f"warning: {w}", file=sys.stderr)
     sim, params, particles, geometry = run.sim, run.params, run.particles, config.geometry

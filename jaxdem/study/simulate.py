@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import tempfile
 from pathlib import Path
 
@@ -121,6 +122,9 @@ def resolve_member(experiment: Experiment, model: ModelSpec, member: dict, mater
     return {"label": str(member.get("label", f"m{k}")), "base": base, "effects": strengths}
 
 
+COUNT_MASS_TOLERANCE = 0.05  # a given particle_count whose mass is off sample_mass_g by more is warned about
+
+
 def plan_experiment(
     experiment: Experiment,
     model: ModelSpec,
@@ -183,6 +187,15 @@ def plan_experiment(
         folder = experiment.id if len(groups) == 1 else f"{experiment.id}/spread{g}"
         plan_groups.append(RunGroup(config, [(e[0], e[1]) for e in entries], folder))
     plan = ExperimentPlan(experiment, model, resolved, seeds, plan_groups, n, mass, n_uncapped, [])
+    counted = n_uncapped == n and experiment.particle_count is not None
+    if counted and abs(mass - experiment.sample_mass_kg) > COUNT_MASS_TOLERANCE * experiment.sample_mass_kg:
+        # the count wins (study format); a heap of another mass has another height and formula angle
+        plan.warnings.append(
+            f"experiment '{experiment.id}': particle_count = {n} of this radius and density is a sample of "
+            f"{1e3 * mass:.4g} g, not the {1e3 * experiment.sample_mass_kg:.4g} g of sample_mass_g: that is what "
+            "is simulated, so heap height and formula AoR are those of the larger or smaller heap "
+            "(mass on the pad is reported as the fraction on the pad times sample_mass_g)"
+        )
     if prepare_runs:
         for group in plan.groups:
             try:
@@ -223,8 +236,16 @@ def _run_groups(plan: ExperimentPlan, root: Path, progress: bool, overwrite: boo
         result = _reuse(folder, group.config) if not overwrite else None
         if result is None:
             stale = replace_stale and not _resumable(folder, group.config)
+            if progress and group.prepared is not None:  # the scene's warnings, named by experiment
+                for w in group.prepared.warnings:
+                    print(f"warning: experiment '{plan.experiment.id}': {w}", file=sys.stderr)
             result = run_aor(
-                group.config, folder, overwrite=overwrite or stale, progress=progress, prepared=group.prepared
+                group.config,
+                folder,
+                overwrite=overwrite or stale,
+                progress=progress,
+                prepared=group.prepared,
+                show_warnings=group.prepared is None and progress,
             )
             if not result["complete"]:  # run_aor saw Ctrl-C and wrote what it had: stop the study here
                 raise KeyboardInterrupt
