@@ -39,8 +39,9 @@ Contract: :func:`diagnose` takes a study, a model and the candidate effects
    within ``budget_calibrations`` calibrations' worth of particle-steps:
    :func:`calibrate.diagnosis_budget.calibration_reference`, reported in ``cost``). With free present
    parameters a short gradient refit from that point follows (``refit_iterations``);
-5. ranks the significant candidates (p < ``alpha / K``, Bonferroni over the K
-   candidates, alpha = 0.05) by the chi²/dof that adding each reaches
+5. ranks the significant candidates (Holm's step-down over the K candidates at alpha = 0.05:
+   the smallest p below alpha / K, the next below alpha / (K - 1), ...;
+   :func:`calibrate.score_test.mark_significant`) by the chi²/dof that adding each reaches
    (``fitted_chi2_dof``: the confirmation runs; the linearised fit where the
    budget left no room for them), the others after them by p (:func:`calibrate.score_test.rank`), and says
    ``verdict``: the first if it is significant and lowers χ²/dof, else ``none``.
@@ -95,7 +96,18 @@ from .point_runs import complete_runs, evaluate, fd_evaluate
 from .problem import from_study
 from .progress import Progress
 from .run_cache import RunCache
-from .score_test import ALPHA, ONE_SIDED, RIVAL_MARGIN, _efficient, chi2_se, point_chi2, rank, rivals, score_test
+from .score_test import (
+    ALPHA,
+    ONE_SIDED,
+    RIVAL_MARGIN,
+    _efficient,
+    chi2_se,
+    mark_significant,
+    point_chi2,
+    rank,
+    rivals,
+    score_test,
+)
 from .tie_break import TIE_BREAK_FILLS, tie_break
 
 LINE_MULTIPLES = (0.5, 1.0, 2.0)  # confirmation runs at these multiples of the linearised fit (line_points)
@@ -393,8 +405,8 @@ def diagnose(
             tried = [_line_point(multiples[i], points[i][p0 + k], rows[i], fit) for i in mine]
             best_theta[name] = points[mine[_record_line(entry, tried, refit_dof)]]
         # 3a. extend the leading significant candidate's line while its best point is the largest step
-        threshold = stats.ALPHA / max(1, len(ranking))
-        significant = [by_name[n] for n in traced if by_name[n]["p_value"] < threshold]
+        mark_significant(ranking, stats.ALPHA)
+        significant = [by_name[n] for n in traced if by_name[n]["significant"]]
         # the gradient refit of 3b still to come: as many evaluations per candidate as it has iterations,
         # each costing what one evaluation of the fit did
         reserved = _refit_iterations(refit_iterations, optimizer, present_names) * _refit_iteration_cost(
@@ -404,7 +416,9 @@ def diagnose(
             lead = min(significant, key=lambda e: e["refit_chi2"])
             k = traced.index(lead["effect"])
             col = p0 + k
-            m = extension_multiple(lead["refit_points"], lead["p_value"], threshold, refit_dof, (lo[col], hi[col]))
+            m = extension_multiple(
+                lead["refit_points"], lead["p_value"], lead["holm_level"], refit_dof, (lo[col], hi[col])
+            )
             if m is None:
                 break
             ext, _, ext_multiples = line_points(
@@ -547,7 +561,7 @@ def diagnose(
         )
 
     chi2_dof = chi2 / dof
-    threshold = stats.ALPHA / max(1, len(ranking))
+    threshold = stats.ALPHA / max(1, len(ranking))  # Holm's first level: no candidate is significant above it
     for entry in ranking:
         entry.setdefault("refit_chi2", None)
         entry.setdefault("refit_points", [])
@@ -558,10 +572,10 @@ def diagnose(
             if entry["refit_chi2_dof"] is not None
             else max(chi2 - entry["statistic"], 0.0) / refit_dof
         )
-    ranking[:] = rank(ranking, threshold)
+    ranking[:] = rank(ranking, stats.ALPHA)
     close = rivals(J[good], sigma[good], present_names, ranking, traced + static)
     tie = None
-    if close and tie_break_fills and ranking[0]["p_value"] < threshold:
+    if close and tie_break_fills and ranking[0]["significant"]:
         tie = tie_break(
             full,
             ranking,
@@ -578,11 +592,11 @@ def diagnose(
         )
         if "particle_steps" in tie:
             cost["tie_break"] = tie["particle_steps"]
-            ranking[:] = rank(ranking, threshold)
+            ranking[:] = rank(ranking, stats.ALPHA)
             close = rivals(J[good], sigma[good], present_names, ranking, traced + static)
     top = ranking[0] if ranking else None
     verdict = "none"
-    if top is not None and top["p_value"] < threshold and top["fitted_chi2_dof"] < chi2_dof:
+    if top is not None and top["significant"] and top["fitted_chi2_dof"] < chi2_dof:
         verdict = top["effect"]
     summary = {**_cost_summary(cost, reference, budget_calibrations), "refit_iterations_cut": refit_cut}
     result = {
@@ -601,6 +615,7 @@ def diagnose(
         "tie_break": tie,
         "alpha": stats.ALPHA,
         "threshold_p": threshold,
+        "significance": "Holm step-down: the i-th smallest p (from 0) below alpha / (K - i); see holm_level",
         "residuals": {
             k: {"measured": float(m), "simulated": float(s), "sigma": float(g)}
             for k, m, s, g in zip(keys, measured, simulated, sigma, strict=True)

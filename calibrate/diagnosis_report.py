@@ -34,8 +34,9 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
         lines.append(f"Rivals remained, but they were not run again over more fills: {tie['skipped']}.")
     if verdict == "none":
         lines.append(
-            f"No missing effect stands out: no candidate's score test reaches p < {threshold:.3g} "
-            "(5 % after Bonferroni over the candidates) with a refit that lowers chi2/dof."
+            "No missing effect stands out: no candidate's score test is significant at 5 % (Holm over the "
+            f"candidates: the smallest p below {threshold:.3g}, the next below 0.05/(K-1), ...) with a refit that "
+            "lowers chi2/dof."
         )
     elif len(ranking) > 1 and ranking[0]["statistic"] < max(e["statistic"] for e in ranking):
         steepest = max(ranking, key=lambda e: e["statistic"])

@@ -76,19 +76,40 @@ def score_test(J, residual, sigma, present: list, candidates: list, one_sided: d
     return out
 
 
-def rank(entries: list, threshold: float) -> list:
-    """Best first: the candidates whose score test is significant (p < ``threshold``) by the chi²/dof
-    that adding each reaches (``fitted_chi2_dof``: the confirmation runs, else the linearised fit), then
-    the others by p-value.
+def mark_significant(entries: list, alpha: float | None = None) -> list:
+    """Holm's step-down over the K candidates' score tests: sorted by p, the i-th (from 0) is
+    significant when it and every one before it has p < alpha / (K - i). Sets ``significant`` (bool)
+    and ``holm_level`` (its alpha / (K - i)) in each entry; returns the entries.
+
+    Why Holm and not Bonferroni (p < alpha / K for every candidate, until session 21): the chance of a
+    false alarm where no effect is missing is the same -- any candidate passes only if the smallest p is
+    below alpha / K, as before -- but once one candidate is significant the next needs only
+    alpha / (K - 1), and so on. Session 21's custom-material design (hidden rolling friction on a base
+    of none) had the truth at p = 0.015 behind cohesion (1e-7) and size spread (6e-4): Bonferroni's
+    0.01 left it out although its complete runs fitted best (chi²/dof 2.15 against 3.94), and the
+    verdict was ``none``; Holm's third level is 0.0167."""
+    alpha = ALPHA if alpha is None else alpha
+    order = sorted(entries, key=lambda e: e["p_value"])
+    passing = True
+    for i, e in enumerate(order):
+        e["holm_level"] = alpha / (len(order) - i)
+        passing = passing and e["p_value"] < e["holm_level"]
+        e["significant"] = bool(passing)
+    return entries
+
+
+def rank(entries: list, alpha: float | None = None) -> list:
+    """Best first: the candidates whose score test is significant (:func:`mark_significant`) by the
+    chi²/dof that adding each reaches (``fitted_chi2_dof``: the confirmation runs, else the linearised
+    fit), then the others by p-value.
 
     Why not by p alone: the score is a slope at zero strength, and effects that act nonlinearly (drag
     grows along the fall) can be outscored by others whose slope is steeper but whose fit is worse.
     On small_air_drag (session 9) cohesion outscored the hidden drag (z² 114 against 71) while its own
     complete runs left chi²/dof at 5.0."""
-    significant = sorted(
-        (e for e in entries if e["p_value"] < threshold), key=lambda e: (e["fitted_chi2_dof"], e["p_value"])
-    )
-    rest = sorted((e for e in entries if e["p_value"] >= threshold), key=lambda e: e["p_value"])
+    mark_significant(entries, alpha)
+    significant = sorted((e for e in entries if e["significant"]), key=lambda e: (e["fitted_chi2_dof"], e["p_value"]))
+    rest = sorted((e for e in entries if not e["significant"]), key=lambda e: e["p_value"])
     return significant + rest
 
 
@@ -100,8 +121,9 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin=None
     fitting candidate k alone (present parameters re-fitted) lowers chi2 by exactly its statistic z_k²
     (tests/test_diagnose.py), so the gap is z_top² - z_k². Below ``margin`` (default ``RIVAL_MARGIN``,
     4: the data prefer the top one by less than "2 sigma") the data do not tell them apart; nor when
-    the gap of confirmed chi² is below twice its simulation noise, for a candidate significant by its own test (p below
-    ``significance``, default the verdict's alpha / K) (``gap_noise``, from each point's ``refit_chi2_se``,
+    the gap of confirmed chi² is below twice its simulation noise, for a candidate significant by its
+    own test (p below ``significance``; default: Holm's step-down at alpha, as for the verdict)
+    (``gap_noise``, from each point's ``refit_chi2_se``,
     :func:`chi2_se`: session 12's small_rolling_friction had cohesion at 16.2 against air drag's 23.0
     and the truth's rolling friction at 32.4, each a mean over two fills). ``pattern_correlation``: the
     correlation of the two candidates' predicted changes (efficient Jacobian columns, present
@@ -112,8 +134,8 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin=None
     if not ranking:
         return []
     margin = RIVAL_MARGIN if margin is None else margin
-    if significance is None:  # Bonferroni over the candidates, as for the verdict
-        significance = ALPHA / len(ranking)
+    if significance is None:  # Holm over the candidates, as for the verdict (mark_significant)
+        mark_significant(ranking)
     _, eff, _ = _efficient(J, sigma, np.zeros(J.shape[0]), len(present))
     top = ranking[0]
     t = candidates.index(top["effect"])
@@ -124,7 +146,7 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin=None
             gap = entry["refit_chi2"] - top["refit_chi2"]
             # the noise widens the margin only for a candidate its own score test finds (one the data do
             # not ask for is no explanation, however noisy its runs)
-            if entry["p_value"] < significance:
+            if entry["significant"] if significance is None else entry["p_value"] < significance:
                 noise = 2.0 * math.hypot(top.get("refit_chi2_se") or 0.0, entry.get("refit_chi2_se") or 0.0)
         else:
             gap = top["statistic"] - entry["statistic"]
@@ -172,4 +194,14 @@ def point_chi2(observables: dict, keys, measured, sigma, good) -> float:
     return float(np.sum(r[use] ** 2)) if use.any() else math.inf
 
 
-__all__ = ["ALPHA", "ONE_SIDED", "RIVAL_MARGIN", "chi2_se", "point_chi2", "rank", "rivals", "score_test"]
+__all__ = [
+    "ALPHA",
+    "ONE_SIDED",
+    "RIVAL_MARGIN",
+    "chi2_se",
+    "mark_significant",
+    "point_chi2",
+    "rank",
+    "rivals",
+    "score_test",
+]

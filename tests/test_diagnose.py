@@ -161,7 +161,23 @@ def test_ranking_puts_the_best_fitting_significant_candidate_first():
         {"effect": "noise", "statistic": 2.0, "p_value": 0.16, "fitted_chi2_dof": 1.0},
         {"effect": "flat", "statistic": 0.1, "p_value": 0.75, "fitted_chi2_dof": 9.0},
     ]
-    assert [e["effect"] for e in rank(entries, 0.05 / 4)] == ["true", "steep", "noise", "flat"]
+    assert [e["effect"] for e in rank(entries, 0.05)] == ["true", "steep", "noise", "flat"]
+
+
+def test_holm_step_down_admits_the_next_candidate_once_one_is_significant():
+    """Session 21's custom-material diagnosis: p = 1e-7, 6e-4, 0.015, 0.045, 0.87 over K = 5. Bonferroni
+    (0.01 for all) stops at two; Holm's levels 0.01, 0.0125, 0.0167, 0.025, 0.05 admit the third (the
+    hidden effect), then stop at the fourth (0.045 >= 0.025), and the fifth stays out although its own
+    level is 0.05: the step-down stops at the first failure. Where the smallest p is above alpha / K
+    nothing is significant, as with Bonferroni (the false-alarm rate on a control is unchanged)."""
+    from calibrate.score_test import mark_significant
+
+    ps = {"cohesion": 1e-7, "size_spread": 6e-4, "rolling_friction": 0.015, "air_drag": 0.045, "wall": 0.87}
+    entries = mark_significant([{"effect": k, "p_value": p} for k, p in ps.items()], 0.05)
+    assert [e["effect"] for e in entries if e["significant"]] == ["cohesion", "size_spread", "rolling_friction"]
+    assert [round(e["holm_level"], 4) for e in entries] == [0.01, 0.0125, 0.0167, 0.025, 0.05]
+    late = mark_significant([{"effect": "a", "p_value": 0.03}, {"effect": "b", "p_value": 0.026}], 0.05)
+    assert not any(e["significant"] for e in late)  # 0.026 >= 0.05 / 2: nothing, though 0.03 < 0.05
 
 
 def test_line_points_at_other_multiples_stay_on_the_same_line():

@@ -142,7 +142,7 @@ def test_diagnose_command_with_a_free_parameter(tmp_path, capsys, monkeypatch):
     (entry,) = d["ranking"]
     pts = sorted(entry["refit_points"], key=lambda t: t["multiple"])
     print("line:", [(t["multiple"], round(t["strength"], 4), round(t["chi2_dof"], 3)) for t in pts])
-    assert entry["p_value"] < d["threshold_p"] and pts[1]["chi2"] < pts[0]["chi2"]  # the premise
+    assert entry["significant"] and pts[1]["chi2"] < pts[0]["chi2"]  # the premise
     assert 3 <= len(pts) <= 2 + diagnose_mod.MAX_LINE_EXTENSIONS
     assert [t["multiple"] for t in pts] == [0.25, 0.5, 1.0, 2.0][: len(pts)]
     for t in pts:  # every point on the same line: strength proportional to the multiple
@@ -375,7 +375,7 @@ def test_diagnose_breaks_a_tie_with_more_fills(tmp_path, capsys, monkeypatch):
         assert tb["line_chi2_dof"] == pytest.approx(line_best["chi2_dof"], rel=1e-12)  # the point re-run
         assert entry["refit_chi2_dof"] == entry["fitted_chi2_dof"] == tb["chi2_dof"]
         assert entry["refit_strength"] == line_best["strength"]
-    significant = [e for e in d["ranking"] if e["p_value"] < d["threshold_p"]]
+    significant = [e for e in d["ranking"] if e["significant"]]
     assert [e["fitted_chi2_dof"] for e in significant] == sorted(e["fitted_chi2_dof"] for e in significant)
     assert d["cost"]["tie_break"] > 0
     assert d["cost"]["particle_steps"] == sum(d["cost"][k] for k in ("fit", "score", "refit", "tie_break"))
