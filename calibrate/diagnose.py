@@ -398,6 +398,9 @@ def diagnose(
         reference = calibration_reference(per_point, len(seeds), optimizer, fit_cost=cost["fit"])
         for k, name in enumerate(traced):
             entry = by_name[name]
+            # the range it was tried in, kept where every experiment stays valid (problem._within_domain):
+            # what diagnosis.md tells the user to calibrate it within
+            entry["bounds"] = [float(lo[p0 + k]), float(hi[p0 + k])]
             mine = [i for i in range(len(points)) if owners[i] == k]
             # chi² with the same sigma as the statistic above (measurement and simulation variance), so that
             # "it lowers chi²/dof" compares like with like
@@ -473,6 +476,7 @@ def diagnose(
         for j, name in enumerate(static):
             entry = by_name[name]
             col = n_traced + j
+            entry["bounds"] = [float(ext_lo[col]), float(ext_hi[col])]
             pts, _, mults = line_points(
                 J[good], sigma[good], present_names, traced + static, ranking, theta_ext, ext_lo, ext_hi, only=[name]
             )

@@ -53,8 +53,8 @@ def explain(ranking: list, verdict: str, chi2_dof: float, threshold: float, clos
             f"a {direction} strength would reduce it; the linearised fit puts it at {_g(top.get('one_step_strength'))}"
             f"{_confirmation(top)}."
         )
-        if get_entry(verdict).traced:  # its own bounds (a plug-in's: those it declared)
-            lo, hi = candidate_bounds(verdict)
+        if get_entry(verdict).traced:  # the range it was tried in (else its own: a plug-in's, those it declared)
+            lo, hi = top.get("bounds") or candidate_bounds(verdict)
             guess = recommended_strength(top, (lo, hi))
             lines.append(found + " Add it to model.toml and run jaxdem calibrate on the study:")
             toml = [f"strength = {guess:.4g}", f"bounds = [{lo:g}, {hi:g}]"]

@@ -105,8 +105,9 @@ def prove_design(design, out_dir, *, optimizer, candidates=None, progress=True, 
         row.update(_fix_static_verdict(study, model, diag, out, optimizer, progress))
     elif diag["verdict"] != "none":
         name = diag["verdict"]
-        bounds = candidate_bounds(name)
-        start = recommended_strength(next(r for r in diag["ranking"] if r["effect"] == name), bounds)
+        entry = next(r for r in diag["ranking"] if r["effect"] == name)
+        bounds = tuple(entry.get("bounds") or candidate_bounds(name))  # the range the diagnosis tried it in
+        start = recommended_strength(entry, bounds)
         row["calibrate_start"] = start
         with_effect = model.with_effect(name, start, bounds)
         cal = calibrate_study(study, with_effect, out / "calibrate", optimizer=optimizer, progress=progress)

@@ -396,4 +396,7 @@ def test_explanation_of_a_static_verdict_fixes_it_instead_of_bounding_it():
     assert "[effects.size_spread]" in snippet and "strength = 0.2" in snippet and "bounds" not in snippet
     assert "cannot be calibrated by gradient" in text
     traced = explain([{**entry, "effect": "air_drag"}], "air_drag", 3.0, 0.01)
-    assert "bounds = [" in traced.split("```toml")[1]
+    assert "bounds = [0, 20]" in traced.split("```toml")[1]  # the catalog's range
+    # the range the diagnosis tried it in, raised where an experiment's base would go negative
+    kept = explain([{**entry, "effect": "rolling_friction", "bounds": [0.0, 0.3]}], "rolling_friction", 3.0, 0.01)
+    assert "bounds = [0, 0.3]" in kept.split("```toml")[1]
