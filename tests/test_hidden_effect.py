@@ -108,6 +108,37 @@ def test_the_whole_workflow_runs_on_a_tiny_design(tmp_path):
         assert (tmp_path / "calibrate" / name).exists(), name
 
 
+def test_a_static_verdict_is_fixed_at_its_lines_best_point_and_compared_on_fresh_fills(tmp_path):
+    """A size_spread verdict (no gradient reaches the radii) is not calibrated: the proof fixes it at
+    the best point of the diagnosis's confirmation line, takes the std from that line's chi² scan
+    (closed on both sides here: 0.1 and 0.3 lie 40 above the best), and compares the model with it on
+    fresh fills (seeds 3000...). The diagnosis is given as its result (the line's numbers are the
+    premise); the compare is a real one of the 20-particle study."""
+    from calibrate.config import OptimizerConfig
+    from calibrate.proof import _fix_static_verdict
+    from jaxdem.study import load_model, load_study
+    from jaxdem.study.synthetic import synthesize
+
+    design = tmp_path / "design.toml"
+    design.write_text(ONE_EXPERIMENT)
+    synthesize(design, tmp_path / "study", progress=False, overwrite=True)
+    study = load_study(tmp_path / "study")
+    line = [(0.1, 50.0), (0.2, 10.0), (0.3, 50.0)]
+    entry = {
+        "effect": "size_spread",
+        "refit_points": [{"strength": s, "chi2": c, "chi2_se": 1.0} for s, c in line],
+        "refit_strength": 0.2,
+    }
+    diag = {"verdict": "size_spread", "ranking": [entry], "chi2_dof": 20.0}
+    optimizer = OptimizerConfig(starts=1, seeds=1, iterations=1, windows=1, window_steps=30)
+    row = _fix_static_verdict(study, load_model(None), diag, tmp_path / "proof", optimizer, False)
+    assert row["recovered"] == 0.2 and row["recovered_std"] is not None and 0 < row["recovered_std"] < 0.1
+    assert row["recovered_interval"]["closed_below"] and row["recovered_interval"]["closed_above"]
+    after = json.loads((tmp_path / "proof" / "after-fresh" / "compare.json").read_text())
+    assert after["experiments"]["h40"]["seeds"] == [3000, 3001]
+    assert row["chi2_dof_after"] == after["chi2"]["chi2_per_dof"] and row["chi2_dof_before"] == 20.0
+
+
 def test_diagnose_command_with_a_free_parameter(tmp_path, capsys, monkeypatch):
     """`jaxdem diagnose` on a tiny synthetic study with a model that has a calibrated parameter:
     the present fit, the score test, the confirmation runs along the linearised fit (present parameter
