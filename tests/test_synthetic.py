@@ -280,6 +280,22 @@ def test_small_cohesion_shares_small_rolling_frictions_experiments():
         assert leak not in study_text, leak
 
 
+def test_session_21_designs_a_mixture_and_a_custom_material_without_rolling_friction():
+    """Session 21's designs unlike the others: hidden drag on the two-component mixture over six
+    settings, and hidden rolling friction on a custom material whose own is 0 (the candidate at the
+    edge of its domain); neither study file names the answer."""
+    mixture, custom = load_design("small_mixture_drag"), load_design("small_custom_rolling")
+    assert mixture.truth.strengths() == {"air_drag": 8.0} and len(mixture.experiments) == 6
+    assert custom.truth.strengths() == {"rolling_friction": 0.2}
+    for design, tmp in ((mixture, "m"), (custom, "c")):
+        study_text = study_toml(design)
+        for leak in ("air_drag", "drag", "strength", "hidden"):  # the material's own mu_r = 0 is no leak
+            assert leak not in study_text, (tmp, leak)
+    pellets = custom.experiments[0]
+    assert pellets.material == "fibre_pellets" and pellets.material_values["rolling_friction"] == 0.0
+    assert mixture.experiments[0].material == "mixture"
+
+
 # ---------------------------------------------------------------- a generated study
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
