@@ -35,7 +35,7 @@ _STATE_FIELDS = (
     "error_particle",
     "n_rebuilds",
 )
-_WALL_FIELDS = ("enabled", "offset", "velocity", "offset_at_build", "candidates", "rows")
+_WALL_FIELDS = ("enabled", "offset", "velocity", "offset_at_build", "candidates", "rows", "contact_histogram")
 
 
 def save(path, state: State, meta: dict | None = None) -> None:
@@ -86,6 +86,8 @@ def load(path, sim, template: State) -> tuple[State, dict]:
     for k, ws in enumerate(template.walls):
         if f"wall{k}_rows" not in d:  # a checkpoint of an older version: every particle in the list
             d[f"wall{k}_rows"] = np.broadcast_to(np.arange(N, dtype=np.int32), (B, N))
+        if f"wall{k}_contact_histogram" not in d:  # older: the simulation's initial contact slots
+            d[f"wall{k}_contact_histogram"] = np.asarray(ws.contact_histogram)
         walls.append(
             WallState(
                 **{f: jnp.asarray(d[f"wall{k}_{f}"], getattr(ws, f).dtype) for f in _WALL_FIELDS},

@@ -41,10 +41,16 @@ class ErrorCode(enum.IntFlag):
     TOO_FAST = 32  # a particle moved more than the allowed fraction of its radius in one step
     PAIR_OVERFLOW = 64  # the half list (pairs i < j) had more pairs than its capacity
     WALL_LIST_OVERFLOW = 128  # more particles near a wall than its list holds
+    CONTACT_SLOT_OVERFLOW = 256  # a particle had more mesh contacts at once than the wall laws' slots per particle
 
 
 # overflows that ``Simulation.run`` resolves by reallocating and rerunning the chunk
-LIST_OVERFLOW = ErrorCode.NEIGHBOR_OVERFLOW | ErrorCode.PAIR_OVERFLOW | ErrorCode.WALL_LIST_OVERFLOW
+LIST_OVERFLOW = (
+    ErrorCode.NEIGHBOR_OVERFLOW
+    | ErrorCode.PAIR_OVERFLOW
+    | ErrorCode.WALL_LIST_OVERFLOW
+    | ErrorCode.CONTACT_SLOT_OVERFLOW
+)
 
 
 _CAUSES = {
@@ -57,6 +63,8 @@ _CAUSES = {
     "reallocation failed)",
     ErrorCode.WALL_LIST_OVERFLOW: "a wall's list of nearby particles overflowed (handled by reallocating; seen "
     "here only if reallocation failed)",
+    ErrorCode.CONTACT_SLOT_OVERFLOW: "a particle had more mesh contacts at once than the slots the wall laws "
+    "evaluate per particle (handled by reallocating; seen here only if reallocation failed)",
     ErrorCode.WALL_OVERFLOW: "a particle touched more mesh triangles than its wall-contact slots",
     ErrorCode.COHESION_RANGE: "the JKR attraction range exceeds the neighbour cutoff margin chosen at set-up",
     ErrorCode.TOO_FAST: "a particle moved more than the allowed fraction of its radius in one step (it could pass "

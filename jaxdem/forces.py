@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import neighbors
+from . import neighbors, wall_lists
 from .contact.geometry import ContactGeometry, ContactHistory, PairConstants, pair_constants
 from .contact.law import cross, half_list_supported, pair_interaction, pair_interaction_both
 from .effects import BodyContext, get_effect
@@ -56,6 +56,8 @@ class ForceResult(NamedTuple):
     wall_histories: tuple  # ContactHistory [W, S, 3] per wall (its list of nearby particles)
     overlap_ratio: jax.Array  # [N] largest overlap / smaller radius over the particle's contacts
     n_contacts: jax.Array  # [N] active pair contacts (for coordination numbers)
+    wall_contact_histograms: tuple  # [K + 1] int32 per wall: particles with 0 ... K contacts with it
+    contact_slot_overflow: jax.Array  # [] bool: a particle had more contacts with a wall than its K
 
 
 def masses(params, state):
@@ -186,31 +188,59 @@ def particle_rows(model, params, state, mass, inertia, pair_effects):
 def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     """All walls at once, on their lists of nearby particles (:mod:`jaxdem.wall_lists`).
 
-    Each wall contributes the S slots of each particle of its list ``rows`` [W];
-    the entries of all walls are concatenated so that the laws run as one fused
-    computation over sum(W*S) entries, and their forces and torques reach the
-    particles by one ``segment_sum``. Returns (force [N, 3], torque [N, 3], the
-    new history [W, S, 3] of each wall, overlap ratio [N])."""
+    Each wall contributes K entries for each particle of its list ``rows`` [W]: all its S slots
+    (K = S, an analytic wall), or the first K of its candidates in range of contact (a mesh, whose
+    S candidate slots are mostly out of contact: :func:`jaxdem.walls.mesh.mesh_contacts`). The entries of all walls are
+    concatenated so that the laws run as one fused computation, and their forces and torques reach
+    the particles by one ``segment_sum``. Returns (force [N, 3], torque [N, 3], the new history
+    [W, S, 3] of each wall, overlap ratio [N], the histogram [K + 1] of the entries in range per
+    particle of each wall, True if a particle had more than K in range of a wall)."""
     N = state.position.shape[0]
     if not model.walls:
         zero = jnp.zeros_like(state.position)
-        return zero, zero, (), jnp.zeros_like(state.radius)
-    pid, distance, normal, valid, velocity, material, shapes = [], [], [], [], [], [], []
+        return zero, zero, (), jnp.zeros_like(state.radius), (), jnp.array(False)
+    pid, distance, normal, valid, velocity, material, layouts, histograms = [], [], [], [], [], [], [], []
+    history = []
+    overflow = jnp.array(False)
     for wall, ws, aux in zip(model.walls, state.walls, wall_aux, strict=True):
         p = jnp.minimum(ws.rows, N - 1)
-        c = wall.contacts(state.position[p], state.radius[p], ws.offset, model.attraction_margin, aux, ws.candidates[p])
-        W, S = c.distance.shape
-        pid.append(jnp.broadcast_to(p[:, None], (W, S)).reshape(-1))
-        distance.append(c.distance.reshape(-1))
-        normal.append(-c.normal.reshape(-1, 3))  # from the particle towards the wall
-        valid.append((c.valid & (ws.rows < N)[:, None] & (ws.enabled > 0.5)).reshape(-1))
-        velocity.append(jnp.broadcast_to(ws.velocity, (W * S, 3)))
-        material += [wall.material] * (W * S)
-        shapes.append((W, S))
+        S = wall.n_slots
+        K = ws.contact_histogram.shape[-1] - 1
+        compact = K < S  # a mesh: only the first K candidates in range
+        c = wall.contacts(
+            state.position[p],
+            state.radius[p],
+            ws.offset,
+            model.attraction_margin,
+            aux,
+            ws.candidates[p],
+            **({"slots": K} if compact else {}),
+        )
+        W = c.distance.shape[0]
+        listed = (ws.rows < N) & (ws.enabled > 0.5)
+        touching = c.valid & listed[:, None] & state.active[p][:, None]
+        d, n, h = c.distance, c.normal, ws.history
+        if c.in_range is None:  # an analytic wall: in range is valid
+            count = jnp.sum(touching, axis=-1, dtype=jnp.int32)
+        else:
+            count = jnp.where(listed, c.in_range, 0)
+        if compact:
+            h = jax.tree_util.tree_map(lambda x, slot=c.slot: jnp.take_along_axis(x, slot[..., None], 1), h)
+            layouts.append((W, K, c.slot, S))
+        else:
+            layouts.append((W, S, None, S))
+        overflow = overflow | jnp.any(count > K)
+        histograms.append(wall_lists.histogram(count, K))
+        k = touching.shape[-1]
+        pid.append(jnp.broadcast_to(p[:, None], (W, k)).reshape(-1))
+        distance.append(d.reshape(-1))
+        normal.append(-n.reshape(-1, 3))  # from the particle towards the wall
+        valid.append(touching.reshape(-1))
+        velocity.append(jnp.broadcast_to(ws.velocity, (W * k, 3)))
+        material += [wall.material] * (W * k)
+        history.append(h)
     pid, distance, normal, valid, velocity = (jnp.concatenate(x) for x in (pid, distance, normal, valid, velocity))
-    history = jax.tree_util.tree_map(
-        lambda *h: jnp.concatenate([x.reshape(-1, 3) for x in h]), *[ws.history for ws in state.walls]
-    )
+    history = jax.tree_util.tree_map(lambda *h: jnp.concatenate([x.reshape(-1, 3) for x in h]), *history)
     radius, m, inert = state.radius[pid], mass[pid], inertia[pid]
     w = state.angular_velocity[pid]
     overlap = radius - distance
@@ -225,7 +255,7 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
         inertia_eff=inert,
         rolling_inertia=inert + m * lever**2,
         lever=lever,
-        in_range=valid & state.active[pid],
+        in_range=valid,
     )
     p, wp = params.particles, params.walls
     table = pair_constants(
@@ -244,13 +274,16 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     # the overlap ratio only feeds the explosion check: no derivative through the scatter-max
     ratio = jax.lax.stop_gradient(jnp.where(normal_result.active & geometry.in_range, overlap / radius, 0.0))
     ratio = jnp.zeros(N, ratio.dtype).at[pid].max(ratio)
-    sizes = [W * S for W, S in shapes]
+    sizes = [W * k for W, k, _, _ in layouts]
     parts = [jnp.split(x, list(np.cumsum(sizes)[:-1])) for x in h]
-    histories = tuple(
-        ContactHistory(*(piece.reshape(W, S, 3) for piece in pieces))
-        for pieces, (W, S) in zip(zip(*parts, strict=True), shapes, strict=True)
-    )
-    return total[:, :3], total[:, 3:], histories, ratio
+    in_range = jnp.split(geometry.in_range, list(np.cumsum(sizes)[:-1]))
+    histories = []
+    for pieces, used, (W, k, slot, S) in zip(zip(*parts, strict=True), in_range, layouts, strict=True):
+        pieces = [piece.reshape(W, k, 3) for piece in pieces]
+        if slot is not None:  # back onto the S slots: zero where not in contact, as the laws leave it
+            pieces = [wall_lists.expand(piece, slot, used.reshape(W, k), S) for piece in pieces]
+        histories.append(ContactHistory(*pieces))
+    return total[:, :3], total[:, 3:], tuple(histories), ratio, tuple(histograms), overflow
 
 
 def _column(interaction, material: int):
@@ -261,7 +294,9 @@ def compute(model, params, state, wall_aux) -> ForceResult:
     mass, inertia = masses(params, state)
     pair_effects = _pair_effects(model, params, "pair")
     f_p, t_p, history, ratio_p, n_contacts = particle_pairs(model, params, state, mass, inertia, pair_effects)
-    f_w, t_w, wall_histories, ratio_w = wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects)
+    f_w, t_w, wall_histories, ratio_w, histograms, slot_overflow = wall_contacts(
+        model, params, state, mass, inertia, wall_aux, pair_effects
+    )
     force = f_p + f_w + mass[:, None] * jnp.asarray(model.gravity, mass.dtype)
     torque = t_p + t_w
     ctx = BodyContext(
@@ -280,4 +315,6 @@ def compute(model, params, state, wall_aux) -> ForceResult:
         wall_histories=wall_histories,
         overlap_ratio=jnp.maximum(ratio_p, ratio_w),
         n_contacts=n_contacts,
+        wall_contact_histograms=histograms,
+        contact_slot_overflow=slot_overflow,
     )

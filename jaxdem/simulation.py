@@ -198,6 +198,7 @@ class Simulation:
                     history=wall_history,
                     candidates=jnp.full((B, N, M), getattr(wall, "n_faces", 0), jnp.int32),
                     rows=rows,
+                    contact_histogram=jnp.zeros((B, wall_lists.initial_contact_slots(wall) + 1), jnp.int32),
                 )
             )
         state = State(
@@ -364,8 +365,8 @@ class Simulation:
         velocity = jnp.where(keep, velocity, 0.0)
         angular_velocity = jnp.where(keep, angular_velocity, 0.0)
         walls = tuple(
-            ws.replace(offset=ws.offset + dt * ws.velocity, history=h)
-            for ws, h in zip(state.walls, result.wall_histories, strict=True)
+            ws.replace(offset=ws.offset + dt * ws.velocity, history=h, contact_histogram=c)
+            for ws, h, c in zip(state.walls, result.wall_histories, result.wall_contact_histograms, strict=True)
         )
         # errors: NaN first (it also poisons the overlap test), then blown-up overlaps
         bad = state.active & ~finite
@@ -378,6 +379,7 @@ class Simulation:
             jnp.where(jnp.any(bad), ErrorCode.NAN, 0)
             | jnp.where(jnp.any(exploded), ErrorCode.OVERLAP, 0)
             | jnp.where(jnp.any(too_fast), ErrorCode.TOO_FAST, 0)
+            | jnp.where(result.contact_slot_overflow, ErrorCode.CONTACT_SLOT_OVERFLOW, 0)
         )
         particle = jnp.where(
             jnp.any(bad), jnp.argmax(bad), jnp.where(jnp.any(exploded), jnp.argmax(overlap), jnp.argmax(stride))
@@ -529,6 +531,8 @@ class Simulation:
         walls = state.walls
         if overflow & ErrorCode.WALL_LIST_OVERFLOW:  # which wall overflowed is not recorded: all lists grow
             walls = tuple(self._grow_wall_list(k, state, grow, seen) for k in range(len(walls)))
+        if overflow & ErrorCode.CONTACT_SLOT_OVERFLOW:  # every wall evaluating fewer than its S slots grows
+            walls = tuple(self._grow_contact_slots(wall, ws) for wall, ws in zip(self.model.walls, walls, strict=True))
         # the overflow that asked for this reallocation is resolved by it
         error = state.error & ~jnp.int32(overflow)
         clean = error == 0
@@ -591,6 +595,14 @@ class Simulation:
             now, grow = np.maximum(now, np.asarray(self._wall_list_counts(k, seen, seen.walls[k]))), 1.1
         W = wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier)
         return self._refill_wall_list(k, state, ws, W)
+
+    @staticmethod
+    def _grow_contact_slots(wall, ws: WallState) -> WallState:
+        K = ws.contact_histogram.shape[-1] - 1
+        grown = wall_lists.grown_contact_slots(wall, K)
+        if grown == K:
+            return ws
+        return ws.replace(contact_histogram=jnp.zeros(ws.contact_histogram.shape[:-1] + (grown + 1,), jnp.int32))
 
     def _wall_list_counts(self, k: int, state: State, ws: WallState):
         wall, aux = self.model.walls[k], self.wall_aux[k]

@@ -16,6 +16,13 @@ Why (funnel, N = 1946, CPU): the funnel cone, plug and pad evaluated on all
 N x 3 slots took 0.4 ms of a 1.3 ms step, though a few hundred particles touch
 a wall; a mesh funnel with 16 candidate slots per particle made it N x 16.
 
+Of a mesh's S candidate slots a particle is in range of one to a few at a time (a face, two in
+a crease, the faces around an edge or a vertex): the contact geometry's dedup and the laws run
+on the first K < S candidates in range (:func:`jaxdem.walls.mesh.mesh_contacts` with ``slots``),
+and the history of the other slots is zero, as the laws would leave it (:func:`expand`). More
+in range than K is ``CONTACT_SLOT_OVERFLOW``: ``Simulation.run`` grows K (the length of
+``WallState.contact_histogram`` minus one) and reruns the chunk.
+
 A disabled wall's list holds no particle; in scenes above ``SMALL_SCENE``
 particles ``Simulation.set_wall`` shrinks it to one slot when the wall is
 removed and sizes and fills it again when it is restored (one recompile each).
@@ -55,6 +62,34 @@ def near(wall, ws, aux, position, radius, reach, candidates):
         return jnp.any(candidates < wall.n_faces, axis=-1) & on
     c = wall.contacts(jax.lax.stop_gradient(position), radius, ws.offset, reach, aux, candidates)
     return jnp.any(c.valid, axis=-1) & on
+
+
+INITIAL_CONTACT_SLOTS = 4  # K of a mesh at the start: a crease (2) plus an edge or vertex, and one spare
+
+
+def initial_contact_slots(wall) -> int:
+    """K, the contacts per particle the wall laws evaluate at the start (all S slots of an analytic wall)."""
+    return min(wall.n_slots, INITIAL_CONTACT_SLOTS) if is_mesh(wall) else wall.n_slots
+
+
+def grown_contact_slots(wall, current: int) -> int:
+    """K after a ``CONTACT_SLOT_OVERFLOW``: twice as many, at most the wall's S candidate slots."""
+    return min(wall.n_slots, 2 * current)
+
+
+def expand(values, slot, used, n_slots: int):
+    """Per-entry ``values`` [W, K, ...] of the candidate slots ``slot`` [W, K] (where ``used``) back onto
+    the wall's S slots [W, S, ...]; zero on the others, as the laws leave a slot out of contact."""
+    match = (slot[:, None, :] == jnp.arange(n_slots, dtype=slot.dtype)[None, :, None]) & used[:, None, :]
+    k = jnp.argmax(match, axis=-1).astype(jnp.int32)  # [W, S]
+    tail = (1,) * (values.ndim - 2)
+    picked = jnp.take_along_axis(values, k.reshape(k.shape + tail), 1)
+    return jnp.where(jnp.any(match, axis=-1).reshape(k.shape + tail), picked, 0.0)
+
+
+def histogram(count, k: int):
+    """[k + 1] int32: how many rows have 0 ... k entries in range (rows above k are counted in no bin)."""
+    return jnp.sum(count[:, None] == jnp.arange(k + 1, dtype=jnp.int32), axis=0, dtype=jnp.int32)
 
 
 def carry(wall, ws, rows, candidates):

@@ -6,6 +6,10 @@
 * A wall list too small for the particles near the wall sets
   ``WALL_LIST_OVERFLOW`` at the rebuild; ``run`` grows it and continues as if
   it had been large enough (same trajectory to round-off).
+* A mesh's laws run on the K slots in contact of each particle's S candidate
+  slots: forces, torques and histories equal those of all S slots, and a K too
+  small for the contacts sets ``CONTACT_SLOT_OVERFLOW``; ``run`` grows K and
+  continues on the trajectory of all S slots.
 """
 
 from __future__ import annotations
@@ -97,8 +101,8 @@ def test_wall_lists_equal_all_particles(kind):
     def walls(s):
         return forces.wall_contacts(sim.model, p, s, mass, inertia, sim.wall_aux, [])
 
-    f, t, h, ratio = jax.jit(walls)(s)
-    f_all, t_all, h_all, ratio_all = jax.jit(walls)(s_full)
+    f, t, h, ratio, *_ = jax.jit(walls)(s)
+    f_all, t_all, h_all, ratio_all, *_ = jax.jit(walls)(s_full)
     assert float(jnp.abs(f).max()) > 0
     # the same law on the same contacts, summed in another order: float64 round-off
     np.testing.assert_allclose(f, f_all, rtol=0, atol=1e-12 * float(jnp.abs(f_all).max()))
@@ -171,3 +175,87 @@ def test_a_removed_wall_costs_one_slot_and_is_refilled_when_restored():
     a = sim.run(params, on, 200, chunk=200)
     b = sim.run(params, ref_on, 200, chunk=200)
     np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
+
+
+def _corner_scene():
+    """Spheres pressed into the floor edges and corners of a mesh box (two and three faces at once),
+    sliding and spinning, and a few on the open floor."""
+    r, L = 1e-3, 0.01
+    box = trimesh.creation.box(extents=(L, L, 0.01))
+    box.apply_translation((0.0, 0.0, 0.005))  # floor at z = 0
+    e = L / 2 - 0.999 * r  # 1 um into each face it touches
+    z = 0.999 * r
+    pos = np.array(
+        [[e, 0, z], [-e, 1e-3, z], [2e-3, e, z], [0, -e, z], [e, e, z], [-e, -e, z], [e, -e, z], [-e, e, z]]
+        + [[x, y, z] for x in (-1.5e-3, 1.5e-3) for y in (-1.5e-3, 1.5e-3)]
+    )
+    n = len(pos)
+    rng = np.random.default_rng(4)
+    walls = (MeshWall("box", TriangleMesh.from_trimesh(box), capacity=12),)
+    model = Model(
+        dt=2e-7,
+        domain_lower=(-L, -L, -0.002),
+        domain_upper=(L, L, 0.012),
+        law=ContactLaw(normal="jkr", rolling="constant_torque"),
+        walls=walls,
+        gravity=(0.0, 0.0, -9.81 * 2000),
+        attraction_margin=2e-5,
+        dtype="float64",
+    )
+    sim = Simulation(model, np.full(n, r), np.zeros(n, np.int32))
+    vel = rng.normal(scale=0.05, size=(n, 3))
+    state = sim.init(B._cluster_params(), pos, velocity=vel, angular_velocity=rng.normal(scale=50.0, size=(n, 3)))
+    return sim, B._cluster_params(), state
+
+
+def _with_contact_slots(state, k: int):
+    """The state with the mesh wall's laws evaluated on ``k`` slots per particle."""
+    ws = state.walls[0]
+    return state.replace(walls=(ws.replace(contact_histogram=jnp.zeros((ws.rows.shape[0], k + 1), jnp.int32)),))
+
+
+def test_mesh_laws_on_the_slots_in_contact_equal_all_slots():
+    sim, params, state = _corner_scene()
+    S = sim.model.walls[0].n_slots
+    assert state.walls[0].contact_histogram.shape[-1] - 1 == wall_lists.INITIAL_CONTACT_SLOTS < S
+    state = sim.run(params, state, 300)
+    K = state.walls[0].contact_histogram.shape[-1] - 1  # grown if a corner had more triangles in range
+    assert K < S
+    p = B._member(sim.check_params(broadcast_batch(params, 1)))
+    s, s_all = B._member(state), B._member(_with_contact_slots(state, S))
+    mass, inertia = forces.masses(p, s)
+
+    def walls(s):
+        return forces.wall_contacts(sim.model, p, s, mass, inertia, sim.wall_aux, [])
+
+    f, t, h, ratio, hist, over = jax.jit(walls)(s)
+    f_all, t_all, h_all, ratio_all, hist_all, over_all = jax.jit(walls)(s_all)
+    counts = np.asarray(hist_all[0])  # particles with 0 ... S triangles in range
+    assert counts[2:].sum() > 0 and counts[4:].sum() > 0, counts  # floor edges, corners (several triangles)
+    assert not bool(over) and not bool(over_all)
+    np.testing.assert_array_equal(np.asarray(hist[0]), counts[: K + 1])
+    assert float(jnp.abs(f).max()) > 0
+    # the same law on the same contacts in the same order, the zeros of the other slots left out:
+    # float64 round-off at most (the sums add the same non-zero terms)
+    np.testing.assert_allclose(f, f_all, rtol=0, atol=1e-12 * float(jnp.abs(f_all).max()))
+    np.testing.assert_allclose(t, t_all, rtol=0, atol=1e-12 * float(jnp.abs(t_all).max()) + 1e-30)
+    np.testing.assert_array_equal(ratio, ratio_all)
+    assert float(jnp.abs(h_all[0].tangential).max()) > 0  # sliding contacts carry history
+    for a, b in zip(h[0], h_all[0], strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * (float(jnp.abs(b).max()) or 1.0))
+
+
+def test_contact_slot_overflow_grows_the_slots_and_keeps_the_trajectory():
+    sim, params, state = _corner_scene()
+    S = sim.model.walls[0].n_slots
+    state = sim.run(params, state, 300)
+    reference = sim.run(params, _with_contact_slots(state, S), 300)
+    one = _with_contact_slots(state, 1)
+    flagged = sim._jit_chunk(sim.check_params(broadcast_batch(params, 1)), one, 1)
+    assert int(flagged.error[0]) == ErrorCode.CONTACT_SLOT_OVERFLOW  # an edge, a corner: one slot; nothing else
+    grown = sim.run(params, one, 300)
+    K = grown.walls[0].contact_histogram.shape[-1] - 1
+    assert 1 < K <= S
+    np.testing.assert_allclose(grown.position, reference.position, rtol=0, atol=1e-15)
+    for a, b in zip(grown.walls[0].history, reference.walls[0].history, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * (float(jnp.abs(b).max()) or 1.0))

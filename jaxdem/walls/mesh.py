@@ -10,7 +10,8 @@ Contract
 * :func:`mesh_candidates` (run when the neighbour list is rebuilt) picks for each
   sphere up to M triangles closer than ``radius + reach``, nearest first, padded
   with F ("no triangle"): ``idx`` [N,M] int32, plus an ``overflow`` flag.
-* :func:`mesh_contacts` (run every step) returns :class:`MeshContacts` [N,M]:
+* :func:`mesh_contacts` (run every step) returns :class:`MeshContacts` [N,M]
+  (or [N,K] with ``slots=K``: only the first K candidates within range):
   ``distance`` from the sphere centre to the closest point of the triangle,
   ``normal`` the unit vector from that point towards the centre (wall -> sphere,
   valid from either side of a face), ``point`` the closest point, a global
@@ -60,6 +61,8 @@ class MeshContacts(NamedTuple):
     point: jax.Array  # [N,M,3] closest point on the triangle
     feature_id: jax.Array  # [N,M] int32 global feature id, -1 where not valid
     valid: jax.Array  # [N,M] bool
+    slot: jax.Array  # [N,M] int32 candidate slot of each entry (M entries: 0 ... M-1; K entries: see mesh_contacts)
+    in_range: jax.Array  # [N] int32 candidate triangles within radius + margin (more than K: an overflow)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -253,9 +256,28 @@ def _dedup(fid, ids7, point, real, in_range, tol, n_faces):
     return kept & ~jnp.any(same & lower & kept[None, :], axis=1)
 
 
-@jax.jit
-def mesh_contacts(positions, radii, idx, mesh: MeshArrays, margin=0.0) -> MeshContacts:
+def first_in_range(in_range, k: int):
+    """The first ``k`` true slots of each row of ``in_range`` [N, M], in slot order: ``(slot [N, k]
+    int32, used [N, k] bool, count [N] int32)``; ``slot`` is M - 1 where ``used`` is false. Gathers
+    only, nothing summed: the values picked with ``slot`` are exactly the slots' own."""
+    M = in_range.shape[-1]
+    cum = jnp.cumsum(in_range, axis=-1, dtype=jnp.int32)
+    count = cum[..., -1]
+    j = jnp.arange(k, dtype=jnp.int32)
+    # the j-th true slot is preceded by exactly the slots whose running count is <= j
+    slot = jnp.sum(cum[..., :, None] <= j, axis=-2, dtype=jnp.int32)
+    return jnp.minimum(slot, M - 1), j < count[..., None], count
+
+
+@functools.partial(jax.jit, static_argnames="slots")
+def mesh_contacts(positions, radii, idx, mesh: MeshArrays, margin=0.0, slots: int | None = None) -> MeshContacts:
     """Contact geometry of spheres [N] with their candidate triangles ``idx`` [N,M].
+
+    ``slots`` = K < M: the entries are the first K candidates within ``radius + margin`` (in slot
+    order; ``slot`` names each one's candidate slot, ``in_range`` counts them, and a sphere with more
+    than K loses the rest: the caller's overflow). The dedup below then compares K entries instead of
+    M, and gives the same contacts, because every triangle it consults for an entry in range is in
+    range itself: a triangle containing an entry's feature is at most as far from the centre.
 
     A slot is valid if it holds a triangle (idx < F), distance < radius + margin
     (margin >= 0 lets cohesion act before touching), and it survives the dedup,
@@ -296,11 +318,23 @@ def mesh_contacts(positions, radii, idx, mesh: MeshArrays, margin=0.0) -> MeshCo
     fid = jnp.take_along_axis(ids7, local[..., None], axis=-1)[..., 0]
     radii = jnp.asarray(radii, dtype)
     in_range = real & (distance < radii[:, None] + margin)
+    M = idx.shape[-1]
+    slot = jnp.broadcast_to(jnp.arange(M, dtype=jnp.int32), idx.shape)
+    count = jnp.sum(in_range, axis=-1, dtype=jnp.int32)
+    if slots is not None and slots < M:  # keep the entries in range: the dedup is quadratic in the entries
+
+        def pick(x, slot=None):
+            slot = first if slot is None else slot
+            return jnp.take_along_axis(x, slot.reshape(slot.shape + (1,) * (x.ndim - 2)), 1)
+
+        first, used, count = first_in_range(in_range, slots)
+        distance, normal, q, fid, ids7 = (pick(x) for x in (distance, normal, q, fid, ids7))
+        real, in_range, slot = used, used, first
     # "Same point" tolerance: far above rounding of q, far below any real contact spacing.
     eps = jnp.finfo(dtype).eps
     tol = jax.lax.stop_gradient(jnp.sqrt(eps) * radii + 64 * eps * safe_norm(positions))
     valid = jax.vmap(_dedup, in_axes=(0, 0, 0, 0, 0, 0, None))(fid, ids7, q, real, in_range, tol, n_faces)
-    return MeshContacts(distance, normal, q, jnp.where(valid, fid, -1), valid)
+    return MeshContacts(distance, normal, q, jnp.where(valid, fid, -1), valid, slot, count)
 
 
 __all__ = [
@@ -309,6 +343,7 @@ __all__ = [
     "MeshError",
     "TriangleMesh",
     "closest_point_on_triangle",
+    "first_in_range",
     "mesh_candidates",
     "mesh_contacts",
 ]

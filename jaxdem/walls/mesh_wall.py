@@ -37,6 +37,8 @@ class MeshWall:
     def candidates(self, position, radius, offset, reach, aux):
         return mesh_candidates(position - offset, radius, aux, self.capacity, reach)
 
-    def contacts(self, position, radius, offset, margin, aux=None, candidates=None) -> WallContacts:
-        c = mesh_contacts(position - offset, radius, candidates, aux, margin)
-        return WallContacts(c.distance, c.normal, c.valid)
+    def contacts(self, position, radius, offset, margin, aux=None, candidates=None, slots=None) -> WallContacts:
+        """Contacts with the candidate triangles; ``slots`` = K < ``capacity``: only the first K
+        candidates in range, as K entries per particle (:func:`~jaxdem.walls.mesh.mesh_contacts`)."""
+        c = mesh_contacts(position - offset, radius, candidates, aux, margin, slots)
+        return WallContacts(c.distance, c.normal, c.valid, c.slot, c.in_range)

@@ -30,6 +30,10 @@ class WallContacts(NamedTuple):
     distance: jax.Array  # [N, S]
     normal: jax.Array  # [N, S, 3] wall -> sphere centre
     valid: jax.Array  # [N, S]
+    # a mesh asked for K < S entries per particle: the candidate slot of each entry [N, K] and the
+    # candidates in range per particle [N] (more than K: the entries miss some; the engine's overflow)
+    slot: jax.Array | None = None
+    in_range: jax.Array | None = None
 
 
 def _unit(v, what: str) -> tuple[float, float, float]:
