@@ -118,6 +118,7 @@ def forward(scene: Scene, theta_members, snapshot_steps=(), progress=None) -> Fo
         done += chunk
         if done > (marks[-1] if marks else 0):  # the windows start from snapshots of one shape (one compile)
             state = sim.tighten_pair_list(state, n_main - done)
+            state = sim.tighten_wall_lists(state, n_main - done)
         if done in marks:
             snapshots.append(state)
         records["time_s"].append(done * dt)

@@ -588,6 +588,38 @@ class Simulation:
             return state  # the rebuild raised an error bit (an overflow): keep the larger lists
         return tight
 
+    def tighten_wall_lists(self, state: State, steps_left: int) -> State:
+        """``state`` with smaller lists of the particles near each wall where it pays, else ``state``
+        itself (host side); the rule of :meth:`tighten_pair_list`, counted in wall slots.
+
+        A wall's list grows on overflow and never shrinks on its own, and its contact geometry runs
+        on every row of it: after the funnel empties, the mesh funnel's 665 rows x 16 candidate
+        slots were evaluated in every step of the remaining 5 s with no particle near it. A list is
+        cut back to the multiplier x the particles on it now (rounded up to 1/8 of a power of two,
+        at least one row) when it holds :data:`TIGHTEN_SLACK` times that and the rows x slots saved
+        over ``steps_left`` (x members) reach :data:`TIGHTEN_MIN_SLOT_STEPS`. Its rows are those of
+        the last rebuild (the particles near the wall then), so the next rebuild finds the same
+        particles or, if more have come near, flags ``WALL_LIST_OVERFLOW`` and ``run`` grows it
+        again. The contacts are unchanged: the rows dropped are padding or particles without one."""
+        B = state.position.shape[0]
+        walls = list(state.walls)
+        for k, (wall, ws) in enumerate(zip(self.model.walls, state.walls, strict=True)):
+            if not np.any(distributed.gather(ws.enabled) > 0.5):
+                continue  # a removed wall's list is one row already
+            W = ws.rows.shape[-1]
+            local, ws_local = distributed.to_local(state), distributed.to_local(ws)
+            # what the refill below puts on the list: the particles near the wall now (never fewer)
+            now = int(np.max(np.asarray(self._wall_list_counts(k, local, ws_local)), initial=0))
+            want = max(1, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
+            step = 2 ** max(0, int(math.log2(want)) - 3)
+            want = min(step * int(math.ceil(want / step)), self.n_particles)
+            if W < TIGHTEN_SLACK * want or B * (W - want) * wall.n_slots * steps_left < TIGHTEN_MIN_SLOT_STEPS:
+                continue
+            walls[k] = self._refill_wall_list(k, local, ws_local, want)
+        if all(a is b for a, b in zip(walls, state.walls, strict=True)):
+            return state
+        return state.replace(walls=tuple(walls))
+
     def _grow_wall_list(self, k: int, state: State, grow: float, seen: State | None) -> WallState:
         ws = state.walls[k]
         now = np.asarray(self._wall_list_counts(k, state, ws))

@@ -259,3 +259,20 @@ def test_contact_slot_overflow_grows_the_slots_and_keeps_the_trajectory():
     np.testing.assert_allclose(grown.position, reference.position, rtol=0, atol=1e-15)
     for a, b in zip(grown.walls[0].history, reference.walls[0].history, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * (float(jnp.abs(b).max()) or 1.0))
+
+
+@pytest.mark.parametrize("kind", ["analytic", "mesh"])
+def test_a_wall_list_far_larger_than_its_particles_is_cut_back_and_the_run_is_unchanged(kind):
+    sim, params, state = _scene(kind)
+    state = sim.run(params, state, 300)
+    N = sim.n_particles
+    wide = _everyone(sim, state)  # every particle on every list, as after a fill that packed them all
+    assert sim.tighten_wall_lists(wide, 10) is wide  # ten steps do not pay for a recompile
+    tight = sim.tighten_wall_lists(wide, 10**9)
+    near = [int(jnp.sum(ws.rows < N)) for ws in tight.walls]
+    sizes = [ws.rows.shape[-1] for ws in tight.walls]
+    assert all(0 < k <= w < N for k, w in zip(near, sizes, strict=True)), (near, sizes)
+    a, b = sim.run(params, tight, 300), sim.run(params, wide, 300)
+    # the same contacts on fewer rows: float64 round-off
+    np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a.angular_velocity, b.angular_velocity, rtol=1e-9, atol=1e-9)

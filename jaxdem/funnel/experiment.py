@@ -500,6 +500,7 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
             state = sim.run(params, state, n, chunk=n)
             done += n
             state = sim.tighten_pair_list(state, total - done)  # e.g. after the heap lost particles over the rim
+            state = sim.tighten_wall_lists(state, total - done)  # e.g. the funnel's, once it is empty
             if done > n_settle:
                 t = (done - n_settle) * dt
                 record["time_s"].append(t)
