@@ -597,10 +597,11 @@ class Simulation:
         slots were evaluated in every step of the remaining 5 s with no particle near it. A list is
         cut back to the multiplier x the particles on it now (rounded up to 1/8 of a power of two,
         at least one row) when it holds :data:`TIGHTEN_SLACK` times that and the rows x slots saved
-        over ``steps_left`` (x members) reach :data:`TIGHTEN_MIN_SLOT_STEPS`. Its rows are those of
-        the last rebuild (the particles near the wall then), so the next rebuild finds the same
-        particles or, if more have come near, flags ``WALL_LIST_OVERFLOW`` and ``run`` grows it
-        again. The contacts are unchanged: the rows dropped are padding or particles without one."""
+        over ``steps_left`` (x members) reach :data:`TIGHTEN_MIN_SLOT_STEPS`. The list is refilled
+        with the particles near the wall now (a mesh's: those with candidate triangles from the last
+        rebuild), so the next rebuild finds room for them or, if more have come near, flags
+        ``WALL_LIST_OVERFLOW`` and ``run`` grows it again. The contacts are unchanged: the rows
+        dropped are padding or particles too far from the wall to touch it before the next rebuild."""
         B = state.position.shape[0]
         walls = list(state.walls)
         for k, (wall, ws) in enumerate(zip(self.model.walls, state.walls, strict=True)):
