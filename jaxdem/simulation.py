@@ -601,7 +601,11 @@ class Simulation:
         with the particles near the wall now (a mesh's: those with candidate triangles from the last
         rebuild), so the next rebuild finds room for them or, if more have come near, flags
         ``WALL_LIST_OVERFLOW`` and ``run`` grows it again. The contacts are unchanged: the rows
-        dropped are padding or particles too far from the wall to touch it before the next rebuild."""
+        dropped are padding or particles too far from the wall to touch it before the next rebuild.
+        Scenes of up to ``wall_lists.SMALL_SCENE`` particles keep every particle on every list (no
+        reallocation, no recompile: the lists' contract there)."""
+        if self.n_particles <= wall_lists.SMALL_SCENE:
+            return state
         B = state.position.shape[0]
         walls = list(state.walls)
         for k, (wall, ws) in enumerate(zip(self.model.walls, state.walls, strict=True)):
