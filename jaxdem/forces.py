@@ -56,8 +56,8 @@ class ForceResult(NamedTuple):
     wall_histories: tuple  # ContactHistory [W, S, 3] per wall (its list of nearby particles)
     overlap_ratio: jax.Array  # [N] largest overlap / smaller radius over the particle's contacts
     n_contacts: jax.Array  # [N] active pair contacts (for coordination numbers)
-    wall_contact_histograms: tuple  # [K + 1] int32 per wall: particles with 0 ... K contacts with it
-    contact_slot_overflow: jax.Array  # [] bool: a particle had more contacts with a wall than its K
+    wall_contact_histograms: tuple  # [K + 1] int32 per wall: particles with 0 ... K slots in range of it
+    contact_slot_overflow: jax.Array  # [] bool: a particle had more slots in range of a wall than its K
 
 
 def masses(params, state):

@@ -61,6 +61,12 @@ TIGHTEN_SLACK = 1.5
 TIGHTEN_MIN_SLOT_STEPS = 1e8
 
 
+def _round_capacity(want: int) -> int:
+    """``want`` rounded up to 1/8 of a power of two: runs of similar scenes reuse the compiled loop."""
+    step = 2 ** max(0, int(math.log2(want)) - 3)
+    return step * int(math.ceil(want / step))
+
+
 def _tree_where(pred, a, b):
     return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
 
@@ -574,9 +580,7 @@ class Simulation:
         used, active = (int(np.max(x)) for x in distributed.gather(_list_use(state.pair_slots, N * K, state.active)))
         # init's headroom over the particles left: parked ones have no pairs
         want = neighbors.headroom_capacity(used, self.spec.capacity_multiplier, active)
-        # rounded up to 1/8 of a power of two: runs of similar heaps reuse the compiled loop
-        step = 2 ** max(0, int(math.log2(want)) - 3)
-        want = min(step * int(math.ceil(want / step)), max(1, (N * K) // 2))
+        want = min(_round_capacity(want), max(1, (N * K) // 2))
         B = state.position.shape[0]
         if P < TIGHTEN_SLACK * want or B * (P - want) * steps_left < TIGHTEN_MIN_SLOT_STEPS:
             return state
@@ -607,20 +611,19 @@ class Simulation:
         if self.n_particles <= wall_lists.SMALL_SCENE:
             return state
         B = state.position.shape[0]
+        local = distributed.to_local(state)
         walls = list(state.walls)
-        for k, (wall, ws) in enumerate(zip(self.model.walls, state.walls, strict=True)):
-            if not np.any(distributed.gather(ws.enabled) > 0.5):
+        for k, (wall, ws) in enumerate(zip(self.model.walls, local.walls, strict=True)):
+            if not np.any(np.asarray(ws.enabled) > 0.5):
                 continue  # a removed wall's list is one row already
             W = ws.rows.shape[-1]
-            local, ws_local = distributed.to_local(state), distributed.to_local(ws)
             # what the refill below puts on the list: the particles near the wall now (never fewer)
-            now = int(np.max(np.asarray(self._wall_list_counts(k, local, ws_local)), initial=0))
+            now = int(np.max(np.asarray(self._wall_list_counts(k, local, ws)), initial=0))
             want = max(1, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
-            step = 2 ** max(0, int(math.log2(want)) - 3)
-            want = min(step * int(math.ceil(want / step)), self.n_particles)
+            want = min(_round_capacity(want), self.n_particles)
             if W < TIGHTEN_SLACK * want or B * (W - want) * wall.n_slots * steps_left < TIGHTEN_MIN_SLOT_STEPS:
                 continue
-            walls[k] = self._refill_wall_list(k, local, ws_local, want)
+            walls[k] = self._refill_wall_list(k, local, ws, want)
         if all(a is b for a, b in zip(walls, state.walls, strict=True)):
             return state
         return state.replace(walls=tuple(walls))

@@ -42,9 +42,10 @@ class WallState:
     history: ContactHistory  # [W, S, 3] slot history of the particles of ``rows``
     candidates: jax.Array  # [N, M] int32 mesh triangle per slot (M = 0 for analytic walls)
     rows: jax.Array  # [W] int32 particles near the wall, ascending, padded with N (jaxdem.wall_lists)
-    # [K + 1] int32: how many particles of the list had 0, 1, ..., K contacts with the wall at the last step.
-    # Its length sets K, the contacts per particle that the wall laws evaluate (jaxdem.wall_lists.compact);
-    # K < S for a mesh, whose S candidate slots hold few contacts; an overflow grows it (Simulation.reallocate).
+    # [K + 1] int32: how many particles of the list had 0, 1, ..., K slots in range of the wall at the last
+    # step. Its length sets K, the entries per particle that the wall laws evaluate (jaxdem.walls.mesh.
+    # mesh_contacts with slots=K); K < S for a mesh, whose S candidate slots are mostly out of range;
+    # an overflow grows it (Simulation.reallocate).
     contact_histogram: jax.Array
 
     def replace(self, **changes) -> WallState:

@@ -322,12 +322,11 @@ def mesh_contacts(positions, radii, idx, mesh: MeshArrays, margin=0.0, slots: in
     slot = jnp.broadcast_to(jnp.arange(M, dtype=jnp.int32), idx.shape)
     count = jnp.sum(in_range, axis=-1, dtype=jnp.int32)
     if slots is not None and slots < M:  # keep the entries in range: the dedup is quadratic in the entries
-
-        def pick(x, slot=None):
-            slot = first if slot is None else slot
-            return jnp.take_along_axis(x, slot.reshape(slot.shape + (1,) * (x.ndim - 2)), 1)
-
         first, used, count = first_in_range(in_range, slots)
+
+        def pick(x):
+            return jnp.take_along_axis(x, first.reshape(first.shape + (1,) * (x.ndim - 2)), 1)
+
         distance, normal, q, fid, ids7 = (pick(x) for x in (distance, normal, q, fid, ids7))
         real, in_range, slot = used, used, first
     # "Same point" tolerance: far above rounding of q, far below any real contact spacing.
