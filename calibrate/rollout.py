@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.errors import LIST_OVERFLOW, ErrorCode, union_code
+from jaxdem.errors import LIST_OVERFLOW, union_code
 from jaxdem.funnel.experiment import _discharge_time, _fraction_in_funnel
 from jaxdem.funnel.measure import heap_metrics
 
@@ -174,9 +174,9 @@ class WindowGradient:
         for _ in range(4):
             d_soft, err = self._fn(theta, state)
             code = union_code(err)
-            if not code & (LIST_OVERFLOW | ErrorCode.WALL_OVERFLOW):
+            if not code & LIST_OVERFLOW:
                 break
-            state = self.scene.sim.reallocate(state, overflow=code & LIST_OVERFLOW or LIST_OVERFLOW)
+            state = self.scene.sim.reallocate(state, overflow=code & LIST_OVERFLOW)
         self.scene.sim.check(state.replace(error=err))
         d = np.asarray(d_soft, float)
         if not np.all(np.isfinite(d)):

@@ -36,7 +36,7 @@ class ErrorCode(enum.IntFlag):
     NAN = 1  # a position, velocity or force became NaN / inf
     OVERLAP = 2  # a pair overlap exceeded the allowed fraction of the smaller radius
     NEIGHBOR_OVERFLOW = 4  # a neighbour row or cell-list buffer was too small
-    WALL_OVERFLOW = 8  # a particle had more candidate mesh triangles than slots
+    WALL_OVERFLOW = 8  # a particle had more mesh triangles within reach than candidate slots
     COHESION_RANGE = 16  # the JKR attraction range exceeds the neighbour cutoff margin
     TOO_FAST = 32  # a particle moved more than the allowed fraction of its radius in one step
     PAIR_OVERFLOW = 64  # the half list (pairs i < j) had more pairs than its capacity
@@ -47,6 +47,7 @@ class ErrorCode(enum.IntFlag):
 # overflows that ``Simulation.run`` resolves by reallocating and rerunning the chunk
 LIST_OVERFLOW = (
     ErrorCode.NEIGHBOR_OVERFLOW
+    | ErrorCode.WALL_OVERFLOW
     | ErrorCode.PAIR_OVERFLOW
     | ErrorCode.WALL_LIST_OVERFLOW
     | ErrorCode.CONTACT_SLOT_OVERFLOW
@@ -65,7 +66,8 @@ _CAUSES = {
     "here only if reallocation failed)",
     ErrorCode.CONTACT_SLOT_OVERFLOW: "a particle had more mesh contacts at once than the slots the wall laws "
     "evaluate per particle (handled by reallocating; seen here only if reallocation failed)",
-    ErrorCode.WALL_OVERFLOW: "a particle touched more mesh triangles than its wall-contact slots",
+    ErrorCode.WALL_OVERFLOW: "a particle had more mesh triangles within reach than its candidate slots (handled "
+    "by reallocating; seen here only if reallocation failed)",
     ErrorCode.COHESION_RANGE: "the JKR attraction range exceeds the neighbour cutoff margin chosen at set-up",
     ErrorCode.TOO_FAST: "a particle moved more than the allowed fraction of its radius in one step (it could pass "
     "through another body unseen: time step too large for the velocities)",

@@ -204,7 +204,7 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     overflow = jnp.array(False)
     for wall, ws, aux in zip(model.walls, state.walls, wall_aux, strict=True):
         p = jnp.minimum(ws.rows, N - 1)
-        S = wall.n_slots
+        S = wall_lists.slots(wall, ws)
         K = ws.contact_histogram.shape[-1] - 1
         compact = K < S  # a mesh: only the first K candidates in range
         c = wall.contacts(

@@ -331,8 +331,8 @@ class Simulation:
         pos = jax.lax.stop_gradient(state.position)
         for wall, ws, aux in zip(self.model.walls, state.walls, self.wall_aux, strict=True):
             cand = ws.candidates
-            if wall_lists.is_mesh(wall):
-                cand, over = wall.candidates(pos, state.radius, ws.offset, reach, aux)
+            if wall_lists.is_mesh(wall):  # as many candidates as the state's slots (they grow on overflow)
+                cand, over = wall.candidates(pos, state.radius, ws.offset, reach, aux, wall_lists.slots(wall, ws))
                 error = error | jnp.where(over, ErrorCode.WALL_OVERFLOW, 0)
             rows, hist, over = wall_lists.rebuild(wall, ws, aux, pos, state.radius, reach, cand, ws.rows.shape[0])
             error = error | jnp.where(over, ErrorCode.WALL_LIST_OVERFLOW, 0)
@@ -505,7 +505,8 @@ class Simulation:
 
         ``overflow``: the :data:`~jaxdem.errors.LIST_OVERFLOW` bits that asked for it; only
         the list that overflowed grows (rows: ``NEIGHBOR_OVERFLOW``, half list:
-        ``PAIR_OVERFLOW``, wall lists: ``WALL_LIST_OVERFLOW``): growing the rows for a
+        ``PAIR_OVERFLOW``, wall lists: ``WALL_LIST_OVERFLOW``, a mesh's candidate triangles per
+        particle: ``WALL_OVERFLOW``, its contact slots: ``CONTACT_SLOT_OVERFLOW``): growing the rows for a
         half-list overflow made K grow 1.5x per overflow, and the per-rebuild cost with it.
         ``seen``: the state in which the overflow was seen (the end of the failed chunk);
         the half list and the wall lists are then sized on its counts (x the capacity
@@ -537,6 +538,13 @@ class Simulation:
         walls = state.walls
         if overflow & ErrorCode.WALL_LIST_OVERFLOW:  # which wall overflowed is not recorded: all lists grow
             walls = tuple(self._grow_wall_list(k, state, grow, seen) for k in range(len(walls)))
+        if overflow & ErrorCode.WALL_OVERFLOW:  # which mesh overflowed is not recorded: every mesh's M doubles
+            walls = tuple(
+                wall_lists.widen(wall, ws, wall_lists.grown_candidate_slots(wall, wall_lists.slots(wall, ws)))
+                if wall_lists.is_mesh(wall)
+                else ws
+                for wall, ws in zip(self.model.walls, walls, strict=True)
+            )
         if overflow & ErrorCode.CONTACT_SLOT_OVERFLOW:  # every wall evaluating fewer than its S slots grows
             walls = tuple(self._grow_contact_slots(wall, ws) for wall, ws in zip(self.model.walls, walls, strict=True))
         # the overflow that asked for this reallocation is resolved by it
@@ -621,7 +629,8 @@ class Simulation:
             now = int(np.max(np.asarray(self._wall_list_counts(k, local, ws)), initial=0))
             want = max(1, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
             want = min(_round_capacity(want), self.n_particles)
-            if W < TIGHTEN_SLACK * want or B * (W - want) * wall.n_slots * steps_left < TIGHTEN_MIN_SLOT_STEPS:
+            S = wall_lists.slots(wall, ws)
+            if W < TIGHTEN_SLACK * want or B * (W - want) * S * steps_left < TIGHTEN_MIN_SLOT_STEPS:
                 continue
             walls[k] = self._refill_wall_list(k, local, ws, want)
         if all(a is b for a, b in zip(walls, state.walls, strict=True)):
@@ -639,7 +648,7 @@ class Simulation:
     @staticmethod
     def _grow_contact_slots(wall, ws: WallState) -> WallState:
         K = ws.contact_histogram.shape[-1] - 1
-        grown = wall_lists.grown_contact_slots(wall, K)
+        grown = wall_lists.grown_contact_slots(wall_lists.slots(wall, ws), K)
         if grown == K:
             return ws
         return ws.replace(contact_histogram=jnp.zeros(ws.contact_histogram.shape[:-1] + (grown + 1,), jnp.int32))
@@ -718,16 +727,10 @@ class Simulation:
             # an overflow comes first even with a fatal bit: a contact the full list would have held was missed
             # (a particle left out of a wall's list falls through the wall and overlaps what lies beyond);
             # the rerun with larger lists shows whether the fatal error is real
-            if code & (LIST_OVERFLOW | ErrorCode.WALL_OVERFLOW):
+            if code & LIST_OVERFLOW:
                 reallocations += 1
                 if reallocations > max_reallocations:
                     self.check(new)
-                if code & ErrorCode.WALL_OVERFLOW:
-                    raise SimulationError(
-                        "a particle touched more mesh triangles than the wall's contact capacity; "
-                        "raise MeshWall.capacity",
-                        code=code,
-                    )
                 # rerun this chunk from its start with the overflowed list(s) grown
                 state = self.reallocate(
                     distributed.to_local(state), overflow=code & LIST_OVERFLOW, seen=distributed.to_local(new)

@@ -21,7 +21,10 @@ a crease, the faces around an edge or a vertex): the contact geometry's dedup an
 on the first K < S candidates in range (:func:`jaxdem.walls.mesh.mesh_contacts` with ``slots``),
 and the history of the other slots is zero, as the laws would leave it (:func:`expand`). More
 in range than K is ``CONTACT_SLOT_OVERFLOW``: ``Simulation.run`` grows K (the length of
-``WallState.contact_histogram`` minus one) and reruns the chunk.
+``WallState.contact_histogram`` minus one) and reruns the chunk. The S = M candidate slots themselves
+start at ``MeshWall.capacity`` and live in the state's shapes (:func:`slots`): a particle with more
+triangles within reach than M (a finely tessellated user mesh) is ``WALL_OVERFLOW``, and ``run``
+doubles M (:func:`widen`) and reruns the chunk.
 
 A disabled wall's list holds no particle; in scenes above ``SMALL_SCENE``
 particles ``Simulation.set_wall`` shrinks it to one slot when the wall is
@@ -64,6 +67,19 @@ def near(wall, ws, aux, position, radius, reach, candidates):
     return jnp.any(c.valid, axis=-1) & on
 
 
+def slots(wall, ws) -> int:
+    """S, the wall's slots per particle in the state ``ws`` (one member's or a batch's): a mesh's
+    candidate triangles per particle M (``ws.candidates``' last axis, which grows on
+    ``WALL_OVERFLOW``: :func:`grown_candidate_slots`), an analytic wall's fixed ``n_slots``."""
+    return int(ws.candidates.shape[-1]) if is_mesh(wall) else wall.n_slots
+
+
+def grown_candidate_slots(wall, current: int) -> int:
+    """M after a ``WALL_OVERFLOW`` (a particle had more triangles within reach than M): twice as
+    many, at most the mesh's faces, where no particle can have more."""
+    return max(current, min(wall.n_faces, 2 * current))
+
+
 INITIAL_CONTACT_SLOTS = 4  # K of a mesh at the start: a crease (2) plus an edge or vertex, and one spare
 
 
@@ -72,9 +88,9 @@ def initial_contact_slots(wall) -> int:
     return min(wall.n_slots, INITIAL_CONTACT_SLOTS) if is_mesh(wall) else wall.n_slots
 
 
-def grown_contact_slots(wall, current: int) -> int:
+def grown_contact_slots(n_slots: int, current: int) -> int:
     """K after a ``CONTACT_SLOT_OVERFLOW``: twice as many, at most the wall's S candidate slots."""
-    return min(wall.n_slots, 2 * current)
+    return min(n_slots, 2 * current)
 
 
 def expand(values, slot, used, n_slots: int):
@@ -119,6 +135,19 @@ def disabled_capacity(n_particles: int, current: int) -> int:
     removed wall (the funnel's plug after release) evaluated on its full list cost 537 of the 1685 wall
     slots of every step (funnel N = 1946) for nothing; small scenes keep theirs (no recompile)."""
     return current if n_particles <= SMALL_SCENE else 1
+
+
+def widen(wall, ws, n_slots: int):
+    """``ws`` (batched) with ``n_slots`` candidate slots per particle: the candidates padded with "no
+    triangle" (F), the history with zeros. The next rebuild chooses up to ``n_slots`` triangles and
+    carries the history by triangle id (:func:`carry`), as from any other list."""
+    M = slots(wall, ws)
+    if n_slots == M:
+        return ws
+    pad = n_slots - M
+    cand = jnp.pad(ws.candidates, [(0, 0)] * (ws.candidates.ndim - 1) + [(0, pad)], constant_values=wall.n_faces)
+    hist = jax.tree_util.tree_map(lambda h: jnp.pad(h, [(0, 0)] * (h.ndim - 2) + [(0, pad), (0, 0)]), ws.history)
+    return ws.replace(candidates=cand, history=hist)
 
 
 def count(wall, ws, aux, position, radius, reach) -> jax.Array:

@@ -10,6 +10,10 @@
   slots: forces, torques and histories equal those of all S slots, and a K too
   small for the contacts sets ``CONTACT_SLOT_OVERFLOW``; ``run`` grows K and
   continues on the trajectory of all S slots.
+* A finely tessellated mesh with more triangles within reach of a particle
+  than its S candidate slots sets ``WALL_OVERFLOW`` at the rebuild where the
+  particles come near; ``run`` doubles S and continues on the trajectory of a
+  wall given enough slots from the start.
 """
 
 from __future__ import annotations
@@ -274,5 +278,52 @@ def test_a_wall_list_far_larger_than_its_particles_is_cut_back_and_the_run_is_un
     assert all(0 < k <= w < N for k, w in zip(near, sizes, strict=True)), (near, sizes)
     a, b = sim.run(params, tight, 300), sim.run(params, wide, 300)
     # the same contacts on fewer rows: float64 round-off
+    np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a.angular_velocity, b.angular_velocity, rtol=1e-9, atol=1e-9)
+
+
+def _fine_floor_scene(capacity: int):
+    """Nine spheres falling onto the top of a box whose faces are cut into 0.6 mm triangles: a
+    resting sphere has ~20 triangles within its radius + reach, more than ``capacity``."""
+    r, L = 1e-3, 0.01
+    box = trimesh.creation.box(extents=(L, L, 0.01))
+    box.apply_translation((0.0, 0.0, -0.005))  # top face (the floor) at z = 0
+    for _ in range(4):
+        box = box.subdivide()
+    walls = (MeshWall("floor", TriangleMesh.from_trimesh(box), capacity=capacity),)
+    model = Model(
+        dt=2e-7,
+        domain_lower=(-L, -L, -0.012),
+        domain_upper=(L, L, 0.012),
+        law=ContactLaw(normal="jkr", rolling="constant_torque"),
+        walls=walls,
+        gravity=(0.0, 0.0, -9.81 * 2000),
+        attraction_margin=2e-5,
+        dtype="float64",
+    )
+    g = np.stack(np.meshgrid([-2.5e-3, 0.0, 2.5e-3], [-2.5e-3, 0.0, 2.5e-3], indexing="ij"), -1).reshape(-1, 2)
+    pos = np.concatenate([g + [1.1e-4, 0.7e-4], np.full((9, 1), 1.6e-3)], axis=1)  # 0.6 mm above the floor
+    rng = np.random.default_rng(8)
+    vel = rng.normal(scale=0.05, size=(9, 3)) - [0.0, 0.0, 0.5]
+    sim = Simulation(model, np.full(9, r), np.zeros(9, np.int32))
+    state = sim.init(B._cluster_params(), pos, velocity=vel, angular_velocity=rng.normal(scale=50.0, size=(9, 3)))
+    return sim, B._cluster_params(), state
+
+
+def test_more_triangles_within_reach_than_candidate_slots_grows_the_slots_and_keeps_the_trajectory():
+    sim, params, state = _fine_floor_scene(capacity=4)
+    assert wall_lists.slots(sim.model.walls[0], state.walls[0]) == 4  # nothing within reach at the start
+    ref_sim, _, ref = _fine_floor_scene(capacity=64)
+    p = sim.check_params(broadcast_batch(params, 1))
+    # the chunk in which the spheres come within reach of more triangles than 4 flags it ...
+    flagged = sim._jit_chunk(p, state, 1500)
+    assert int(flagged.error[0]) & ErrorCode.WALL_OVERFLOW, int(flagged.error[0])
+    # ... and run doubles the slots, reruns the chunk and carries on as the wall with 64 slots
+    a, b = sim.run(params, state, 3000, chunk=1500), ref_sim.run(params, ref, 3000, chunk=1500)
+    M = wall_lists.slots(sim.model.walls[0], a.walls[0])
+    near = int(jnp.max(jnp.sum(b.walls[0].candidates < sim.model.walls[0].n_faces, axis=-1)))
+    assert 4 < near <= M <= 64, (near, M)  # grown to what the particles need, a power-of-two multiple of 4
+    assert int(a.error[0]) == 0 and bool(jnp.all(a.position[0, :, 2] < 1.001e-3))  # resting on the floor
+    # the same candidates in the same order (nearest first), so the same contacts: float64 round-off
     np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-15)
     np.testing.assert_allclose(a.angular_velocity, b.angular_velocity, rtol=1e-9, atol=1e-9)

@@ -6,6 +6,9 @@ triangles are chosen per particle when the neighbour list is rebuilt (within
 radius + reach, reach = skin + attraction margin); between rebuilds only those
 M candidates are tested, and the history of slot m belongs to candidate
 triangle ``candidates[:, m]`` (remapped by triangle id on every rebuild).
+``capacity`` is the initial M; the simulation doubles it when a particle has
+more triangles within reach (``WALL_OVERFLOW``, :func:`jaxdem.wall_lists.widen`),
+so the M in use is the state's (``WallState.candidates.shape[-1]``).
 """
 
 from __future__ import annotations
@@ -21,10 +24,11 @@ class MeshWall:
     name: str
     mesh: TriangleMesh
     material: int = 0
-    capacity: int = 8
+    capacity: int = 8  # initial candidate triangles per particle (M); grows on overflow
 
     @property
     def n_slots(self) -> int:
+        """The initial M (see :func:`jaxdem.wall_lists.slots` for the M of a state)."""
         return self.capacity
 
     @property
@@ -34,8 +38,9 @@ class MeshWall:
     def device_arrays(self, dtype):
         return self.mesh.device_arrays(dtype)
 
-    def candidates(self, position, radius, offset, reach, aux):
-        return mesh_candidates(position - offset, radius, aux, self.capacity, reach)
+    def candidates(self, position, radius, offset, reach, aux, capacity: int | None = None):
+        """Up to ``capacity`` (default: the initial M) triangles within ``radius + reach``, nearest first."""
+        return mesh_candidates(position - offset, radius, aux, capacity or self.capacity, reach)
 
     def contacts(self, position, radius, offset, margin, aux=None, candidates=None, slots=None) -> WallContacts:
         """Contacts with the candidate triangles; ``slots`` = K < ``capacity``: only the first K
