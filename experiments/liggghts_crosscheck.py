@@ -91,8 +91,8 @@ BINARY_NAMES = ("liggghts", "lmp_auto")
 BINARY_ENV = "LIGGGHTS_BINARY"
 DEFAULT_MATERIAL = "sawdust"
 DEFAULT_RESTITUTION = 0.1  # LIGGGHTS refuses e <= 0.05 (sawdust F5 has 0.02)
-# contact slots per particle on the funnel mesh: build_model's default 6 overflows at the outlet ring,
-# where the 48 facets are narrower than a particle (SimulationError "raise MeshWall.capacity")
+# initial candidate triangles per particle on the funnel mesh: at the outlet ring, where the 48 facets
+# are narrower than a particle, 6 overflow (the run then doubles them and recompiles: WALL_OVERFLOW)
 MESH_CAPACITY = 16
 DISCHARGED_FRACTION = 0.01  # as jaxdem.funnel.experiment: mass fraction left above the outlet
 NOT_FOUND_MESSAGE = (

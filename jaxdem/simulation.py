@@ -129,7 +129,15 @@ class Simulation:
         except ValueError as e:
             raise ParameterError(str(e)) from None
         self._nbr_fns = neighbors.make_neighbor_fns(self.spec)
-        self.wall_aux = tuple(w.device_arrays(self.dtype) if hasattr(w, "device_arrays") else None for w in model.walls)
+        # a mesh's candidate search reaches radius + skin + attraction margin (``_rebuild``): its face grid
+        # is sized on the largest particle
+        search = self.max_radius + self.skin + float(model.attraction_margin)
+        self.wall_aux = tuple(
+            (w.device_arrays(self.dtype, search) if wall_lists.is_mesh(w) else w.device_arrays(self.dtype))
+            if hasattr(w, "device_arrays")
+            else None
+            for w in model.walls
+        )
         self._jit_step = jax.jit(self.step)
         self._jit_chunk = jax.jit(self._chunk)
         self.batch_mode = model.batch_mode or ("map" if jax.default_backend() == "cpu" else "vmap")

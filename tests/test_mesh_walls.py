@@ -406,3 +406,34 @@ def test_candidates_order_padding_and_overflow():
     np.testing.assert_array_equal(got[: len(want)], want)
     assert np.all(got[len(want) :] == m.n_faces)
     assert sorted(np.asarray(idx[0])[:6].tolist()) == list(range(6)) and np.all(np.asarray(idx[0])[6:] == 6)
+
+
+def test_face_grid_search_finds_the_candidates_of_the_search_over_every_face():
+    """The grid (``jaxdem.walls.face_grid``) lists in each cell the faces a point of it can reach: the
+    candidates it finds are those of testing every face, for points on, near and off a fine mesh,
+    on cell boundaries and outside the grid. Exact (integer face ids; the same distances)."""
+    from jaxdem.walls import face_grid
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=1.0)  # 5120 faces of ~0.06 edge
+    m = TriangleMesh.from_trimesh(sphere)
+    reach, radius = 0.02, 0.1
+    arrays = m.device_arrays(jnp.float64, search_cutoff=radius + reach)
+    assert arrays.grid is not None and arrays.grid.faces.shape[-1] < m.n_faces // 10
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(400, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    shells = d * rng.uniform(0.85, 1.15, size=(400, 1))  # within reach of the surface or not
+    cell = float(arrays.grid.cell)
+    on_planes = np.asarray(arrays.grid.lower) + cell * np.round((shells[:50] - np.asarray(arrays.grid.lower)) / cell)
+    far = rng.uniform(-3, 3, size=(20, 3))  # mostly outside the grid
+    pos = jnp.asarray(np.vstack([shells, on_planes, far]))
+    radii = jnp.asarray(rng.uniform(0.5, 1.0, len(pos)) * radius)
+    want, over_all = mesh_candidates(pos, radii, m.device_arrays(jnp.float64), 64, reach)
+    got, over_grid = mesh_candidates(pos, radii, arrays, 64, reach)
+    assert not bool(over_all) and not bool(over_grid)
+    want, got = np.asarray(want), np.asarray(got)
+    n_found = np.sum(want < m.n_faces, axis=1)
+    assert n_found.max() > 10 and np.sum(n_found == 0) > 20  # some spheres reach many faces, some none
+    np.testing.assert_array_equal(np.sort(got, axis=1), np.sort(want, axis=1))
+    # a coarse mesh, whose faces each cross most cells, is searched face by face
+    assert face_grid.build(TriangleMesh.from_trimesh(trimesh.creation.box()).triangles(), 0.1) is None

@@ -313,6 +313,7 @@ def _fine_floor_scene(capacity: int):
 def test_more_triangles_within_reach_than_candidate_slots_grows_the_slots_and_keeps_the_trajectory():
     sim, params, state = _fine_floor_scene(capacity=4)
     assert wall_lists.slots(sim.model.walls[0], state.walls[0]) == 4  # nothing within reach at the start
+    assert sim.wall_aux[0].grid is not None  # 3072 faces: searched through the face grid
     ref_sim, _, ref = _fine_floor_scene(capacity=64)
     p = sim.check_params(broadcast_batch(params, 1))
     # the chunk in which the spheres come within reach of more triangles than 4 flags it ...

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..safe_math import safe_divide, safe_norm, safe_unit, vdot
+from . import face_grid
 
 # Local feature codes returned by closest_point_on_triangle.
 FACE, EDGE_AB, EDGE_BC, EDGE_CA, VERTEX_A, VERTEX_B, VERTEX_C = range(7)
@@ -53,6 +54,7 @@ class MeshArrays(NamedTuple):
     face_edge_ids: jax.Array  # [F,3] int32 index into edges of (v0,v1),(v1,v2),(v2,v0)
     face_vertex_ids: jax.Array  # [F,3] int32 vertex index of v0, v1, v2
     n_edges: int
+    grid: face_grid.FaceGrid | None = None  # faces per cell for mesh_candidates (None: test every face)
 
 
 class MeshContacts(NamedTuple):
@@ -152,12 +154,17 @@ class TriangleMesh:
     def triangles(self) -> np.ndarray:
         return self.vertices[self.faces]
 
-    def device_arrays(self, dtype=jnp.float32) -> MeshArrays:
+    def device_arrays(self, dtype=jnp.float32, search_cutoff: float | None = None) -> MeshArrays:
+        """Device copy; ``search_cutoff`` (the largest radius + reach :func:`mesh_candidates` will be
+        asked for) adds a grid of the faces near each cell (:mod:`jaxdem.walls.face_grid`) where it
+        pays, so that the candidates are searched among a cell's faces instead of all of them."""
+        built = None if search_cutoff is None else face_grid.build(self.triangles(), search_cutoff)
         return MeshArrays(
             jnp.asarray(self.triangles(), dtype),
             jnp.asarray(self.face_edges, jnp.int32),
             jnp.asarray(self.faces, jnp.int32),
             self.n_edges,
+            None if built is None else face_grid.device_grid(built, dtype),
         )
 
 
@@ -217,25 +224,37 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
     """Up to ``capacity`` triangles per sphere whose distance from the centre is
     < radius + reach, nearest first, padded with F. Returns ``(idx [N,M] int32,
     overflow)``; overflow is True if any sphere had more triangles in range.
-    Brute force over all faces, O(N*F) time, meant for rebuilds; spheres are
-    processed in chunks so that memory stays O(chunk*F) with chunk*F ~ 2^21."""
+    Meant for rebuilds. Without ``mesh.grid`` every face is measured (O(N*F));
+    with it, the L faces listed in the sphere's cell (O(N*L), exact as long as
+    radius + reach stays within the grid's search distance, which the
+    simulation sizes on its largest particle). Spheres are processed in chunks
+    so that memory stays O(chunk*F) (or O(chunk*L)) with chunk*F ~ 2^21."""
     positions = jax.lax.stop_gradient(positions)
     tri = mesh.triangles.astype(positions.dtype)
     n_faces = tri.shape[0]
     k = min(capacity, n_faces)
 
     def one(p, r):
-        q, _ = _closest_all(p, tri[:, 0], tri[:, 1], tri[:, 2])
+        if mesh.grid is None:
+            faces, t = None, tri
+        else:
+            faces = face_grid.faces_near(mesh.grid, p, n_faces)
+            t = tri[jnp.minimum(faces, n_faces - 1)]
+        q, _ = _closest_all(p, t[:, 0], t[:, 1], t[:, 2])
         d2 = jnp.sum((q - p) ** 2, axis=-1)
         cutoff = jnp.maximum(r + reach, 0.0)
         inside = d2 < cutoff * cutoff
-        score, idx = jax.lax.top_k(jnp.where(inside, -d2, -jnp.inf), k)
-        idx = jnp.where(score > -jnp.inf, idx, n_faces)
-        idx = jnp.pad(idx, (0, capacity - k), constant_values=n_faces)
+        if faces is not None:
+            inside = inside & (faces < n_faces)
+        m = min(k, d2.shape[0])
+        score, at = jax.lax.top_k(jnp.where(inside, -d2, -jnp.inf), m)
+        idx = jnp.where(score > -jnp.inf, at if faces is None else faces[at], n_faces)
+        idx = jnp.pad(idx, (0, capacity - m), constant_values=n_faces)
         return idx.astype(jnp.int32), jnp.sum(inside) > capacity
 
     radii = jax.lax.stop_gradient(radii).astype(positions.dtype)
-    chunk = max(1, min(positions.shape[0], 2**21 // n_faces))
+    width = n_faces if mesh.grid is None else mesh.grid.faces.shape[-1]
+    chunk = max(1, min(positions.shape[0], 2**21 // width))
     idx, over = jax.lax.map(lambda x: one(*x), (positions, radii), batch_size=chunk)
     return idx, jnp.any(over)
 

@@ -35,8 +35,10 @@ class MeshWall:
     def n_faces(self) -> int:
         return int(self.mesh.faces.shape[0])
 
-    def device_arrays(self, dtype):
-        return self.mesh.device_arrays(dtype)
+    def device_arrays(self, dtype, search_cutoff: float | None = None):
+        """The mesh on the device; ``search_cutoff``: the largest radius + reach of the candidate search,
+        for its grid of faces (:meth:`~jaxdem.walls.mesh.TriangleMesh.device_arrays`)."""
+        return self.mesh.device_arrays(dtype, search_cutoff)
 
     def candidates(self, position, radius, offset, reach, aux, capacity: int | None = None):
         """Up to ``capacity`` (default: the initial M) triangles within ``radius + reach``, nearest first."""
