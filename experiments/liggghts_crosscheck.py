@@ -91,9 +91,10 @@ BINARY_NAMES = ("liggghts", "lmp_auto")
 BINARY_ENV = "LIGGGHTS_BINARY"
 DEFAULT_MATERIAL = "sawdust"
 DEFAULT_RESTITUTION = 0.1  # LIGGGHTS refuses e <= 0.05 (sawdust F5 has 0.02)
-# initial candidate triangles per particle on the funnel mesh: at the outlet ring, where the 48 facets
-# are narrower than a particle, 6 overflow (the run then doubles them and recompiles: WALL_OVERFLOW)
-MESH_CAPACITY = 16
+# initial candidate triangles per particle on the funnel mesh (build_model's default): a particle of the
+# 1946-particle fill had at most 5 within reach (session 23), 16 slots cost 10 % more per step than 8, and
+# a particle with more doubles them (WALL_OVERFLOW; one recompile)
+MESH_CAPACITY = 8
 DISCHARGED_FRACTION = 0.01  # as jaxdem.funnel.experiment: mass fraction left above the outlet
 NOT_FOUND_MESSAGE = (
     "LIGGGHTS not found: looked for ${env} and for {names} on PATH. Install the Debian package "

@@ -39,7 +39,7 @@ def build_model(
     attraction_margin: float = 0.0,
     effects: tuple = (),
     dtype: str = "float32",
-    mesh_capacity: int = 16,
+    mesh_capacity: int = 8,  # initial candidate triangles per particle; a run doubles them where it needs more
     use_mesh: bool = False,
     batch_mode: str | None = None,
 ) -> Model:
