@@ -181,6 +181,21 @@ def test_a_removed_wall_costs_one_slot_and_is_refilled_when_restored():
     np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
 
 
+def _mesh_model(wall, half_width: float, z_range) -> Model:
+    """Cohesive, frictional spheres (float64) under strong gravity with one mesh ``wall``, in a box of
+    +-``half_width`` in x and y and ``z_range`` in z: wall contacts within a few hundred steps."""
+    return Model(
+        dt=2e-7,
+        domain_lower=(-half_width, -half_width, z_range[0]),
+        domain_upper=(half_width, half_width, z_range[1]),
+        law=ContactLaw(normal="jkr", rolling="constant_torque"),
+        walls=(wall,),
+        gravity=(0.0, 0.0, -9.81 * 2000),
+        attraction_margin=2e-5,
+        dtype="float64",
+    )
+
+
 def _corner_scene():
     """Spheres pressed into the floor edges and corners of a mesh box (two and three faces at once),
     sliding and spinning, and a few on the open floor."""
@@ -195,17 +210,7 @@ def _corner_scene():
     )
     n = len(pos)
     rng = np.random.default_rng(4)
-    walls = (MeshWall("box", TriangleMesh.from_trimesh(box), capacity=12),)
-    model = Model(
-        dt=2e-7,
-        domain_lower=(-L, -L, -0.002),
-        domain_upper=(L, L, 0.012),
-        law=ContactLaw(normal="jkr", rolling="constant_torque"),
-        walls=walls,
-        gravity=(0.0, 0.0, -9.81 * 2000),
-        attraction_margin=2e-5,
-        dtype="float64",
-    )
+    model = _mesh_model(MeshWall("box", TriangleMesh.from_trimesh(box), capacity=12), L, (-0.002, 0.012))
     sim = Simulation(model, np.full(n, r), np.zeros(n, np.int32))
     vel = rng.normal(scale=0.05, size=(n, 3))
     state = sim.init(B._cluster_params(), pos, velocity=vel, angular_velocity=rng.normal(scale=50.0, size=(n, 3)))
@@ -290,17 +295,7 @@ def _fine_floor_scene(capacity: int):
     box.apply_translation((0.0, 0.0, -0.005))  # top face (the floor) at z = 0
     for _ in range(4):
         box = box.subdivide()
-    walls = (MeshWall("floor", TriangleMesh.from_trimesh(box), capacity=capacity),)
-    model = Model(
-        dt=2e-7,
-        domain_lower=(-L, -L, -0.012),
-        domain_upper=(L, L, 0.012),
-        law=ContactLaw(normal="jkr", rolling="constant_torque"),
-        walls=walls,
-        gravity=(0.0, 0.0, -9.81 * 2000),
-        attraction_margin=2e-5,
-        dtype="float64",
-    )
+    model = _mesh_model(MeshWall("floor", TriangleMesh.from_trimesh(box), capacity=capacity), L, (-0.012, 0.012))
     g = np.stack(np.meshgrid([-2.5e-3, 0.0, 2.5e-3], [-2.5e-3, 0.0, 2.5e-3], indexing="ij"), -1).reshape(-1, 2)
     pos = np.concatenate([g + [1.1e-4, 0.7e-4], np.full((9, 1), 1.6e-3)], axis=1)  # 0.6 mm above the floor
     rng = np.random.default_rng(8)
