@@ -435,5 +435,7 @@ def test_face_grid_search_finds_the_candidates_of_the_search_over_every_face():
     n_found = np.sum(want < m.n_faces, axis=1)
     assert n_found.max() > 10 and np.sum(n_found == 0) > 20  # some spheres reach many faces, some none
     np.testing.assert_array_equal(np.sort(got, axis=1), np.sort(want, axis=1))
+    # a search farther than the grid holds is flagged, not answered short
+    assert bool(mesh_candidates(pos, radii, arrays, 64, 2 * reach + radius)[1])
     # a coarse mesh, whose faces each cross most cells, is searched face by face
     assert face_grid.build(TriangleMesh.from_trimesh(trimesh.creation.box()).triangles(), 0.1) is None

@@ -38,10 +38,11 @@ class FaceGrid(NamedTuple):
     cell: jax.Array  # [] cell edge, metres
     shape: jax.Array  # [3] int32 cells along x, y, z
     faces: jax.Array  # [cells, L] int32 faces listed in each cell, padded with F
+    cutoff: jax.Array  # [] the search distance the lists hold: a search beyond it is flagged, not answered
 
 
-def build(triangles: np.ndarray, cutoff: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray] | None:
-    """``(lower [3], cell, shape [3], faces [cells, L])`` for ``triangles`` [F, 3, 3], or None where
+def build(triangles: np.ndarray, cutoff: float) -> tuple | None:
+    """``(lower [3], cell, shape [3], faces [cells, L], cutoff)`` for ``triangles`` [F, 3, 3], or None where
     lists of about the mesh's own length would gain nothing (see the module docstring)."""
     tri = np.asarray(triangles, np.float64)
     n_faces = tri.shape[0]
@@ -93,12 +94,18 @@ def build(triangles: np.ndarray, cutoff: float) -> tuple[np.ndarray, float, np.n
     slot = np.arange(len(flat)) - np.repeat(np.cumsum(counts) - counts, counts)
     faces = np.full((n_cells, L), n_faces, np.int32)
     faces[flat, slot] = face
-    return lower, cell, shape.astype(np.int32), faces
+    return lower, cell, shape.astype(np.int32), faces, cutoff
 
 
 def device_grid(built, dtype) -> FaceGrid:
-    lower, cell, shape, faces = built
-    return FaceGrid(jnp.asarray(lower, dtype), jnp.asarray(cell, dtype), jnp.asarray(shape), jnp.asarray(faces))
+    lower, cell, shape, faces, cutoff = built
+    return FaceGrid(
+        jnp.asarray(lower, dtype),
+        jnp.asarray(cell, dtype),
+        jnp.asarray(shape),
+        jnp.asarray(faces),
+        jnp.asarray(cutoff, dtype),
+    )
 
 
 def faces_near(grid: FaceGrid, p, n_faces: int):

@@ -227,7 +227,8 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
     Meant for rebuilds. Without ``mesh.grid`` every face is measured (O(N*F));
     with it, the L faces listed in the sphere's cell (O(N*L), exact as long as
     radius + reach stays within the grid's search distance, which the
-    simulation sizes on its largest particle). Spheres are processed in chunks
+    simulation sizes on its largest particle; a sphere searching farther sets
+    ``overflow``). Spheres are processed in chunks
     so that memory stays O(chunk*F) (or O(chunk*L)) with chunk*F ~ 2^21."""
     positions = jax.lax.stop_gradient(positions)
     tri = mesh.triangles.astype(positions.dtype)
@@ -250,7 +251,11 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
         score, at = jax.lax.top_k(jnp.where(inside, -d2, -jnp.inf), m)
         idx = jnp.where(score > -jnp.inf, at if faces is None else faces[at], n_faces)
         idx = jnp.pad(idx, (0, capacity - m), constant_values=n_faces)
-        return idx.astype(jnp.int32), jnp.sum(inside) > capacity
+        over = jnp.sum(inside) > capacity
+        if faces is not None:  # a search beyond the grid's distance could miss faces: flagged, never answered short
+            # (the lists hold 1 % beyond it; half of that absorbs the rounding of radius + reach)
+            over = over | (cutoff > 1.005 * mesh.grid.cutoff.astype(cutoff.dtype))
+        return idx.astype(jnp.int32), over
 
     radii = jax.lax.stop_gradient(radii).astype(positions.dtype)
     width = n_faces if mesh.grid is None else mesh.grid.faces.shape[-1]
