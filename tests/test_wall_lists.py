@@ -306,19 +306,19 @@ def _fine_floor_scene(capacity: int):
 
 
 def test_more_triangles_within_reach_than_candidate_slots_grows_the_slots_and_keeps_the_trajectory():
-    sim, params, state = _fine_floor_scene(capacity=4)
-    assert wall_lists.slots(sim.model.walls[0], state.walls[0]) == 4  # nothing within reach at the start
+    sim, params, state = _fine_floor_scene(capacity=8)
+    assert wall_lists.slots(sim.model.walls[0], state.walls[0]) == 8  # nothing within reach at the start
     assert sim.wall_aux[0].grid is not None  # 3072 faces: searched through the face grid
-    ref_sim, _, ref = _fine_floor_scene(capacity=64)
+    ref_sim, _, ref = _fine_floor_scene(capacity=32)
     p = sim.check_params(broadcast_batch(params, 1))
-    # the chunk in which the spheres come within reach of more triangles than 4 flags it ...
+    # the chunk in which the spheres come within reach of more triangles than 8 flags it ...
     flagged = sim._jit_chunk(p, state, 1500)
     assert int(flagged.error[0]) & ErrorCode.WALL_OVERFLOW, int(flagged.error[0])
-    # ... and run doubles the slots, reruns the chunk and carries on as the wall with 64 slots
+    # ... and run doubles the slots, reruns the chunk and carries on as the wall with 32 slots from the start
     a, b = sim.run(params, state, 3000, chunk=1500), ref_sim.run(params, ref, 3000, chunk=1500)
     M = wall_lists.slots(sim.model.walls[0], a.walls[0])
     near = int(jnp.max(jnp.sum(b.walls[0].candidates < sim.model.walls[0].n_faces, axis=-1)))
-    assert 4 < near <= M <= 64, (near, M)  # grown to what the particles need, a power-of-two multiple of 4
+    assert 8 < near <= M == wall_lists.slots(ref_sim.model.walls[0], b.walls[0]) == 32, (near, M)  # 8 -> 16 -> 32
     assert int(a.error[0]) == 0 and bool(jnp.all(a.position[0, :, 2] < 1.001e-3))  # resting on the floor
     # the same candidates in the same order (nearest first), so the same contacts: float64 round-off
     np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-15)
