@@ -228,12 +228,11 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
     with it, the L faces listed in the sphere's cell (O(N*L), exact as long as
     radius + reach stays within the grid's search distance, which the
     simulation sizes on its largest particle; a sphere searching farther sets
-    ``overflow``). Spheres are processed in chunks
-    so that memory stays O(chunk*F) (or O(chunk*L)) with chunk*F ~ 2^21."""
+    ``overflow``). Spheres are processed in chunks so that memory stays
+    O(chunk*F) (or O(chunk*L)) with chunk*F ~ 2^21."""
     positions = jax.lax.stop_gradient(positions)
     tri = mesh.triangles.astype(positions.dtype)
     n_faces = tri.shape[0]
-    k = min(capacity, n_faces)
 
     def one(p, r):
         if mesh.grid is None:
@@ -247,7 +246,7 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
         inside = d2 < cutoff * cutoff
         if faces is not None:
             inside = inside & (faces < n_faces)
-        m = min(k, d2.shape[0])
+        m = min(capacity, d2.shape[0])  # the faces measured: all F, or a cell's L
         score, at = jax.lax.top_k(jnp.where(inside, -d2, -jnp.inf), m)
         idx = jnp.where(score > -jnp.inf, at if faces is None else faces[at], n_faces)
         idx = jnp.pad(idx, (0, capacity - m), constant_values=n_faces)
