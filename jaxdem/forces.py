@@ -6,7 +6,7 @@ member and returns a :class:`ForceResult`. Particle pairs are evaluated once
 each, on the half list ``state.pair_slots`` (pairs i < j of the neighbour rows,
 see :mod:`jaxdem.neighbors`), through
 :func:`~jaxdem.contact.law.pair_interaction_both`; the force goes to i and its
-negative to j, and each particle gets its own torque, by one ``segment_sum``.
+negative to j, and each particle gets its own torque, by one ``segment_sum`` per end.
 Wall laws run on the slots [W, S] of each wall's list of nearby particles
 (:mod:`jaxdem.wall_lists`) through :func:`~jaxdem.contact.law.pair_interaction`,
 all walls in one evaluation. Both are vmapped here and nowhere else.
@@ -29,6 +29,14 @@ in one process, two sessions: pile 1.77 / 2.32 -> 0.78 / 0.96 ms, funnel
 2.73 / 2.80 -> 1.23 / 1.31 ms (2.2-2.4x); float64 positions of a 300-particle
 funnel after 2000 steps agree to 3e-17 m.
 
+Session 24, measured on the same pile (alternating in one process, 8-10 chunks
+of 400 steps each, median ms per step): the two ends summed by two
+``segment_sum`` calls of [P, 7] instead of one of the stacked [2P, 7], and the
+overlap ratio reduced to its largest value (the one thing the explosion check
+needs) instead of scattered to every particle: 0.58 -> 0.47 ms. The stacked
+array was one loop over 2P x 7 entries costing about as much as the laws'
+largest loop.
+
 The full-rows evaluation stays as :func:`particle_rows`: the reference that
 the tests compare the half list with, and the path of the one law that needs
 two histories per pair (EPSD with the contact-point lever).
@@ -46,7 +54,7 @@ from . import neighbors, wall_lists
 from .contact.geometry import ContactGeometry, ContactHistory, PairConstants, pair_constants
 from .contact.law import cross, half_list_supported, pair_interaction, pair_interaction_both
 from .effects import BodyContext, get_effect
-from .safe_math import row_max, row_sum, safe_divide, safe_norm
+from .safe_math import row_sum, safe_divide, safe_norm
 
 
 class ForceResult(NamedTuple):
@@ -54,7 +62,8 @@ class ForceResult(NamedTuple):
     torque: jax.Array  # [N, 3]
     history: ContactHistory  # [P, 3] on the half list, [N, K, 3] on the full rows
     wall_histories: tuple  # ContactHistory [W, S, 3] per wall (its list of nearby particles)
-    overlap_ratio: jax.Array  # [N] largest overlap / smaller radius over the particle's contacts
+    max_overlap_ratio: jax.Array  # [] largest overlap / smaller radius over all contacts (0: none)
+    max_overlap_particle: jax.Array  # [] int32: a particle of that contact
     n_contacts: jax.Array  # [N] active pair contacts (for coordination numbers)
     wall_contact_histograms: tuple  # [K + 1] int32 per wall: particles with 0 ... K slots in range of it
     contact_slot_overflow: jax.Array  # [] bool: a particle had more slots in range of a wall than its K
@@ -127,11 +136,12 @@ def _pair_geometry(state, mass, inertia, a, b, valid):
 
 
 def particle_pairs(model, params, state, mass, inertia, pair_effects):
-    """Pair forces, torques, new history [P, 3], overlap ratio [N] and contact counts [N].
+    """Pair forces, torques, new history [P, 3], the largest overlap ratio and a particle of its
+    contact (see :func:`largest_overlap`), and contact counts [N].
 
     Each pair i < j of the half list ``state.pair_slots`` is evaluated once; its
     force is added to i and subtracted from j, its two torques added to each,
-    all by one ``segment_sum``. The history is aligned with the half list (entry
+    by one ``segment_sum`` per end. The history is aligned with the half list (entry
     p belongs to the pair of slot ``pair_slots[p]``, seen from i), so a step
     reads and writes it without a gather or scatter."""
     if not half_list_supported(model.law):
@@ -148,18 +158,31 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
     lever_j = r_j - 0.5 * overlap
     force, torque_i, torque_j, new_history, normal_result = jax.vmap(one)(geometry, lever_j, constants, state.history)
     active = normal_result.active
-    # both ends in one scatter of [2P, 7]: force, torque, contact count; padding goes to segment N (dropped)
-    ends = jnp.concatenate([jnp.where(valid, i, N), jnp.where(valid, j, N)])
+    # each end by its own scatter of [P, 7] (force, torque, contact count; padding goes to segment N,
+    # dropped): stacking both ends into one [2P, 7] array first cost more than the second scatter
     count = active.astype(force.dtype)[:, None]
-    on_i = jnp.concatenate([force, torque_i, count], axis=-1)
-    on_j = jnp.concatenate([-force, torque_j, count], axis=-1)
-    both = jnp.where(geometry.in_range[:, None], jnp.stack([on_i, on_j]), 0.0).reshape(-1, 7)
-    total = jax.ops.segment_sum(both, ends, num_segments=N)
-    # the overlap ratio only feeds the explosion check: no derivative through the scatter-max
-    ratio = jax.lax.stop_gradient(jnp.where(active, overlap / jnp.minimum(r_i, r_j), 0.0))
-    ratio = jnp.zeros(N, ratio.dtype).at[ends].max(jnp.concatenate([ratio, ratio]), mode="drop")
+    in_range = geometry.in_range[:, None]
+    on_i = jnp.where(in_range, jnp.concatenate([force, torque_i, count], axis=-1), 0.0)
+    on_j = jnp.where(in_range, jnp.concatenate([-force, torque_j, count], axis=-1), 0.0)
+    total = jax.ops.segment_sum(on_i, jnp.where(valid, i, N), num_segments=N) + jax.ops.segment_sum(
+        on_j, jnp.where(valid, j, N), num_segments=N
+    )
+    ratio, particle = largest_overlap(jnp.where(active, overlap / jnp.minimum(r_i, r_j), 0.0), i)
     new_history = jax.tree_util.tree_map(lambda h: jnp.where(valid[:, None], h, 0.0), new_history)
-    return total[:, :3], total[:, 3:6], new_history, ratio, jnp.round(total[:, 6]).astype(jnp.int32)
+    return total[:, :3], total[:, 3:6], new_history, (ratio, particle), jnp.round(total[:, 6]).astype(jnp.int32)
+
+
+def largest_overlap(ratio, particle):
+    """(largest of ``ratio`` [M], ``particle`` [M] at it) as ([], [] int32); (0, 0) for M = 0.
+
+    The overlap ratio (overlap over the smaller radius) only feeds the explosion check, which needs
+    its largest value and a particle to name: reduced here instead of scattered to every particle
+    (a scatter-max over both ends of every pair). No derivative flows through it."""
+    ratio = jax.lax.stop_gradient(ratio.reshape(-1))
+    if ratio.shape[0] == 0:
+        return jnp.zeros((), ratio.dtype), jnp.zeros((), jnp.int32)
+    k = jnp.argmax(ratio)
+    return jnp.maximum(ratio[k], 0.0), particle.reshape(-1)[k].astype(jnp.int32)
 
 
 def _particle_table(params) -> PairConstants:
@@ -182,7 +205,7 @@ def particle_rows(model, params, state, mass, inertia, pair_effects):
     constants = _gather_constants(_particle_table(params), state.type_id[rows], state.type_id[j], params.n_types == 1)
     force, torque, history, normal_result = _interact(model, geometry, constants, state.history, pair_effects)
     ratio = jnp.where(normal_result.active, overlap / jnp.minimum(r_i, r_j), 0.0)
-    return force, torque, history, row_max(ratio), row_sum(normal_result.active.astype(jnp.int32))
+    return force, torque, history, largest_overlap(ratio, rows), row_sum(normal_result.active.astype(jnp.int32))
 
 
 def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
@@ -193,12 +216,20 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     S candidate slots are mostly out of contact: :func:`jaxdem.walls.mesh.mesh_contacts`). The entries of all walls are
     concatenated so that the laws run as one fused computation, and their forces and torques reach
     the particles by one ``segment_sum``. Returns (force [N, 3], torque [N, 3], the new history
-    [W, S, 3] of each wall, overlap ratio [N], the histogram [K + 1] of the entries in range per
-    particle of each wall, True if a particle had more than K in range of a wall)."""
+    [W, S, 3] of each wall, (largest overlap ratio, its particle) as :func:`largest_overlap`, the
+    histogram [K + 1] of the entries in range per particle of each wall, True if a particle had
+    more than K in range of a wall)."""
     N = state.position.shape[0]
     if not model.walls:
         zero = jnp.zeros_like(state.position)
-        return zero, zero, (), jnp.zeros_like(state.radius), (), jnp.array(False)
+        return (
+            zero,
+            zero,
+            (),
+            largest_overlap(jnp.zeros_like(state.radius[:0]), jnp.zeros(0, jnp.int32)),
+            (),
+            jnp.array(False),
+        )
     pid, distance, normal, valid, velocity, material, layouts, histograms = [], [], [], [], [], [], [], []
     history = []
     overflow = jnp.array(False)
@@ -271,9 +302,7 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     f, t, h, normal_result = jax.vmap(one)(geometry, constants, history)
     both = jnp.where(geometry.in_range[:, None], jnp.concatenate([f, t], axis=-1), 0.0)
     total = jax.ops.segment_sum(both, pid, num_segments=N)
-    # the overlap ratio only feeds the explosion check: no derivative through the scatter-max
-    ratio = jax.lax.stop_gradient(jnp.where(normal_result.active & geometry.in_range, overlap / radius, 0.0))
-    ratio = jnp.zeros(N, ratio.dtype).at[pid].max(ratio)
+    ratio = largest_overlap(jnp.where(normal_result.active & geometry.in_range, overlap / radius, 0.0), pid)
     sizes = [W * k for W, k, _, _ in layouts]
     parts = [jnp.split(x, list(np.cumsum(sizes)[:-1])) for x in h]
     in_range = jnp.split(geometry.in_range, list(np.cumsum(sizes)[:-1]))
@@ -313,7 +342,8 @@ def compute(model, params, state, wall_aux) -> ForceResult:
         torque=jnp.where(active, torque, 0.0),
         history=history,
         wall_histories=wall_histories,
-        overlap_ratio=jnp.maximum(ratio_p, ratio_w),
+        max_overlap_ratio=jnp.maximum(ratio_p[0], ratio_w[0]),
+        max_overlap_particle=jnp.where(ratio_w[0] > ratio_p[0], ratio_w[1], ratio_p[1]),
         n_contacts=n_contacts,
         wall_contact_histograms=histograms,
         contact_slot_overflow=slot_overflow,

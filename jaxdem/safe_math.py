@@ -79,15 +79,3 @@ def row_sum(x):
     for k in range(1, x.shape[1]):
         out = out + x[:, k]
     return out
-
-
-def row_max(x):
-    """Max over axis 1 (neighbour slots), unrolled like :func:`row_sum`."""
-    if x.shape[1] == 0:
-        return jnp.zeros(x.shape[:1] + x.shape[2:], x.dtype)
-    if x.shape[1] > 64:
-        return jnp.max(x, axis=1)
-    out = x[:, 0]
-    for k in range(1, x.shape[1]):
-        out = jnp.maximum(out, x[:, k])
-    return out

@@ -384,19 +384,18 @@ class Simulation:
         )
         # errors: NaN first (it also poisons the overlap test), then blown-up overlaps
         bad = state.active & ~finite
-        overlap = jnp.where(state.active, result.overlap_ratio, 0.0)
-        exploded = overlap > model.max_overlap_fraction
+        exploded = result.max_overlap_ratio > model.max_overlap_fraction  # contacts of active particles only
         # a step longer than a fraction of the radius can tunnel through a contact unseen
         stride = jnp.where(active, dt * jnp.sqrt(jnp.sum(velocity**2, -1)) / state.radius, 0.0)
         too_fast = stride > model.max_overlap_fraction
         bits = (
             jnp.where(jnp.any(bad), ErrorCode.NAN, 0)
-            | jnp.where(jnp.any(exploded), ErrorCode.OVERLAP, 0)
+            | jnp.where(exploded, ErrorCode.OVERLAP, 0)
             | jnp.where(jnp.any(too_fast), ErrorCode.TOO_FAST, 0)
             | jnp.where(result.contact_slot_overflow, ErrorCode.CONTACT_SLOT_OVERFLOW, 0)
         )
         particle = jnp.where(
-            jnp.any(bad), jnp.argmax(bad), jnp.where(jnp.any(exploded), jnp.argmax(overlap), jnp.argmax(stride))
+            jnp.any(bad), jnp.argmax(bad), jnp.where(exploded, result.max_overlap_particle, jnp.argmax(stride))
         )
         state = self._record_error(state, bits.astype(jnp.int32), particle.astype(jnp.int32))
         return state.replace(

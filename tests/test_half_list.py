@@ -112,8 +112,11 @@ def test_half_list_equals_rows(law):
     # round-off: the same law in another summation order / orientation (float64)
     np.testing.assert_allclose(f, rows[0], rtol=0, atol=1e-12 * float(jnp.abs(rows[0]).max()))
     np.testing.assert_allclose(t, rows[1], rtol=0, atol=1e-12 * float(jnp.abs(rows[1]).max()))
-    # overlap / radius: round-off of R_i + R_j - |x_j - x_i| (XLA may contract it into other FMAs), ~1e-16
-    np.testing.assert_allclose(ratio, rows[3], rtol=0, atol=1e-13)
+    # the largest overlap / radius: round-off of R_i + R_j - |x_j - x_i| (XLA may contract it into other
+    # FMAs), ~1e-16; the particle it names is one in contact
+    assert float(ratio[0]) > 0
+    np.testing.assert_allclose(ratio[0], rows[3][0], rtol=0, atol=1e-13)
+    assert int(n_contacts[int(ratio[1])]) > 0 and int(rows[4][int(rows[3][1])]) > 0
     np.testing.assert_array_equal(n_contacts, rows[4])  # exact: counts
     for new, ref in zip(_both_rows(s.nbrs.idx, s.pair_slots, h), rows[2], strict=True):
         scale = float(jnp.abs(ref).max()) or 1.0

@@ -905,7 +905,7 @@ def energy_conservation(
     pb = broadcast_batch(params, 1)
 
     def observe(s, f):
-        return _kinetic_energy(pb, s), jnp.any(f.overlap_ratio > 0, axis=-1)
+        return _kinetic_energy(pb, s), f.max_overlap_ratio > 0
 
     _, (ke, touching) = _trace(sim, params, st, n, observe)
     ke, touching = ke[:, 0], touching[:, 0]
