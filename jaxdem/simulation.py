@@ -415,11 +415,17 @@ class Simulation:
 
     def _step(self, params: Params, state: State, axis_name: str | None = None) -> State:
         """``step``; inside ``shard_map`` (``axis_name`` set) the rebuild decision spans all shards."""
+        state = jax.lax.cond(
+            self._batch_needs_rebuild(state, axis_name), self._over_batch(self._rebuild), lambda s: s, state
+        )
+        return self._over_batch(self._advance)(params, state)
+
+    def _batch_needs_rebuild(self, state: State, axis_name: str | None = None):
+        """One rebuild decision for the whole batch (and, inside ``shard_map``, for all shards)."""
         need = jnp.any(jax.vmap(self._needs_rebuild)(state))
         if axis_name is not None:
             need = jax.lax.psum(need.astype(jnp.int32), axis_name) > 0
-        state = jax.lax.cond(need, self._over_batch(self._rebuild), lambda s: s, state)
-        return self._over_batch(self._advance)(params, state)
+        return need
 
     def _over_batch(self, fn):
         """Apply a one-member function to every member: ``vmap`` (one wide
@@ -442,7 +448,31 @@ class Simulation:
         return lambda *args: jax.lax.map(lambda a: fn(*a), args)
 
     def _chunk(self, params, state, n_steps, axis_name=None):
-        return jax.lax.fori_loop(0, n_steps, lambda _, s: self._step(params, s, axis_name), state)
+        """``n_steps`` (traced) of :meth:`_step`, as two nested loops: the outer one rebuilds where
+        needed, the inner one advances until the next rebuild is due. The same steps and rebuilds
+        as a loop over :meth:`_step`, but the conditional runs once per rebuild instead of once per
+        step: XLA's CPU conditional copies the whole state into its result even when it does not
+        rebuild (measured 24 us of a 0.45 ms step on the 2000-sphere pile)."""
+        advance = self._over_batch(self._advance)
+        rebuild = self._over_batch(self._rebuild)
+
+        def advancing(carry):  # at least one step after each (possible) rebuild, as _step takes
+            i, first, s = carry
+            return (i < n_steps) & (first | ~self._batch_needs_rebuild(s, axis_name))
+
+        def advance_one(carry):
+            i, _, s = carry
+            return i + 1, jnp.array(False), advance(params, s)
+
+        def rebuild_then_advance(carry):
+            i, s = carry
+            s = jax.lax.cond(self._batch_needs_rebuild(s, axis_name), rebuild, lambda s: s, s)
+            i, _, s = jax.lax.while_loop(advancing, advance_one, (i, jnp.array(True), s))
+            return i, s
+
+        start = jnp.zeros((), jnp.asarray(n_steps).dtype)
+        _, state = jax.lax.while_loop(lambda c: c[0] < n_steps, rebuild_then_advance, (start, state))
+        return state
 
     def _sharded_chunk(self, mesh):
         """``_chunk`` with the batch split over ``mesh``: each device runs its members."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -304,3 +305,39 @@ def test_a_stop_request_whose_keyboard_interrupt_was_swallowed_still_stops_the_r
     finally:
         interrupts.clear()
     assert int(np.asarray(sim.run(_params(), st, 10, chunk=5).step)[0]) == 10
+
+
+def test_a_chunk_rebuilds_and_advances_as_single_steps_do():
+    """``Simulation.run`` advances a chunk by two nested loops (rebuild where due, then advance until
+    the next rebuild is due); the same steps and rebuilds as ``step`` called once per step. A gas of
+    40 spheres in a box of planes, two members of different restitution, a skin small enough for a
+    rebuild every few steps: the rebuild counts are equal (exact), the states equal to float64
+    round-off (the two programs may fuse, and so round, differently: 1e-12 of the box)."""
+    rng = np.random.default_rng(3)
+    k = 4
+    grid = np.stack(np.meshgrid(*(np.arange(k),) * 3, indexing="ij"), -1).reshape(-1, 3)[:40]
+    pos = (grid - (k - 1) / 2) * 2.4 * R
+    vel = rng.normal(size=pos.shape)
+    box = [
+        PlaneWall(f"w{a}{s}", tuple(s * 3.5 * k * R * (np.arange(3) == a)), tuple(-s * (np.arange(3) == a)))
+        for a in range(3)
+        for s in (-1, 1)
+    ]
+    model = dataclasses.replace(_model(), walls=tuple(box), skin=0.05 * R, law=ContactLaw(rolling="constant_torque"))
+    sim = Simulation(model, np.full(len(pos), R), np.zeros(len(pos), int))
+    params = stack([_params(restitution=0.9, rolling_friction=0.1), _params(restitution=0.5, rolling_friction=0.1)])
+    state = sim.init(params, pos, velocity=np.stack([vel, 0.5 * vel]))
+    n = 120
+    chunked = sim.run(params, state, n, chunk=n)
+    one = jax.jit(sim.step)
+    p = sim.check_params(params)
+    stepped = state
+    for _ in range(n):
+        stepped = one(p, stepped)
+    rebuilds = np.asarray(chunked.n_rebuilds) - np.asarray(state.n_rebuilds)
+    assert int(rebuilds.min()) >= 10, rebuilds  # the comparison spans many rebuilds
+    np.testing.assert_array_equal(np.asarray(chunked.n_rebuilds), np.asarray(stepped.n_rebuilds))
+    np.testing.assert_array_equal(np.asarray(chunked.step), np.asarray(stepped.step))
+    scale = 3.5 * k * R
+    np.testing.assert_allclose(chunked.position, stepped.position, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(chunked.velocity, stepped.velocity, rtol=0, atol=1e-12 * float(np.abs(vel).max()))
