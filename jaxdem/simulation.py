@@ -573,8 +573,8 @@ class Simulation:
         )
         history = jax.vmap(self._carry_history)(old_idx, old_slots, nbrs.idx, pair_slots, state.history)
         walls = state.walls
-        if overflow & ErrorCode.WALL_LIST_OVERFLOW:  # which wall overflowed is not recorded: all lists grow
-            walls = tuple(self._grow_wall_list(k, state, grow, seen) for k in range(len(walls)))
+        if overflow & ErrorCode.WALL_LIST_OVERFLOW:
+            walls = self._grow_wall_lists(state, grow, seen)
         if overflow & ErrorCode.WALL_OVERFLOW:  # which mesh overflowed is not recorded: every mesh's M doubles
             walls = tuple(
                 wall_lists.widen(wall, ws, wall_lists.grown_candidate_slots(wall, wall_lists.slots(wall, ws)))
@@ -645,11 +645,13 @@ class Simulation:
         on every row of it: after the funnel empties, the mesh funnel's 665 rows x 16 candidate
         slots were evaluated in every step of the remaining 5 s with no particle near it. A list is
         cut back to the multiplier x the particles on it now (rounded up to 1/8 of a power of two,
-        at least one row) when it holds :data:`TIGHTEN_SLACK` times that and the rows x slots saved
-        over ``steps_left`` (x members) reach :data:`TIGHTEN_MIN_SLOT_STEPS`. The list is refilled
-        with the particles near the wall now (a mesh's: those with candidate triangles from the last
-        rebuild), so the next rebuild finds room for them or, if more have come near, flags
-        ``WALL_LIST_OVERFLOW`` and ``run`` grows it again. The contacts are unchanged: the rows
+        at least the wall slots of the floor list: ``wall_lists.floor_capacity`` rows of one slot,
+        the same divided by the slots per row of a mesh) when it holds :data:`TIGHTEN_SLACK` times
+        that and the rows x slots saved over ``steps_left`` (x members) reach
+        :data:`TIGHTEN_MIN_SLOT_STEPS`. The list is refilled with the particles near the wall now (a
+        mesh's: those with candidate triangles from the last rebuild), so the next rebuild finds room
+        for them or, if more have come near, flags ``WALL_LIST_OVERFLOW`` and ``run`` grows it
+        again. The contacts are unchanged: the rows
         dropped are padding or particles too far from the wall to touch it before the next rebuild.
         Scenes of up to ``wall_lists.SMALL_SCENE`` particles keep every particle on every list (no
         reallocation, no recompile: the lists' contract there)."""
@@ -664,9 +666,13 @@ class Simulation:
             W = ws.rows.shape[-1]
             # what the refill below puts on the list: the particles near the wall now (never fewer)
             now = int(np.max(np.asarray(self._wall_list_counts(k, local, ws)), initial=0))
-            want = max(1, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
-            want = min(_round_capacity(want), self.n_particles)
             S = wall_lists.slots(wall, ws)
+            # never below the wall slots of the floor list (wall_lists.floor_capacity rows of one slot): a pad
+            # cut to its few particles while the sample is still in the funnel overflowed ~11 times, with a
+            # recompile each, as the heap spread over it; a mesh's rows hold S slots each, so fewer of them
+            floor = max(1, wall_lists.floor_capacity(self.n_particles) // max(S, 1))
+            want = max(floor, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
+            want = min(_round_capacity(want), self.n_particles)
             if W < TIGHTEN_SLACK * want or B * (W - want) * S * steps_left < TIGHTEN_MIN_SLOT_STEPS:
                 continue
             walls[k] = self._refill_wall_list(k, local, ws, want)
@@ -674,13 +680,39 @@ class Simulation:
             return state
         return state.replace(walls=tuple(walls))
 
-    def _grow_wall_list(self, k: int, state: State, grow: float, seen: State | None) -> WallState:
-        ws = state.walls[k]
-        now = np.asarray(self._wall_list_counts(k, state, ws))
-        if seen is not None:  # sized on the particles near the wall where the overflow was seen; grows >= 1.1x
-            now, grow = np.maximum(now, np.asarray(self._wall_list_counts(k, seen, seen.walls[k]))), 1.1
-        W = wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier)
-        return self._refill_wall_list(k, state, ws, W)
+    def _grow_wall_lists(self, state: State, grow: float, seen: State | None) -> tuple:
+        """The wall lists after ``WALL_LIST_OVERFLOW``: each list that overflowed grows to ``grow`` x
+        its capacity, at least the multiplier x the particles near its wall now and where the overflow
+        was seen (``seen``, the end of the failed chunk), and is refilled; the others stay as they are.
+
+        The flag does not say which wall overflowed. In ``seen`` it is a wall whose list is full in
+        some member, or that has more particles near it than its capacity; if none is (the crowd
+        near a wall has thinned out again since), every list grows. Until session 24 every list
+        grew, by at least 1.1x: on the funnel, each of the ~11 overflows of the pad's list as the
+        heap grew (3 -> 283 rows) also grew the funnel's, which ``tighten_wall_lists`` then cut back,
+        and each overflow cost a recompile and a rerun chunk (13 of them in the first 0.5 s after
+        release, 14-18 s of wall time each)."""
+        grown = []
+        for k, ws in enumerate(state.walls):
+            W = ws.rows.shape[-1]
+            now = np.asarray(self._wall_list_counts(k, state, ws))
+            overflowed = seen is None
+            if seen is not None:
+                there = np.asarray(self._wall_list_counts(k, seen, seen.walls[k]))
+                full = np.any(np.all(np.asarray(seen.walls[k].rows) < self.n_particles, axis=-1))
+                overflowed = bool(full or np.max(there, initial=0) > W)
+                now = np.maximum(now, there)
+            grown.append((k, ws, now, overflowed))
+        if not any(o for *_, o in grown):
+            grown = [(k, ws, now, True) for k, ws, now, _ in grown]
+        return tuple(
+            self._refill_wall_list(
+                k, state, ws, wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier)
+            )
+            if overflowed
+            else ws
+            for k, ws, now, overflowed in grown
+        )
 
     @staticmethod
     def _grow_contact_slots(wall, ws: WallState) -> WallState:

@@ -141,6 +141,9 @@ def test_wall_list_overflow_is_reallocated():
     ref = sim.run(params, sim._jit_rebuild(with_list(state, ws.replace(history=kept))), 200, chunk=200)
     out = sim.run(params, flagged, 200, chunk=200)  # sees the flag, grows the list, reruns the chunk
     assert out.walls[k].rows.shape[-1] >= near[k]
+    # only the list that overflowed grows (exact: shapes)
+    others = [w for w in range(len(state.walls)) if w != k]
+    assert [out.walls[w].rows.shape for w in others] == [flagged.walls[w].rows.shape for w in others]
     assert int(out.error[0]) == 0
     # round-off: the wall sums in another order after the reallocation (float64)
     np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
@@ -281,6 +284,12 @@ def test_a_wall_list_far_larger_than_its_particles_is_cut_back_and_the_run_is_un
     near = [int(jnp.sum(ws.rows < N)) for ws in tight.walls]
     sizes = [ws.rows.shape[-1] for ws in tight.walls]
     assert all(0 < k <= w < N for k, w in zip(near, sizes, strict=True)), (near, sizes)
+    # never below the floor list's wall slots (a pad that a heap will cover): exact, shapes
+    floor = [
+        max(1, wall_lists.floor_capacity(N) // wall_lists.slots(w, ws))
+        for w, ws in zip(sim.model.walls, tight.walls, strict=True)
+    ]
+    assert all(w >= f for w, f in zip(sizes, floor, strict=True)), (sizes, floor)
     a, b = sim.run(params, tight, 300), sim.run(params, wide, 300)
     # the same contacts on fewer rows: float64 round-off
     np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-15)
