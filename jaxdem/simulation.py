@@ -651,10 +651,10 @@ class Simulation:
         :data:`TIGHTEN_MIN_SLOT_STEPS`. The list is refilled with the particles near the wall now (a
         mesh's: those with candidate triangles from the last rebuild), so the next rebuild finds room
         for them or, if more have come near, flags ``WALL_LIST_OVERFLOW`` and ``run`` grows it
-        again. The contacts are unchanged: the rows
-        dropped are padding or particles too far from the wall to touch it before the next rebuild.
-        Scenes of up to ``wall_lists.SMALL_SCENE`` particles keep every particle on every list (no
-        reallocation, no recompile: the lists' contract there)."""
+        again. The contacts are unchanged: the rows dropped are padding or particles too far from
+        the wall to touch it before the next rebuild. Scenes of up to ``wall_lists.SMALL_SCENE``
+        particles keep every particle on every list (no reallocation, no recompile: the lists'
+        contract there)."""
         if self.n_particles <= wall_lists.SMALL_SCENE:
             return state
         B = state.position.shape[0]
@@ -688,10 +688,10 @@ class Simulation:
         The flag does not say which wall overflowed. In ``seen`` it is a wall whose list is full in
         some member, or that has more particles near it than its capacity; if none is (the crowd
         near a wall has thinned out again since), every list grows. Until session 24 every list
-        grew, by at least 1.1x: on the funnel, each of the ~11 overflows of the pad's list as the
-        heap grew (3 -> 283 rows) also grew the funnel's, which ``tighten_wall_lists`` then cut back,
-        and each overflow cost a recompile and a rerun chunk (13 of them in the first 0.5 s after
-        release, 14-18 s of wall time each)."""
+        grew, by at least 1.1x: on the 6 s funnel run, each overflow of the pad's list as the heap
+        spread (3 -> 283 rows and on) also grew the funnel's (495 -> 953 rows), which
+        ``tighten_wall_lists`` then cut back; 16 overflows 0.16-0.68 s after release, each a
+        recompile and a rerun chunk (7-18 s of wall time for a chunk that otherwise takes 2 s)."""
         grown = []
         for k, ws in enumerate(state.walls):
             W = ws.rows.shape[-1]
