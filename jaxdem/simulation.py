@@ -668,7 +668,7 @@ class Simulation:
             now = int(np.max(np.asarray(self._wall_list_counts(k, local, ws)), initial=0))
             S = wall_lists.slots(wall, ws)
             # never below the wall slots of the floor list (wall_lists.floor_capacity rows of one slot): a pad
-            # cut to its few particles while the sample is still in the funnel overflowed ~11 times, with a
+            # cut to its few particles while the sample is still in the funnel overflowed 16 times, with a
             # recompile each, as the heap spread over it; a mesh's rows hold S slots each, so fewer of them
             floor = max(1, wall_lists.floor_capacity(self.n_particles) // max(S, 1))
             want = max(floor, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
@@ -692,26 +692,23 @@ class Simulation:
         spread (3 -> 283 rows and on) also grew the funnel's (495 -> 953 rows), which
         ``tighten_wall_lists`` then cut back; 16 overflows 0.16-0.68 s after release, each a
         recompile and a rerun chunk (7-18 s of wall time for a chunk that otherwise takes 2 s)."""
-        grown = []
-        for k, ws in enumerate(state.walls):
-            W = ws.rows.shape[-1]
-            now = np.asarray(self._wall_list_counts(k, state, ws))
-            overflowed = seen is None
-            if seen is not None:
-                there = np.asarray(self._wall_list_counts(k, seen, seen.walls[k]))
-                full = np.any(np.all(np.asarray(seen.walls[k].rows) < self.n_particles, axis=-1))
-                overflowed = bool(full or np.max(there, initial=0) > W)
-                now = np.maximum(now, there)
-            grown.append((k, ws, now, overflowed))
-        if not any(o for *_, o in grown):
-            grown = [(k, ws, now, True) for k, ws, now, _ in grown]
+        counts = [np.asarray(self._wall_list_counts(k, state, ws)) for k, ws in enumerate(state.walls)]
+        overflowed = [True] * len(counts)
+        if seen is not None:
+            for k, ws in enumerate(seen.walls):
+                there = np.asarray(self._wall_list_counts(k, seen, ws))
+                full = np.any(np.all(np.asarray(ws.rows) < self.n_particles, axis=-1))
+                overflowed[k] = bool(full or np.max(there, initial=0) > ws.rows.shape[-1])
+                counts[k] = np.maximum(counts[k], there)
+            if not any(overflowed):
+                overflowed = [True] * len(counts)
         return tuple(
             self._refill_wall_list(
                 k, state, ws, wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier)
             )
-            if overflowed
+            if grows
             else ws
-            for k, ws, now, overflowed in grown
+            for k, (ws, now, grows) in enumerate(zip(state.walls, counts, overflowed, strict=True))
         )
 
     @staticmethod
