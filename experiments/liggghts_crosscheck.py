@@ -372,7 +372,8 @@ def template_fields(scene: Scene, files: dict) -> dict:
         "settle_steps": str(scene.settle_steps),
         "main_steps": str(scene.main_steps),
         "record_every": str(scene.record_every),
-        "thermo_every": str(max(1, (scene.settle_steps + scene.main_steps) // 20)),
+        # CPU time at every recorded chunk of jaxdem's (0.02 s): the per-phase wall times (phase_times)
+        "thermo_every": str(scene.record_every),
     }
 
 
@@ -463,6 +464,76 @@ def loop_times(log_text: str) -> list[float]:
     return [float(m) for m in re.findall(r"Loop time of ([0-9.eE+-]+)", log_text)]
 
 
+def thermo_cpu(log_text: str, scene: Scene) -> dict:
+    """LIGGGHTS' CPU clock through the run after release, from its thermo rows (``step atoms ke cpu``,
+    every ``record_every`` steps): ``time_s`` after release and the cumulative ``wall_clock_s`` of
+    the whole run (the settling run's loop time added), the form of jaxdem's ``record``."""
+    runs = re.split(r"^\s*Step\s+Atoms\s+KinEng\s+CPU\s*$", log_text, flags=re.M)
+    settle = loop_times(log_text)[:1]
+    if len(runs) < 3 or not settle:
+        return {"time_s": [], "wall_clock_s": [], "settle_wall_time_s": None}
+    rows = re.findall(r"^\s*(\d+)\s+\d+\s+\S+\s+([0-9.eE+-]+)\s*$", runs[2].split("Loop time")[0], flags=re.M)
+    steps = np.array([int(a) for a, _ in rows], float)
+    cpu = np.array([float(b) for _, b in rows], float)
+    keep = steps > scene.settle_steps
+    return {
+        "time_s": ((steps[keep] - scene.settle_steps) * scene.dt).tolist(),
+        "wall_clock_s": (settle[0] + cpu[keep]).tolist(),
+        "settle_wall_time_s": settle[0],
+    }
+
+
+PHASES = ("settle", "discharge", "heap")
+
+
+def phase_times(record: dict, boundary_s: float, total_s: float) -> dict | None:
+    """Wall time of each phase of one run: ``settle`` (plug closed), ``discharge`` (release to
+    ``boundary_s``) and ``heap`` (the rest, to ``total_s``, the run's wall time), from the cumulative
+    ``wall_clock_s`` at each recorded ``time_s`` (linear interpolation at the boundary).
+    None where the record has no clock (a run from before session 25)."""
+    t = np.asarray(record.get("time_s") or [], float)
+    w = np.asarray([np.nan if x is None else x for x in record.get("wall_clock_s") or []], float)
+    settle = record.get("settle_wall_time_s")
+    if settle is None or t.size == 0 or w.size != t.size or not np.all(np.isfinite(w)):
+        return None
+    at = float(np.interp(boundary_s, np.concatenate([[0.0], t]), np.concatenate([[settle], w])))
+    return {"settle": float(settle), "discharge": at - float(settle), "heap": float(total_s) - at}
+
+
+def add_phase_times(runs: dict) -> None:
+    """Each seed's phase times, in place (``phases``), with one boundary for both codes: the later
+    of their two discharge times (the heap phase is then the same span of simulated time in both)."""
+    if "liggghts" not in runs or "jaxdem" not in runs:
+        return
+    for lig, jax_ in zip(runs["liggghts"], runs["jaxdem"], strict=False):
+        ends = [r["discharge_time_s"] for r in (lig, jax_) if r.get("discharge_time_s") is not None]
+        if not ends:
+            continue
+        boundary = max(ends)
+        lig["phases"] = phase_times(lig.get("cpu_record", {}), boundary, lig["loop_time_s"])
+        jax_["phases"] = phase_times(jax_["record"], boundary, jax_["wall_time_s"])
+        for r in (lig, jax_):
+            r["phase_boundary_s"] = boundary
+
+
+def format_phases(runs: dict) -> str | None:
+    """Mean wall time per phase over the seeds, both codes and their ratio (LIGGGHTS / jaxdem)."""
+    if "liggghts" not in runs or "jaxdem" not in runs:
+        return None
+    pairs = [(a["phases"], b["phases"]) for a, b in zip(runs["liggghts"], runs["jaxdem"], strict=False)]
+    pairs = [(a, b) for a, b in pairs if a and b]
+    if not pairs:
+        return None
+    bound = np.mean([r["phase_boundary_s"] for r in runs["jaxdem"] if r.get("phase_boundary_s") is not None])
+    lines = [f"wall time per phase (mean over {len(pairs)} seed(s); discharge: release to {bound:.3g} s)"]
+    lines.append(f"  {'phase':10s} {'LIGGGHTS [s]':>13s} {'jaxdem [s]':>11s} {'ratio':>7s}")
+    for phase in PHASES:
+        a = float(np.mean([p[0][phase] for p in pairs]))
+        b = float(np.mean([p[1][phase] for p in pairs]))
+        lines.append(f"  {phase:10s} {a:13.1f} {b:11.1f} {a / b if b > 0 else float('nan'):7.3f}")
+    return "\n".join(lines)
+
+
 def run_liggghts(binary: str, scene: Scene, folder: Path, *, timeout_s: float | None = None) -> dict:
     from jaxdem.funnel.measure import at_rest, heap_metrics
 
@@ -510,6 +581,7 @@ def run_liggghts(binary: str, scene: Scene, folder: Path, *, timeout_s: float | 
         "warnings": warnings[:20],
         "version": version.group(1) if version else None,
         "record": record,
+        "cpu_record": thermo_cpu(log_text, scene),
         "folder": str(folder),
     }
 
@@ -798,6 +870,7 @@ def main(argv=None) -> int:
     if args.write_only:
         write_json(json_path, report)
         return 0
+    add_phase_times(runs)
     report["summary"] = summarize(runs)
     report["complete"] = True
     write_json(json_path, report)
@@ -808,6 +881,9 @@ def main(argv=None) -> int:
         f"(mean ± std over seeds)"
     )
     print(format_table(report["summary"]))
+    phases = format_phases(runs)
+    if phases:
+        print("\n" + phases)
     print(f"\nwrote {json_path}")
     return 0
 

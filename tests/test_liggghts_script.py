@@ -213,6 +213,42 @@ def test_parsers(xc, scene, tmp_path):
     assert xc.loop_times("Loop time of 1.5 on 1 procs\nx\nLoop time of 2.25 on 1 procs") == [1.5, 2.25]
 
 
+def test_cpu_clock_and_phase_times(xc, scene):
+    """LIGGGHTS' thermo CPU column becomes the cumulative clock jaxdem records, and the phases split
+    it exactly (settle + discharge + heap = the run's loop time; interpolation is linear)."""
+    s0, dt = scene.settle_steps, scene.dt
+    log = (
+        "Step Atoms KinEng CPU \n       0     120  0  0 \n"
+        f"   {s0}   120  1e-06  2.0 \nLoop time of 2.0 on 1 procs for {s0} steps\n\nunfix plugwall\n"
+        "Step Atoms KinEng CPU \n"
+        f"   {s0}   120  1e-06  0 \n   {s0 + 100}   120  0.01  1.5 \n   {s0 + 200}   119  0.002  3.5 \n"
+        "Loop time of 3.5 on 1 procs for 200 steps\n"
+    )
+    rec = xc.thermo_cpu(log, scene)
+    assert rec["settle_wall_time_s"] == 2.0
+    assert rec["time_s"] == pytest.approx([100 * dt, 200 * dt])  # the release row (CPU 0) dropped
+    assert rec["wall_clock_s"] == pytest.approx([3.5, 5.5])
+    ph = xc.phase_times(rec, 50 * dt, 5.5)  # halfway to the first row: 2.0 + 0.75
+    assert ph == pytest.approx({"settle": 2.0, "discharge": 0.75, "heap": 2.75})
+    assert sum(ph.values()) == pytest.approx(5.5)
+    assert xc.phase_times({"time_s": [0.1], "wall_clock_s": [None], "settle_wall_time_s": 1.0}, 0.05, 2.0) is None
+    assert xc.thermo_cpu("no thermo output", scene)["time_s"] == []
+    runs = {
+        "liggghts": [{"discharge_time_s": 50 * dt, "cpu_record": rec, "loop_time_s": 5.5}],
+        "jaxdem": [
+            {
+                "discharge_time_s": 40 * dt,
+                "record": {"time_s": [100 * dt], "wall_clock_s": [30.0], "settle_wall_time_s": 10.0},
+                "wall_time_s": 50.0,
+            }
+        ],
+    }
+    xc.add_phase_times(runs)  # one boundary for both: the later discharge (LIGGGHTS' here)
+    assert runs["jaxdem"][0]["phases"] == pytest.approx({"settle": 10.0, "discharge": 10.0, "heap": 30.0})
+    table = xc.format_phases(runs)
+    assert "discharge" in table and "0.075" in table  # 0.75 s against 10 s
+
+
 def test_summary_and_table(xc):
     runs = {
         "liggghts": [
@@ -321,3 +357,8 @@ def test_short_real_comparison(tmp_path):
     assert checks["max_rel_radius_diff"] < 1e-9 and checks["max_rel_mass_diff"] < 1e-9
     assert data["summary"]["wall_time_ratio_liggghts_over_jaxdem"] > 0
     assert "wall-time ratio" in proc.stdout
+    for code in ("liggghts", "jaxdem"):  # both clocks recorded: each run's phases add up to its time
+        phases = data["runs"][code][0]["phases"]
+        total = data["runs"][code][0]["loop_time_s" if code == "liggghts" else "wall_time_s"]
+        assert all(v > 0 for v in phases.values()) and sum(phases.values()) == pytest.approx(total)
+    assert "wall time per phase" in proc.stdout

@@ -8,8 +8,12 @@ folder, runs all members as ONE batch and writes:
   aor_image_deg, aor_image_std_deg, heap_height_m, bulk_density_kg_m3,
   discharge_time_s, n_particles, n_on_pad, n_lost, at_rest, params, seed`` and
   more) and, for the run, ``wall_time_s, steps, particle_steps_per_s,
-  versions``, ``complete`` and the configuration. Written atomically; an
-  interrupted run (Ctrl-C) leaves one with ``complete: false``.
+  versions``, ``complete`` and the configuration; ``record`` holds, per chunk
+  after release, ``time_s``, each member's ``fraction_in_funnel`` and
+  ``kinetic_energy_J``, and ``wall_clock_s`` (wall time of the run so far, compiles
+  and host work included: where a run spends its time), plus
+  ``settle_wall_time_s``. Written atomically; an interrupted run (Ctrl-C) leaves
+  one with ``complete: false``.
 * ``heap.png`` (member 0; ``heap_<k>.png`` for the others) with the fitted
   flanks and the formula cone; ``profile.png``; ``discharge.png`` (every member's
   fraction in the funnel and kinetic energy against time: arches show as plateaus);
@@ -465,12 +469,15 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
     frame_every = max(1, n_main // max(1, config.frames - 1))
 
     state = sim.init(params, run.positions)
-    record = {"time_s": [], "fraction_in_funnel": [], "kinetic_energy_J": []}
+    record = {"time_s": [], "fraction_in_funnel": [], "kinetic_energy_J": [], "wall_clock_s": []}
+    record["settle_wall_time_s"] = None
     code = code_fingerprint()
     wall_before = 0.0
     if resume:
         state, meta = checkpoint.load(ckpt_path, sim, state)
         record, wall_before = meta["record"], meta["wall_time_s"]
+        record.setdefault("wall_clock_s", [None] * len(record["time_s"]))  # a checkpoint from before session 25
+        record.setdefault("settle_wall_time_s", None)
         warn_other_code(f"the checkpoint {ckpt_path}", meta.get("code"))
         code = meta.get("code", code)  # the code that ran the steps before the checkpoint
     done = int(np.asarray(state.step)[0])
@@ -501,9 +508,12 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
             done += n
             state = sim.tighten_pair_list(state, total - done)  # e.g. after the heap lost particles over the rim
             state = sim.tighten_wall_lists(state, total - done)  # e.g. the funnel's, once it is empty
+            if done == n_settle:
+                record["settle_wall_time_s"] = wall_before + time.perf_counter() - t0
             if done > n_settle:
                 t = (done - n_settle) * dt
                 record["time_s"].append(t)
+                record["wall_clock_s"].append(wall_before + time.perf_counter() - t0)
                 record["fraction_in_funnel"].append(
                     np.asarray(_fraction_in_funnel(state, masses, geometry.outlet_z_m)).tolist()
                 )
