@@ -149,6 +149,7 @@ class Simulation:
         self.devices = devices
         self._sharded_chunks = {}  # mesh -> jitted shard_map of _chunk
         self._tightened_rebuilds = {}  # half-list capacity -> jitted rebuild at it (tighten_pair_list)
+        self._wall_count_fns = {}  # wall index -> jitted count of the particles near it (_wall_list_counts)
 
     # ------------------------------------------------------------------ set-up
     def _parking_positions(self, spacing: float) -> np.ndarray:
@@ -720,11 +721,16 @@ class Simulation:
         return ws.replace(contact_histogram=jnp.zeros(ws.contact_histogram.shape[:-1] + (grown + 1,), jnp.int32))
 
     def _wall_list_counts(self, k: int, state: State, ws: WallState):
-        wall, aux = self.model.walls[k], self.wall_aux[k]
-        reach = self.skin + self.model.attraction_margin
-        return jax.vmap(lambda w, x, r: wall_lists.count(wall, w, aux, x, r, reach))(
-            ws, jax.lax.stop_gradient(state.position), state.radius
-        )
+        """Particles near wall ``k`` in each member. Jitted once per wall: ``tighten_wall_lists`` asks
+        after every chunk, and op by op the mesh funnel's count took 20 ms (x 315 chunks of a 6 s run)."""
+        count = self._wall_count_fns.get(k)
+        if count is None:
+            wall, aux = self.model.walls[k], self.wall_aux[k]
+            reach = self.skin + self.model.attraction_margin
+            count = self._wall_count_fns[k] = jax.jit(
+                jax.vmap(lambda w, x, r: wall_lists.count(wall, w, aux, x, r, reach))
+            )
+        return count(ws, jax.lax.stop_gradient(state.position), state.radius)
 
     def _refill_wall_list(self, k: int, state: State, ws: WallState, capacity: int) -> WallState:
         """``ws`` with its list rebuilt at ``capacity`` slots for the current positions (history carried)."""
