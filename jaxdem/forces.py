@@ -161,15 +161,32 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
     # each end by its own scatter of [P, 7] (force, torque, contact count; padding goes to segment N,
     # dropped): stacking both ends into one [2P, 7] array first cost more than the second scatter
     count = active.astype(force.dtype)[:, None]
-    in_range = geometry.in_range[:, None]
-    on_i = jnp.where(in_range, jnp.concatenate([force, torque_i, count], axis=-1), 0.0)
-    on_j = jnp.where(in_range, jnp.concatenate([-force, torque_j, count], axis=-1), 0.0)
+    fx, fy, fz, *torques_i, tjx, tjy, tjz, n = _law_columns(geometry.in_range, force, torque_i, torque_j, count)
+    on_i = jnp.stack([fx, fy, fz, *torques_i, n], axis=1)
+    on_j = jnp.stack([-fx, -fy, -fz, tjx, tjy, tjz, n], axis=1)
     total = jax.ops.segment_sum(on_i, jnp.where(valid, i, N), num_segments=N) + jax.ops.segment_sum(
         on_j, jnp.where(valid, j, N), num_segments=N
     )
     ratio, particle = largest_overlap(jnp.where(active, overlap / jnp.minimum(r_i, r_j), 0.0), i)
     new_history = jax.tree_util.tree_map(lambda h: jnp.where(valid[:, None], h, 0.0), new_history)
     return total[:, :3], total[:, 3:6], new_history, (ratio, particle), jnp.round(total[:, 6]).astype(jnp.int32)
+
+
+def _law_columns(in_range, *outputs):
+    """The laws' per-contact outputs ([M, c] each), zero out of range, as the rows of one [sum c, M]
+    array that is computed once (``optimization_barrier``) before the scatters' operands are
+    stacked from its rows.
+
+    Why (session 26, the 6 s cross-check's final heap, P = 3892 pair slots, float32, 2-core
+    machine): stacked as [M, 7] per end, XLA fused the laws' last ~40 operations into each
+    scatter's operand, one loop per end in which every entry evaluates only its own column's
+    expression, so the tail of the contact law ran 7 times per pair and end; those two loops and
+    the walls' one took 1.26 of the step's 2.74 ms in a trace. Computed once, column-major (one
+    vectorisable loop per output row), then stacked: the pair forces took 440-597 instead of
+    608-901 us per call (10 alternating rounds in one process, bit-identical totals). Transposing
+    the [sum c, M] array instead of stacking its rows cost a layout copy per end (145 us each)."""
+    columns = jnp.concatenate([x.T for x in outputs])
+    return jax.lax.optimization_barrier(jnp.where(in_range[None, :], columns, 0.0))
 
 
 def largest_overlap(ratio, particle):
@@ -300,8 +317,7 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
         return pair_interaction(model.law, g, c, h, model.dt, pair_fx)
 
     f, t, h, normal_result = jax.vmap(one)(geometry, constants, history)
-    both = jnp.where(geometry.in_range[:, None], jnp.concatenate([f, t], axis=-1), 0.0)
-    total = jax.ops.segment_sum(both, pid, num_segments=N)
+    total = jax.ops.segment_sum(jnp.stack(list(_law_columns(geometry.in_range, f, t)), axis=1), pid, num_segments=N)
     ratio = largest_overlap(jnp.where(normal_result.active & geometry.in_range, overlap / radius, 0.0), pid)
     sizes = [W * k for W, k, _, _ in layouts]
     parts = [jnp.split(x, list(np.cumsum(sizes)[:-1])) for x in h]
