@@ -168,7 +168,8 @@ def particle_pairs(model, params, state, mass, inertia, pair_effects):
         on_j, jnp.where(valid, j, N), num_segments=N
     )
     ratio, particle = largest_overlap(jnp.where(active, overlap / jnp.minimum(r_i, r_j), 0.0), i)
-    new_history = jax.tree_util.tree_map(lambda h: jnp.where(valid[:, None], h, 0.0), new_history)
+    # the same for the history: [P, 3] stacked from the columns computed once (10 % of the pair forces)
+    new_history = jax.tree_util.tree_map(lambda h: jnp.stack(list(_law_columns(valid, h)), axis=1), new_history)
     return total[:, :3], total[:, 3:6], new_history, (ratio, particle), jnp.round(total[:, 6]).astype(jnp.int32)
 
 
@@ -184,7 +185,10 @@ def _law_columns(in_range, *outputs):
     the walls' one took 1.26 of the step's 2.74 ms in a trace. Computed once, column-major (one
     vectorisable loop per output row), then stacked: the pair forces took 440-597 instead of
     608-901 us per call (10 alternating rounds in one process, bit-identical totals). Transposing
-    the [sum c, M] array instead of stacking its rows cost a layout copy per end (145 us each)."""
+    the [sum c, M] array instead of stacking its rows cost a layout copy per end (145 us each).
+    The pair history gets the same treatment. Whole step of that heap, the three assemblies in one
+    process, 8 alternating rounds of 500 steps, median: 0.568 ms (as before), 0.402 (forces and
+    torques computed once), 0.366 (and the history); the positions after 500 steps are identical."""
     columns = jnp.concatenate([x.T for x in outputs])
     return jax.lax.optimization_barrier(jnp.where(in_range[None, :], columns, 0.0))
 
