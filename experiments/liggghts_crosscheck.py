@@ -67,7 +67,12 @@ It writes ``crosscheck.json`` (every number) under ``--out`` and prints a table:
 heap height, formula AoR atan(H / (d/2)), image-style AoR, discharge time and
 wall time per code (mean and std over seeds), and the wall-time ratio.
 LIGGGHTS runs serially (one process, one core); jaxdem runs one seed at a time
-on whatever JAX device is default, and its wall time includes compilation.
+on whatever JAX device is default, and its wall time includes compilation. The
+jaxdem side keeps XLA's persistent compilation cache as the ``jaxdem`` commands
+do (:mod:`jaxdem.compile_cache`): with a fresh cache the first seed compiles
+every program and later seeds read back the ones they share with it;
+``JAXDEM_COMPILATION_CACHE=off`` compiles everything in every run. The phase
+table prints how much of each phase jaxdem spent tracing and compiling.
 """
 
 from __future__ import annotations
@@ -500,6 +505,18 @@ def phase_times(record: dict, boundary_s: float, total_s: float) -> dict | None:
     return {"settle": float(settle), "discharge": at - float(settle), "heap": float(total_s) - at}
 
 
+def compile_phase_times(record: dict, boundary_s: float, total_s: float | None) -> dict | None:
+    """jaxdem's tracing and compiling per phase (the part of :func:`phase_times` spent on it), from
+    ``compile_clock_s`` / ``settle_compile_s`` of its record; None where they are missing (a run from
+    before session 26, or resumed from such a checkpoint)."""
+    clock = {
+        "time_s": record.get("time_s"),
+        "wall_clock_s": record.get("compile_clock_s"),
+        "settle_wall_time_s": record.get("settle_compile_s"),
+    }
+    return None if total_s is None else phase_times(clock, boundary_s, total_s)
+
+
 def add_phase_times(runs: dict) -> None:
     """Each seed's phase times, in place (``phases``), with one boundary for both codes: the later
     of their two discharge times (the heap phase is then the same span of simulated time in both)."""
@@ -512,6 +529,7 @@ def add_phase_times(runs: dict) -> None:
         boundary = max(ends)
         lig["phases"] = phase_times(lig.get("cpu_record", {}), boundary, lig["loop_time_s"])
         jax_["phases"] = phase_times(jax_["record"], boundary, jax_["wall_time_s"])
+        jax_["compile_phases"] = compile_phase_times(jax_["record"], boundary, jax_.get("compile_time_s"))
         for r in (lig, jax_):
             r["phase_boundary_s"] = boundary
 
@@ -526,11 +544,15 @@ def format_phases(runs: dict) -> str | None:
         return None
     bound = np.mean([r["phase_boundary_s"] for r in runs["jaxdem"] if r.get("phase_boundary_s") is not None])
     lines = [f"wall time per phase (mean over {len(pairs)} seed(s); discharge: release to {bound:.3g} s)"]
-    lines.append(f"  {'phase':10s} {'LIGGGHTS [s]':>13s} {'jaxdem [s]':>11s} {'ratio':>7s}")
+    compiles = [r.get("compile_phases") for r in runs["jaxdem"]]
+    compiles = [c for c in compiles if c] if all(compiles) else []
+    head = f"  {'phase':10s} {'LIGGGHTS [s]':>13s} {'jaxdem [s]':>11s} {'ratio':>7s}"
+    lines.append(head + (f" {'jaxdem compiling [s]':>21s}" if compiles else ""))
     for phase in PHASES:
         a = float(np.mean([p[0][phase] for p in pairs]))
         b = float(np.mean([p[1][phase] for p in pairs]))
-        lines.append(f"  {phase:10s} {a:13.1f} {b:11.1f} {a / b if b > 0 else float('nan'):7.3f}")
+        row = f"  {phase:10s} {a:13.1f} {b:11.1f} {a / b if b > 0 else float('nan'):7.3f}"
+        lines.append(row + (f" {np.mean([c[phase] for c in compiles]):21.1f}" if compiles else ""))
     return "\n".join(lines)
 
 
@@ -630,6 +652,7 @@ def run_jaxdem(scene: Scene, folder: Path, *, progress: bool = False) -> dict:
     return {
         **{k: m[k] for k in keys},
         "wall_time_s": result["wall_time_s"],
+        "compile_time_s": result.get("compile_time_s"),
         "wall_time_with_output_s": wall,
         "steps": result["steps"],
         "complete": result["complete"],
@@ -795,8 +818,20 @@ def main(argv=None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    cache = None
+    if not args.write_only and not args.liggghts_only:
+        from jaxdem.compile_cache import enable as enable_compilation_cache
+
+        cache = enable_compilation_cache()
+        print(
+            f"jaxdem's compilation cache: {cache} (as `jaxdem aor` keeps it; JAXDEM_COMPILATION_CACHE=off compiles "
+            "every program in every run)"
+            if cache
+            else "jaxdem's compilation cache: off (every program is compiled in every run)"
+        )
     report = {
         "settings": settings,
+        "compilation_cache": None if cache is None else str(cache),
         "liggghts_binary": binary,
         "seeds": seeds,
         "runs": {},

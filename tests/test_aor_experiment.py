@@ -67,6 +67,13 @@ def test_result_file_has_every_member_and_key(run_dir):
     )
     assert result["config"]["contact_variant"] == "jaxdem"
     assert result["versions"]["jax"]
+    # the clocks: cumulative per chunk, compiling a part of the wall time (with the suite's cache, the
+    # programs read back also count, as short compiles)
+    rec = result["record"]
+    wall, comp = np.array(rec["wall_clock_s"]), np.array(rec["compile_clock_s"])
+    assert len(comp) == len(rec["time_s"]) and np.all(np.diff(comp) >= 0) and np.all(np.diff(wall) >= 0)
+    assert 0 <= rec["settle_compile_s"] <= comp[0] <= result["compile_time_s"] <= result["wall_time_s"]
+    assert np.all(comp <= wall)
 
 
 def test_mass_is_conserved_and_the_funnel_empties(run_dir):
@@ -167,6 +174,9 @@ def test_interrupted_run_leaves_valid_incomplete_result_and_resumes(tmp_path, so
     after = read_trajectory(out / "trajectory.h5")["time"]
     np.testing.assert_array_equal(after[: len(before)], before)
     assert len(after) > len(before) and np.all(np.diff(after) > 0)
+    # the compile clock continues across the resume as the wall clock does
+    comp = final["record"]["compile_clock_s"]
+    assert None not in comp and np.all(np.diff(comp) >= 0) and comp[-1] <= final["compile_time_s"]
 
 
 def test_arch_criterion_on_recorded_fractions():

@@ -245,8 +245,17 @@ def test_cpu_clock_and_phase_times(xc, scene):
     }
     xc.add_phase_times(runs)  # one boundary for both: the later discharge (LIGGGHTS' here)
     assert runs["jaxdem"][0]["phases"] == pytest.approx({"settle": 10.0, "discharge": 10.0, "heap": 30.0})
+    assert runs["jaxdem"][0]["compile_phases"] is None  # a record without the compile clock
     table = xc.format_phases(runs)
     assert "discharge" in table and "0.075" in table  # 0.75 s against 10 s
+    assert "compiling" not in table
+    # with jaxdem's compile clock: split the same way, printed as a column
+    runs["jaxdem"][0]["record"].update(compile_clock_s=[9.0], settle_compile_s=6.0)
+    runs["jaxdem"][0]["compile_time_s"] = 9.5
+    xc.add_phase_times(runs)
+    assert runs["jaxdem"][0]["compile_phases"] == pytest.approx({"settle": 6.0, "discharge": 1.5, "heap": 2.0})
+    table = xc.format_phases(runs)
+    assert "jaxdem compiling" in table and table.splitlines()[-1].split()[-1] == "2.0"
 
 
 def test_summary_and_table(xc):
@@ -362,3 +371,6 @@ def test_short_real_comparison(tmp_path):
         total = data["runs"][code][0]["loop_time_s" if code == "liggghts" else "wall_time_s"]
         assert all(v > 0 for v in phases.values()) and sum(phases.values()) == pytest.approx(total)
     assert "wall time per phase" in proc.stdout
+    compiling = data["runs"]["jaxdem"][0]["compile_phases"]  # the part of each phase spent compiling
+    assert all(0 <= compiling[k] <= data["runs"]["jaxdem"][0]["phases"][k] for k in compiling)
+    assert "jaxdem compiling" in proc.stdout and data["compilation_cache"]  # the suite's cache folder

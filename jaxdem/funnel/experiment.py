@@ -10,9 +10,10 @@ folder, runs all members as ONE batch and writes:
   more) and, for the run, ``wall_time_s, steps, particle_steps_per_s,
   versions``, ``complete`` and the configuration; ``record`` holds, per chunk
   after release, ``time_s``, each member's ``fraction_in_funnel`` and
-  ``kinetic_energy_J``, and ``wall_clock_s`` (wall time of the run so far, compiles
-  and host work included: where a run spends its time), plus
-  ``settle_wall_time_s``. Written atomically; an interrupted run (Ctrl-C) leaves
+  ``kinetic_energy_J``, ``wall_clock_s`` (wall time of the run so far, compiles
+  and host work included: where a run spends its time) and ``compile_clock_s``
+  (the part of it spent tracing and compiling, :mod:`jaxdem.compile_clock`), plus
+  ``settle_wall_time_s`` and ``settle_compile_s``. Written atomically; an interrupted run (Ctrl-C) leaves
   one with ``complete: false``.
 * ``heap.png`` (member 0; ``heap_<k>.png`` for the others) with the fitted
   flanks and the formula cone; ``profile.png``; ``discharge.png`` (every member's
@@ -67,6 +68,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import checkpoint, distributed, interrupts
+from ..compile_clock import CompileClock
 from ..contact.law import ContactLaw
 from ..errors import ParameterError
 from ..io.results import code_fingerprint, provenance, warn_other_code, write_json
@@ -469,8 +471,8 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
     frame_every = max(1, n_main // max(1, config.frames - 1))
 
     state = sim.init(params, run.positions)
-    record = {"time_s": [], "fraction_in_funnel": [], "kinetic_energy_J": [], "wall_clock_s": []}
-    record["settle_wall_time_s"] = None
+    record = {"time_s": [], "fraction_in_funnel": [], "kinetic_energy_J": [], "wall_clock_s": [], "compile_clock_s": []}
+    record["settle_wall_time_s"] = record["settle_compile_s"] = None
     code = code_fingerprint()
     wall_before = 0.0
     if resume:
@@ -478,6 +480,8 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
         record, wall_before = meta["record"], meta["wall_time_s"]
         record.setdefault("wall_clock_s", [None] * len(record["time_s"]))  # a checkpoint from before session 25
         record.setdefault("settle_wall_time_s", None)
+        record.setdefault("compile_clock_s", [None] * len(record["time_s"]))  # ... from before session 26
+        record.setdefault("settle_compile_s", None)
         warn_other_code(f"the checkpoint {ckpt_path}", meta.get("code"))
         code = meta.get("code", code)  # the code that ran the steps before the checkpoint
     done = int(np.asarray(state.step)[0])
@@ -495,6 +499,12 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
     writer = TrajectoryWriter(traj_path, particles.n, attrs, radius=particles.radius, particle_type=particles.type_id)
     bar = _progress(total, done, progress, f"aor {config.material} B={B}")
     t0 = time.perf_counter()
+    compile_before = meta.get("compile_s") if resume else 0.0  # None: a checkpoint without the clock
+    clock = CompileClock().start()
+
+    def compiled():
+        return None if compile_before is None else compile_before + clock.seconds
+
     complete = False
     try:
         # a resumed run continues its trajectory: the frames up to the checkpoint are kept
@@ -510,10 +520,12 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
             state = sim.tighten_wall_lists(state, total - done)  # e.g. the funnel's, once it is empty
             if done == n_settle:
                 record["settle_wall_time_s"] = wall_before + time.perf_counter() - t0
+                record["settle_compile_s"] = compiled()
             if done > n_settle:
                 t = (done - n_settle) * dt
                 record["time_s"].append(t)
                 record["wall_clock_s"].append(wall_before + time.perf_counter() - t0)
+                record["compile_clock_s"].append(compiled())
                 record["fraction_in_funnel"].append(
                     np.asarray(_fraction_in_funnel(state, masses, geometry.outlet_z_m)).tolist()
                 )
@@ -532,6 +544,7 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
                     "code": code,
                     "record": record,
                     "wall_time_s": wall_before + time.perf_counter() - t0,
+                    "compile_s": compiled(),
                 },
             )
             bar.update(n)
@@ -539,6 +552,7 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
     except KeyboardInterrupt:
         print("\ninterrupted: writing an incomplete result.json")
     finally:
+        clock.stop()
         bar.close()
         writer.close()
     # a Ctrl-C while the final files are written waits until result.json is there (then exits 130)
@@ -546,6 +560,7 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
         write_xdmf(traj_path, out / "trajectory.xdmf")
         wall = wall_before + time.perf_counter() - t0
         result = _result(config, run, state, record, done, n_settle, wall, complete, out)
+        result["compile_time_s"] = compiled()  # of wall_time_s: tracing and compiling (None: unknown)
         write_json(out / "result.json", result)
         if complete:
             (out / "checkpoint.npz").unlink(missing_ok=True)
