@@ -207,12 +207,16 @@ def closest_point_on_triangle(p, a, b, c):
     eps = jnp.finfo(jnp.result_type(p, a)).eps
     degenerate = n2 <= 16 * eps * vdot(ab, ab) * vdot(ac, ac)
     q_face = p - n * safe_divide(vdot(n, p - a), n2)  # projection onto the plane
-    q = jnp.stack([q_face, q_ab, q_bc, q_ca, a, b, c])[code]
-    # Degenerate triangle: nearest of the three edges (codes 1, 2, 3).
-    seg = jnp.stack([q_ab, q_bc, q_ca])
-    k = jnp.argmin(jnp.sum((seg - p) ** 2, axis=-1))
-    q = jnp.where(degenerate, seg[k], q)
-    code = jnp.where(degenerate, (k + 1).astype(jnp.int32), code)
+    # The point of the region, and for a degenerate triangle the nearest of its three edges (codes
+    # 1, 2, 3; the first of equals, as argmin takes it), by selects instead of indexing a stack and an
+    # argmin: batched over [rows, candidates] those became a gather and a variadic reduce with int64
+    # indices, 83 us of a 1.7 ms step on the draining mesh funnel (732 rows x 8 slots, session 26).
+    e_ab, e_bc, e_ca = (vdot(x - p, x - p) for x in (q_ab, q_bc, q_ca))
+    first = (e_ab <= e_bc) & (e_ab <= e_ca)
+    edge = jnp.where(first, EDGE_AB, jnp.where(e_bc <= e_ca, EDGE_BC, EDGE_CA)).astype(jnp.int32)
+    code = jnp.where(degenerate, edge, code)
+    points = (q_face, q_ab, q_bc, q_ca, a, b, c)  # in the order of the codes
+    q = jnp.select([(code == k)[..., None] for k in range(1, 7)], list(points[1:]), q_face)
     return q, code
 
 
