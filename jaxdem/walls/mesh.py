@@ -210,7 +210,8 @@ def closest_point_on_triangle(p, a, b, c):
     # The point of the region, and for a degenerate triangle the nearest of its three edges (codes
     # 1, 2, 3; the first of equals, as argmin takes it), by selects instead of indexing a stack and an
     # argmin: batched over [rows, candidates] those became a gather and a variadic reduce with int64
-    # indices, 83 us of a 1.7 ms step on the draining mesh funnel (732 rows x 8 slots, session 26).
+    # indices (session 26, the mesh funnel 0.5 s after release, 732 rows x 8 candidates: the contacts
+    # took 553 instead of 602 us per call, median of 8 alternating rounds, bit-identical).
     e_ab, e_bc, e_ca = (vdot(x - p, x - p) for x in (q_ab, q_bc, q_ca))
     first = (e_ab <= e_bc) & (e_ab <= e_ca)
     edge = jnp.where(first, EDGE_AB, jnp.where(e_bc <= e_ca, EDGE_BC, EDGE_CA)).astype(jnp.int32)
