@@ -186,8 +186,9 @@ def build_scene(
     jaxdem_funnel: str = "mesh",
 ) -> Scene:
     """jaxdem's prepared run for one seed, with the model rebuilt for the cross-check."""
+    from jaxdem import rungs
     from jaxdem.contact.law import ContactLaw
-    from jaxdem.funnel.experiment import AorConfig, PreparedRun, prepare
+    from jaxdem.funnel.experiment import AorConfig, PreparedRun, fill_top_rung, prepare
     from jaxdem.funnel.scene import build_model
     from jaxdem.simulation import Simulation
 
@@ -206,7 +207,7 @@ def build_scene(
     base = prepare(config)
     particles = base.particles
     dt = float(base.sim.model.dt)
-    fill_top = max(f["fill_top_z_m"] for f in base.fill_info)
+    fill_top = fill_top_rung(config.geometry, max(f["fill_top_z_m"] for f in base.fill_info))
     cdt = rolling_variant == "liggghts"
     law = ContactLaw(
         normal=normal,
@@ -218,7 +219,7 @@ def build_scene(
     )
     model = build_model(
         config.geometry,
-        float(particles.radius.max()),
+        rungs.length_up(float(particles.radius.max())),  # as prepare() does
         dt,
         fill_top_z=fill_top,
         law=law,

@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import rungs
 from ._jaxmd import partition_and_space
 
 
@@ -118,17 +119,39 @@ def allocate_batch(
         occupancy += [int(jnp.max(jnp.sum(fns.allocate(p).idx < p.shape[0], axis=1))) for p in boxed[-1:]]
     worst = int(np.argmax(occupancy))
     base = fns.allocate(boxed[worst], extra_capacity=extra_capacity)
-    if base.idx.shape[1] < min_capacity:
-        cells = base.cell_list_capacity
-        base = fns.allocate(boxed[worst], extra_capacity=extra_capacity + min_capacity - base.idx.shape[1])
-        if cells is not None:
-            # jax-md adds the same extra capacity to every CELL of its cell list, and each particle's
-            # candidates are 27 cells x that capacity: the rows' top-up must not inflate the cells
-            if min_radius:
-                cells = max(cells, dense_cell_capacity(spec, float(min_radius)))
-            base = dataclasses.replace(base, cell_list_capacity=min(cells, base.cell_list_capacity))
+    cells = base.cell_list_capacity
+    # K and the cells' depth are shapes of every compiled program: on rungs, other fills share them
+    want = rungs.capacity(max(min_capacity, base.idx.shape[1]))
+    if base.idx.shape[1] < want:
+        base = fns.allocate(boxed[worst], extra_capacity=extra_capacity + want - base.idx.shape[1])
+    if cells is not None:
+        # jax-md adds the same extra capacity to every CELL of its cell list, and each particle's
+        # candidates are 27 cells x that capacity: the rows' top-up must not inflate the cells
+        if min_radius:
+            cells = max(cells, dense_cell_capacity(spec, float(min_radius)))
+        base = dataclasses.replace(base, cell_list_capacity=rungs.capacity(cells))
+    base = _canonical_cell_list_fns(fns, base)
     lists = [_update(p, base) for p in boxed]
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
+
+
+_CELL_LIST_FNS: dict = {}  # id(neighbour fns) -> (those fns, the cell-list functions of their first allocation)
+
+
+def _canonical_cell_list_fns(fns, nbrs):
+    """``nbrs`` with the cell-list functions of the first list ``fns`` allocated.
+
+    jax-md builds new cell-list closures at every allocation (the same box, cell size and
+    multiplier: the capacity is a field of the list), and the list's pytree carries them, so
+    every reallocated list looked new to ``jit``: the step traced and compiled again even where
+    its shapes had not changed, and a Simulation lent another's programs
+    (:mod:`jaxdem.shared_programs`) could not use them."""
+    if nbrs.cell_list_fn is None:
+        return nbrs
+    held = _CELL_LIST_FNS.get(id(fns))
+    if held is None or held[0] is not fns:
+        _CELL_LIST_FNS[id(fns)] = held = (fns, nbrs.cell_list_fn)
+    return dataclasses.replace(nbrs, cell_list_fn=held[1])
 
 
 @jax.jit
@@ -265,7 +288,8 @@ def pair_capacity(
         radius = np.broadcast_to(np.asarray(radius, float), (len(idx), N))
         counts = [int(_half_mask(row, x, r, reach, np).sum()) for row, x, r in zip(idx, position, radius, strict=True)]
     count = max(counts) if counts else 0
-    return max(min(headroom_capacity(count, multiplier, N, minimum), (N * K) // 2), count)
+    # on a rung (jaxdem.rungs): P is a shape of the compiled step, and other fills then share it
+    return max(min(rungs.capacity(headroom_capacity(count, multiplier, N, minimum)), (N * K) // 2), count)
 
 
 def headroom_capacity(count: int, multiplier: float, n_particles: int, minimum: int = 0) -> int:

@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import distributed, interrupts, neighbors, wall_lists
+from . import distributed, interrupts, neighbors, rungs, shared_programs, wall_lists
 from . import forces as forces_mod
 from .contact.geometry import ContactHistory
 from .contact.jkr import attraction_reach
@@ -59,12 +59,6 @@ TIGHTEN_SLACK = 1.5
 # ... and the slots saved over the steps left (x members) are worth a recompile of the step loop:
 # ~100 ns per pair slot and step on a 2-core CPU, a few seconds per compile
 TIGHTEN_MIN_SLOT_STEPS = 1e8
-
-
-def _round_capacity(want: int) -> int:
-    """``want`` rounded up to 1/8 of a power of two: runs of similar scenes reuse the compiled loop."""
-    step = 2 ** max(0, int(math.log2(want)) - 3)
-    return step * int(math.ceil(want / step))
 
 
 def _tree_where(pred, a, b):
@@ -105,10 +99,13 @@ class Simulation:
         # where the pair history lives: [P] aligned with the half list, or [N, K] on the full rows
         self.pair_history = half_list_supported(model.law)
         self.max_radius = float(radius.max())
-        self.skin = float(model.skin if model.skin is not None else 0.3 * self.max_radius)
+        # the lists' cutoff and skin are constants of every compiled program: sized on the largest radius
+        # rounded up to a rung (at most 1.1 % more), other fills of the same size distribution share them
+        self.list_radius = rungs.length_up(self.max_radius)
+        self.skin = float(model.skin if model.skin is not None else 0.3 * self.list_radius)
         # the half list keeps the pairs whose gap is below this (neighbors.pair_slots)
         self.pair_reach = self.skin + float(model.attraction_margin)
-        cutoff = 2.0 * self.max_radius + model.attraction_margin
+        cutoff = 2.0 * self.list_radius + model.attraction_margin
         self.parking = self._parking_positions(cutoff + self.skin)
         lower = np.minimum(np.asarray(model.domain_lower), self.parking.min(0)) - cutoff
         upper = np.asarray(model.domain_upper) + cutoff
@@ -131,25 +128,65 @@ class Simulation:
         self._nbr_fns = neighbors.make_neighbor_fns(self.spec)
         # a mesh's candidate search reaches radius + skin + attraction margin (``_rebuild``): its face grid
         # is sized on the largest particle
-        search = self.max_radius + self.skin + float(model.attraction_margin)
+        search = self.list_radius + self.skin + float(model.attraction_margin)
         self.wall_aux = tuple(
             (w.device_arrays(self.dtype, search) if wall_lists.is_mesh(w) else w.device_arrays(self.dtype))
             if hasattr(w, "device_arrays")
             else None
             for w in model.walls
         )
-        self._jit_step = jax.jit(self.step)
-        self._jit_chunk = jax.jit(self._chunk)
         self.batch_mode = model.batch_mode or ("map" if jax.default_backend() == "cpu" else "vmap")
         if self.batch_mode not in ("map", "unroll", "vmap"):
             raise ParameterError(f"batch_mode must be 'map', 'unroll' or 'vmap', got '{self.batch_mode}'")
-        self._jit_rebuild = jax.jit(jax.vmap(self._rebuild))
         if devices is not None:
             distributed._check_device_count(devices)
         self.devices = devices
-        self._sharded_chunks = {}  # mesh -> jitted shard_map of _chunk
-        self._tightened_rebuilds = {}  # half-list capacity -> jitted rebuild at it (tighten_pair_list)
-        self._wall_count_fns = {}  # wall index -> jitted count of the particles near it (_wall_list_counts)
+        # a Simulation of the same static scene built earlier in this process lends its compiled programs
+        # (and its neighbour functions, which the lists' pytrees carry): see jaxdem.shared_programs
+        programs = shared_programs.REGISTRY.get_or_add(self._static_key(), self._own_programs)
+        self._nbr_fns = programs.owner._nbr_fns
+        self._jit_step = programs.jit_step
+        self._jit_chunk = programs.jit_chunk
+        self._jit_rebuild = programs.jit_rebuild
+        self._sharded_chunks = programs.sharded_chunks  # mesh -> jitted shard_map of _chunk
+        self._tightened_rebuilds = programs.tightened_rebuilds  # half-list capacity -> jitted rebuild at it
+        self._wall_count_fns = programs.wall_count_fns  # wall index -> jitted count of the particles near it
+
+    # everything the traced code reads from ``self`` (shared_programs: two Simulations whose values agree
+    # run the same programs); radius, type_id and max_radius are read by host-side checks only
+    _static_fields = (
+        "model",
+        "n_particles",
+        "n_types",
+        "dtype",
+        "pair_history",
+        "list_radius",
+        "skin",
+        "pair_reach",
+        "parking",
+        "spec",
+        "wall_aux",
+        "batch_mode",
+        "devices",
+    )
+
+    def _static_key(self):
+        from .effects import get_effect
+
+        effects = tuple(get_effect(name) for name in self.model.effects)  # a plug-in by identity
+        return (
+            (type(self),)
+            + tuple((name, shared_programs.static_key(getattr(self, name))) for name in self._static_fields)
+            + (shared_programs.static_key(effects),)
+        )
+
+    def _own_programs(self) -> shared_programs.Programs:
+        return shared_programs.Programs(
+            owner=self,
+            jit_step=jax.jit(self.step),
+            jit_chunk=jax.jit(self._chunk),
+            jit_rebuild=jax.jit(jax.vmap(self._rebuild)),
+        )
 
     # ------------------------------------------------------------------ set-up
     def _parking_positions(self, spacing: float) -> np.ndarray:
@@ -247,7 +284,7 @@ class Simulation:
         smallest spheres, cells no deeper than such a packing needs (``neighbors.allocate_batch``),
         so that a run that starts loose (a fill, a resumed checkpoint) does not overflow and
         recompile as its particles pack."""
-        r_min = float(self.radius.min())
+        r_min = rungs.length_down(float(self.radius.min()))  # on a rung: K and the cells' depth follow it
         return neighbors.allocate_batch(
             self._nbr_fns,
             self.spec,
@@ -626,7 +663,7 @@ class Simulation:
         used, active = (int(np.max(x)) for x in distributed.gather(_list_use(state.pair_slots, N * K, state.active)))
         # init's headroom over the particles left: parked ones have no pairs
         want = neighbors.headroom_capacity(used, self.spec.capacity_multiplier, active)
-        want = min(_round_capacity(want), max(1, (N * K) // 2))
+        want = min(rungs.capacity(want), max(1, (N * K) // 2))
         B = state.position.shape[0]
         if P < TIGHTEN_SLACK * want or B * (P - want) * steps_left < TIGHTEN_MIN_SLOT_STEPS:
             return state
@@ -673,7 +710,7 @@ class Simulation:
             # recompile each, as the heap spread over it; a mesh's rows hold S slots each, so fewer of them
             floor = max(1, wall_lists.floor_capacity(self.n_particles) // max(S, 1))
             want = max(floor, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
-            want = min(_round_capacity(want), self.n_particles)
+            want = min(rungs.capacity(want), self.n_particles)
             if W < TIGHTEN_SLACK * want or B * (W - want) * S * steps_left < TIGHTEN_MIN_SLOT_STEPS:
                 continue
             walls[k] = self._refill_wall_list(k, local, ws, want)
@@ -705,7 +742,13 @@ class Simulation:
                 overflowed = [True] * len(counts)
         return tuple(
             self._refill_wall_list(
-                k, state, ws, wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier)
+                k,
+                state,
+                ws,
+                min(
+                    wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier),
+                    self.n_particles,
+                ),
             )
             if grows
             else ws
@@ -853,7 +896,7 @@ class Simulation:
                 capacity = max(
                     ws.rows.shape[-1],
                     wall_lists.floor_capacity(self.n_particles),
-                    int(math.ceil(self.spec.capacity_multiplier * int(now.max(initial=0)))) + 1,
+                    rungs.capacity(int(math.ceil(self.spec.capacity_multiplier * int(now.max(initial=0)))) + 1),
                 )
             else:
                 capacity = wall_lists.disabled_capacity(self.n_particles, ws.rows.shape[-1])

@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import rungs
 from .contact.geometry import ContactHistory
 from .neighbors import remap_slots
 
@@ -162,6 +163,7 @@ def empty(batch: int, capacity: int, n_particles: int, n_slots: int, dtype):
 
 
 def grown_capacity(old: int, counts, grow: float, multiplier: float) -> int:
-    """New capacity after an overflow: ``grow`` x the old one, at least ``multiplier`` x the count now."""
+    """New capacity after an overflow: ``grow`` x the old one, at least ``multiplier`` x the count now, on a
+    rung (:func:`jaxdem.rungs.capacity`: the rows are a shape of the compiled step)."""
     now = int(np.max(np.asarray(counts))) if np.size(counts) else 0
-    return max(int(math.ceil(old * grow)) + 1, int(math.ceil(multiplier * now)) + 1)
+    return rungs.capacity(max(int(math.ceil(old * grow)) + 1, int(math.ceil(multiplier * now)) + 1))

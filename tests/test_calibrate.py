@@ -147,7 +147,10 @@ def test_soft_height_and_slope_of_a_known_cone():
 def test_window_derivative_equals_finite_differences(tmp_path):
     """Forward-mode derivative of the soft observables over a 40-step window against central
     differences of the same deterministic window (float64, h = 1e-6 of the value): over so short
-    a window the dynamics are smooth, so they agree to 1e-4 relative (FD truncation and round-off)."""
+    a window the dynamics are smooth, so they agree to 1e-4 relative (FD truncation), plus the
+    resolution of the differences themselves: a component far below the others (the slope's
+    derivative in friction, ~5e-10 against ~1e-7) is resolved only to ~ulp(observable) / 2h, which
+    for a slope near 0.7 is ~1e-10 (session 27: 1.1e-11 off, 1.6 % of that component)."""
     from calibrate.problem import from_config
     from calibrate.rollout import WindowGradient, forward
     from calibrate.scene import build_scene, member_theta
@@ -172,9 +175,11 @@ def test_window_derivative_equals_finite_differences(tmp_path):
         up, down = theta.copy(), theta.copy()
         up[0, p] += h
         down[0, p] -= h
-        numeric = (soft(up) - soft(down)) / (2 * h)
-        scale = np.abs(numeric) + 1e-3 * np.abs(numeric).max() + 1e-30
-        assert np.all(np.abs(d[:, p] - numeric) / scale < 1e-4), (p, d[:, p], numeric)
+        f_up, f_down = soft(up), soft(down)
+        numeric = (f_up - f_down) / (2 * h)
+        resolution = np.spacing(np.maximum(np.abs(f_up), np.abs(f_down))) / h  # one ulp of each difference
+        allowed = 1e-4 * (np.abs(numeric) + 1e-3 * np.abs(numeric).max()) + resolution
+        assert np.all(np.abs(d[:, p] - numeric) <= allowed), (p, d[:, p], numeric, allowed)
 
 
 # ------------------------------------------------------------- end to end

@@ -530,8 +530,9 @@ def test_a_pair_effect_acting_across_gaps_widens_the_neighbour_reach():
         ],
     )
     run = prepare(config)
-    # the longest member's reach, with the same 1.5x headroom as the JKR attraction's
-    assert run.sim.model.attraction_margin == pytest.approx(1.5 * 2e-3)
+    # the longest member's reach, with the same 1.5x headroom as the JKR attraction's, rounded up to a
+    # quarter-octave rung (jaxdem.rungs: nearby reaches share compiled programs)
+    assert 1.5 * 2e-3 <= run.sim.model.attraction_margin <= 1.5 * 2e-3 * 2**0.25
     # the Python API: a model whose margin does not cover the reach is refused, naming the fix
     narrow = Simulation(
         dataclasses.replace(run.sim.model, attraction_margin=1e-3), run.particles.radius, run.particles.type_id

@@ -67,7 +67,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from .. import checkpoint, distributed, interrupts
+from .. import checkpoint, distributed, interrupts, rungs
 from ..compile_clock import CompileClock
 from ..contact.law import ContactLaw
 from ..errors import ParameterError
@@ -332,11 +332,13 @@ def prepare(config: AorConfig) -> PreparedRun:
         [material_params(mat, particles, m.get("params"), effects=member_effects(config, m)) for m in config.members]
     )
     warnings += cohesive_arching_warnings(params, particles, geometry, [m.get("label", "") for m in config.members])
-    dt = choose_time_step(params, particles.radius, particles.type_id, config.rayleigh_fraction)
+    # on a rung below the Rayleigh fraction asked for (at most 1.1 % shorter): dt is a constant of the compiled
+    # programs, and the fills of other seeds (other smallest particles) then share them (jaxdem.rungs)
+    dt = rungs.length_down(choose_time_step(params, particles.radius, particles.type_id, config.rayleigh_fraction))
     seeds = [int(m.get("seed", 0)) for m in config.members]
     fills = [random_packing(geometry, particles.radius, seed=s) for s in seeds]
     positions = np.stack([f[0] for f in fills])
-    fill_top = max(f[1]["fill_top_z_m"] for f in fills)
+    fill_top = fill_top_rung(geometry, max(f[1]["fill_top_z_m"] for f in fills))
     try:
         law = ContactLaw.variant(config.contact_variant, normal="jkr", rolling=config.rolling)
     except ValueError as e:
@@ -344,7 +346,7 @@ def prepare(config: AorConfig) -> PreparedRun:
     margin = _attraction_margin(params, particles)
     model = build_model(
         geometry,
-        float(particles.radius.max()),
+        rungs.length_up(float(particles.radius.max())),
         dt,
         fill_top_z=fill_top,
         law=law,
@@ -402,7 +404,14 @@ def _attraction_margin(params, particles) -> float:
     from ..effects import effect_reach
 
     reach = max(attraction_reach(params, float(particles.radius.max())), effect_reach(params.effects))
-    return max(1.5 * reach, 1e-3 * float(particles.radius.min()))
+    # a constant of the compiled programs: on a quarter-octave rung, nearby surface energies share them
+    return rungs.length_up(max(1.5 * reach, 1e-3 * float(particles.radius.min())), per_octave=4)
+
+
+def fill_top_rung(geometry: FunnelGeometry, fill_top_z: float) -> float:
+    """The top of the fills, its height above the pad rounded up to a rung (the domain's top, a constant
+    of the compiled programs, then agrees between fills of other seeds)."""
+    return geometry.pad_z_m + rungs.length_up(max(fill_top_z - geometry.pad_z_m, 1e-6))
 
 
 def _fraction_in_funnel(state, masses, outlet_z):
