@@ -4,7 +4,9 @@ Contract: a :class:`Model` never changes during a run and is not traced: laws
 (:class:`~jaxdem.contact.law.ContactLaw`), walls, enabled effects, time step,
 gravity, the domain, the neighbour skin and the attraction margin. Changing any
 of them recompiles; changing a parameter in :class:`~jaxdem.params.Params`
-does not. Particles leaving the domain (or falling below ``remove_below_z``)
+does not. Two Simulations whose models are equal field by field (and whose
+other static sizes agree) run the same compiled programs
+(:mod:`jaxdem.shared_programs`). Particles leaving the domain (or falling below ``remove_below_z``)
 are removed: deactivated and parked outside the scene, their count reported.
 """
 
