@@ -13,9 +13,17 @@ The folder is ``$JAXDEM_COMPILATION_CACHE`` if set (``off``, ``0`` or an empty
 value switch the cache off), else ``$XDG_CACHE_HOME/jaxdem/xla`` (default
 ``~/.cache/jaxdem/xla``). Entries are keyed by JAX on the program, the compile
 options, the devices and the jax/jaxlib versions, so a stale entry is never
-used; deleting the folder is always safe. Only programs that took at least
-``min_compile_s`` to compile are stored (small ones are cheaper to compile than
-to read).
+used; deleting the folder is always safe. Every program is stored, the small
+ones too (``min_compile_s`` = 0): a funnel run also compiles some 400 small
+programs outside its chunks (the list reallocations and refills, jax-md's
+allocation, the result's metrics: eager operations, one program each), and
+reading them back is cheaper than compiling them. Measured in session 28 on the
+1946-particle cross-check scene run to 1.5 s after release (`runs/s28`), in a
+new process with the cache warm: 166.8 s against 183.3 s with only the programs
+of 0.5 s or more stored (164.3 against 180.5 s in a second pair); with the cache
+empty, storing them all cost nothing measurable (205.8 against 211.5 s). The
+folder then holds ~420 entries (13 MB) for that scene, and it is not trimmed:
+JAX's size limit needs the ``filelock`` package, which jaxdem does not pull in.
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ def cache_dir() -> Path | None:
     return Path(base) / "jaxdem" / "xla"
 
 
-def enable(min_compile_s: float = 0.5) -> Path | None:
+def enable(min_compile_s: float = 0.0) -> Path | None:
     """Switch the persistent cache on (idempotent); returns its folder, or None if off or unusable."""
     path = cache_dir()
     if path is None:

@@ -28,7 +28,7 @@ def pytest_configure(config):
         import tempfile
 
         config._jaxdem_cache = os.environ["JAXDEM_COMPILATION_CACHE"] = tempfile.mkdtemp(prefix="jaxdem-test-xla-")
-    compile_cache.enable(min_compile_s=0.3)
+    compile_cache.enable()  # every program, the small ones too, as the commands keep them
 
 
 # Seconds each module's default tests took (session 7, `--durations`, 2 workers): the longest go
