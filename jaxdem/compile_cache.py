@@ -20,7 +20,7 @@ allocation, the result's metrics: eager operations, one program each), and
 reading them back is cheaper than compiling them. Measured in session 28 on the
 1946-particle cross-check scene run to 1.5 s after release (`runs/s28`), in a
 new process with the cache warm: 166.8 s against 183.3 s with only the programs
-of 0.5 s or more stored (164.3 against 180.5 s in a second pair); with the cache
+of 0.5 s or more stored (162.4 against 176.1 s with the two run in the other order); with the cache
 empty, storing them all cost nothing measurable (205.8 against 211.5 s). The
 folder then holds ~420 entries (13 MB) for that scene, and it is not trimmed:
 JAX's size limit needs the ``filelock`` package, which jaxdem does not pull in.
