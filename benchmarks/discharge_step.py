@@ -81,14 +81,9 @@ def main(argv=None) -> int:
         f"wall rows {[int(ws.rows.shape[-1]) for ws in state.walls]}"
     )
 
-    chunk_times, rebuilds = [], 0
-    for _ in range(5):
-        t0 = time.perf_counter()
-        end = sim._jit_chunk(params, state, args.steps)
-        jax.block_until_ready(end)
-        chunk_times.append(time.perf_counter() - t0)
-        rebuilds = int(end.n_rebuilds[0] - state.n_rebuilds[0])
-    per_step = 1e3 * float(np.median(chunk_times[1:])) / args.steps
+    end = sim._jit_chunk(params, state, args.steps)
+    rebuilds = int(end.n_rebuilds[0] - state.n_rebuilds[0])
+    per_step = _median_ms(sim._jit_chunk, params, state, args.steps, reps=4)[0] / args.steps
     print(f"step in a chunk of {args.steps}: {per_step:.3f} ms ({rebuilds} rebuilds)")
 
     spec, reach = sim.spec, sim.skin + sim.model.attraction_margin

@@ -18,7 +18,7 @@ ones too (``min_compile_s`` = 0): a funnel run also compiles some 400 small
 programs outside its chunks (the list reallocations and refills, jax-md's
 allocation, the result's metrics: eager operations, one program each), and
 reading them back is cheaper than compiling them. Measured in session 28 on the
-1946-particle cross-check scene run to 1.5 s after release (`runs/s28`), in a
+1946-particle cross-check scene run to 1.5 s after release (``run_aor``, seed 2), in a
 new process with the cache warm: 166.8 s against 183.3 s with only the programs
 of 0.5 s or more stored (162.4 against 176.1 s with the two run in the other order); with the cache
 empty, storing them all cost nothing measurable (205.8 against 211.5 s). The
