@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     parts = {
         "rebuild, all lists": (jax.jit(jax.vmap(sim._rebuild)), (state,)),
         "  jax-md update of the rows": (
-            jax.jit(jax.vmap(lambda s: s.nbrs.update(neighbors.to_box(spec, s.position)))),
+            jax.jit(jax.vmap(lambda s: neighbors.update_rows(spec, s.nbrs, neighbors.to_box(spec, s.position)))),
             (state,),
         ),
         "  half-list slots": (

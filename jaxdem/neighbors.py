@@ -30,6 +30,7 @@ Contract:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -131,7 +132,7 @@ def allocate_batch(
             cells = max(cells, dense_cell_capacity(spec, float(min_radius)))
         base = dataclasses.replace(base, cell_list_capacity=rungs.capacity(cells))
     base = _canonical_cell_list_fns(fns, base)
-    lists = [_update(p, base) for p in boxed]
+    lists = [_update(spec, p, base) for p in boxed]
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
 
 
@@ -154,9 +155,55 @@ def _canonical_cell_list_fns(fns, nbrs):
     return dataclasses.replace(nbrs, cell_list_fn=held[1])
 
 
-@jax.jit
-def _update(position, nbrs):
-    return nbrs.update(position)
+@functools.partial(jax.jit, static_argnums=0)
+def _update(spec, position, nbrs):
+    return update_rows(spec, nbrs, position)
+
+
+def _neighbouring_cells() -> np.ndarray:
+    return np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], np.int32)
+
+
+def update_rows(spec: NeighborSpec, nbrs, position):
+    """The Dense list ``nbrs`` rebuilt for ``position`` (boxed, see :func:`to_box`): jax-md's cell
+    list bins the particles, and the rows are gathered from the 27 neighbouring cells here.
+
+    The same pairs as ``nbrs.update(position)``, in ascending partner id within each row instead of
+    jax-md's cell order, with the same overflow bits (a cell over its capacity, a row with more
+    than K partners). Why not jax-md's own: it computes every candidate's distance twice and
+    compacts the 27 x cell-capacity candidates of each row into K slots with a scatter, which on
+    the CPU is a serial loop; here the distance is computed once and the K nearest-id partners
+    are picked with ``lax.top_k``. Measured on the cross-check funnel 0.5 s after release (1946
+    particles, K = 18, 8 slots per cell, 22 218 cells): 9.3 ms for jax-md's update, 4.7 ms for
+    this one, the same sets of pairs. All-pairs lists (no cell list) and other formats use
+    jax-md's update."""
+    partition, _ = partition_and_space()
+    N, dim = position.shape
+    dense = nbrs.format is partition.NeighborListFormat.Dense
+    if nbrs.cell_list_fn is None or not dense or N >= 2**24:  # ids keyed as float32 below: exact under 2^24
+        return nbrs.update(position)
+    K = nbrs.idx.shape[1]
+    cl = nbrs.cell_list_fn.update(position, nbrs.cell_list_capacity)
+    grid = cl.id_buffer.shape[:dim]  # (z, y, x) cells; particle_cell_id is (x, y, z)
+    C = cl.id_buffer.shape[dim]
+    per_side = jnp.asarray(grid[::-1], jnp.int32)
+    cells = jnp.mod(cl.particle_cell_id[:, None, :] + jnp.asarray(_neighbouring_cells())[None], per_side)
+    flat_cell = jnp.sum(cells * jnp.asarray([1, grid[2], grid[2] * grid[1]], jnp.int32), axis=-1).reshape(-1)
+    ids = cl.id_buffer.reshape(-1, C)[flat_cell].reshape(N, 27 * C)
+    near = cl.position_buffer.reshape(-1, C, dim)[flat_cell].reshape(N, 27 * C, dim)
+    d2 = jnp.sum((near - position[:, None, :]) ** 2, axis=-1)
+    reach = spec.cutoff + spec.skin  # the list radius; jax-md's cells are at least this wide
+    hit = (d2 < reach * reach) & (ids < N) & (ids != jnp.arange(N, dtype=ids.dtype)[:, None])
+    # the K smallest partner ids of each row: top_k of minus the id, misses keyed below every id
+    key = jnp.where(hit, -ids.astype(jnp.float32), -float(N))
+    if key.shape[1] < K:  # rows wider than the candidates (a list topped up past 27 cells' worth)
+        key = jnp.pad(key, ((0, 0), (0, K - key.shape[1])), constant_values=-float(N))
+    top, _ = jax.lax.top_k(key, K)
+    idx = (-top).astype(jnp.int32)
+    count = jnp.sum(hit, axis=1)
+    error = nbrs.error.update(partition.PartitionErrorCode.CELL_LIST_OVERFLOW, cl.did_buffer_overflow)
+    error = error.update(partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW, jnp.max(count) > K)
+    return dataclasses.replace(nbrs, idx=idx, reference_position=position, error=error)
 
 
 def all_pairs_is_cheaper(spec: NeighborSpec, n_particles: int) -> bool:

@@ -365,7 +365,7 @@ class Simulation:
     def _rebuild(self, state: State, pair_capacity: int | None = None) -> State:
         """Fresh lists for the current positions; ``pair_capacity`` (static): another size for the
         half list (default: its present one)."""
-        nbrs = state.nbrs.update(neighbors.to_box(self.spec, state.position))
+        nbrs = neighbors.update_rows(self.spec, state.nbrs, neighbors.to_box(self.spec, state.position))
         P = state.pair_slots.shape[-1] if pair_capacity is None else pair_capacity
         pair_slots, pairs_over = neighbors.pair_slots(nbrs.idx, P, state.position, state.radius, self.pair_reach)
         history = self._carry_history(state.nbrs.idx, state.pair_slots, nbrs.idx, pair_slots, state.history)
