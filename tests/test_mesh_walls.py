@@ -439,3 +439,38 @@ def test_face_grid_search_finds_the_candidates_of_the_search_over_every_face():
     assert bool(mesh_candidates(pos, radii, arrays, 64, 2 * reach + radius)[1])
     # a coarse mesh, whose faces each cross most cells, is searched face by face
     assert face_grid.build(TriangleMesh.from_trimesh(trimesh.creation.box()).triangles(), 0.1) is None
+
+
+def test_face_grid_search_skips_far_spheres_and_answers_in_the_spheres_order():
+    """The grid search searches only the chunks of spheres whose cells list faces
+    (``mesh._grid_candidates``): with most spheres far from the mesh, shuffled among the near
+    ones, every sphere still gets the candidates of the search over every face, in its own
+    row (the partition is undone exactly), one member or a ``vmap``-ed batch (where both branches
+    of the skip run). Exact: integer face ids."""
+    from jaxdem.walls import mesh as mesh_module
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    m = TriangleMesh.from_trimesh(sphere)
+    reach, radius = 0.02, 0.1
+    arrays = m.device_arrays(jnp.float64, search_cutoff=radius + reach)
+    rng = np.random.default_rng(11)
+    d = rng.normal(size=(70, 3))
+    near = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.95, 1.05, size=(70, 1))
+    far = rng.uniform(4.0, 6.0, size=(3 * mesh_module.NEAR_CHUNK, 3))  # outside the grid: whole chunks skipped
+    pos = np.vstack([near, far])[rng.permutation(70 + len(far))]
+    radii = jnp.asarray(rng.uniform(0.5, 1.0, len(pos)) * radius)
+    want, _ = mesh_candidates(jnp.asarray(pos), radii, m.device_arrays(jnp.float64), 16, reach)
+    got, over = mesh_candidates(jnp.asarray(pos), radii, arrays, 16, reach)
+    want, got = np.asarray(want), np.asarray(got)
+    assert not bool(over) and np.sum(want < m.n_faces) > 70
+    # the same set per sphere (faces at equal distance, sharing the closest point, may swap places)
+    np.testing.assert_array_equal(np.sort(got, axis=1), np.sort(want, axis=1))
+    # and exactly each sphere's own grid search: the near spheres alone (no chunk skipped), row by row
+    close = np.flatnonzero(np.linalg.norm(pos, axis=1) < 2.0)
+    alone, _ = mesh_candidates(jnp.asarray(pos[close]), radii[close], arrays, 16, reach)
+    np.testing.assert_array_equal(got[close], np.asarray(alone))
+    assert np.all(np.delete(got, close, axis=0) == m.n_faces)
+    batch = jnp.stack([jnp.asarray(pos), jnp.asarray(pos[::-1])])
+    got_b, _ = jax.vmap(lambda p, r: mesh_candidates(p, r, arrays, 16, reach))(batch, jnp.stack([radii, radii[::-1]]))
+    np.testing.assert_array_equal(np.asarray(got_b[0]), got)
+    np.testing.assert_array_equal(np.asarray(got_b[1]), got[::-1])

@@ -262,10 +262,58 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
         return idx.astype(jnp.int32), over
 
     radii = jax.lax.stop_gradient(radii).astype(positions.dtype)
-    width = n_faces if mesh.grid is None else mesh.grid.faces.shape[-1]
-    chunk = max(1, min(positions.shape[0], 2**21 // width))
-    idx, over = jax.lax.map(lambda x: one(*x), (positions, radii), batch_size=chunk)
-    return idx, jnp.any(over)
+    if mesh.grid is None:
+        chunk = max(1, min(positions.shape[0], 2**21 // n_faces))
+        idx, over = jax.lax.map(lambda x: one(*x), (positions, radii), batch_size=chunk)
+        return idx, jnp.any(over)
+    idx, over = _grid_candidates(one, positions, radii, mesh.grid, n_faces, capacity)
+    # a sphere searching beyond the grid's distance is flagged wherever it is (its cell's list may lack faces
+    # it reaches): the skipped spheres included
+    beyond = jnp.maximum(radii + reach, 0.0) > 1.005 * mesh.grid.cutoff.astype(positions.dtype)
+    return idx, over | jnp.any(beyond)
+
+
+NEAR_CHUNK = 128  # spheres searched together; a chunk without one near the mesh is skipped
+
+
+def _grid_candidates(one, positions, radii, grid, n_faces: int, capacity: int):
+    """:func:`mesh_candidates` with a face grid: only chunks of spheres whose cells list faces are searched.
+
+    Most spheres of a scene are far from its mesh (a funnel's heap on the pad, the stream below the
+    outlet), and their cells list no face, so their answer is known: no candidate. The spheres whose
+    cells list faces are put first (a stable partition, so the search order is the spheres' own), the
+    search runs in chunks of :data:`NEAR_CHUNK` under a ``lax.cond`` that skips chunks with none of
+    them, and the answers go back to the spheres' order. Where the cond runs as a real branch (one
+    member, or members one after another: ``batch_mode`` map or unroll) that skips the far spheres'
+    closest-point tests; under ``vmap`` both branches run and the answer is the same. Measured on the
+    LIGGGHTS cross-check's funnel (96 faces, lists of 13; 1946 spheres, 2-core CPU, one process
+    alternating the two): settled in the blocked funnel (730 spheres near faces) 2.61 -> 1.67 ms,
+    0.5 s after release (526 near) 2.60 -> 1.48 ms, every sphere far (the heap phase) 0.3 ms; the
+    same candidates. Chunks of 64, 256 and 512 were slower (per-chunk overhead, or chunks half
+    empty of near spheres)."""
+    N = positions.shape[0]
+    first_face = jax.vmap(lambda p: face_grid.faces_near(grid, p, n_faces)[0])(positions)
+    near = first_face < n_faces
+    # a stable partition, near spheres first: sphere i goes to place back[i] (no sort: two running counts)
+    n_near = jnp.sum(near, dtype=jnp.int32)
+    back = jnp.where(near, jnp.cumsum(near, dtype=jnp.int32) - 1, n_near + jnp.cumsum(~near, dtype=jnp.int32) - 1)
+    order = jnp.zeros((N,), jnp.int32).at[back].set(jnp.arange(N, dtype=jnp.int32))
+    c = min(NEAR_CHUNK, N)
+    n_chunks = -(-N // c)
+    pad = n_chunks * c - N
+    rows = jnp.pad(order, (0, pad), constant_values=0).reshape(n_chunks, c)
+    live = jnp.pad(near[order], (0, pad), constant_values=False).reshape(n_chunks, c)
+
+    def search(chunk):
+        at, alive = chunk
+        idx, over = jax.vmap(one)(positions[at], radii[at])
+        return jnp.where(alive[:, None], idx, n_faces), over & alive
+
+    def skip(chunk):
+        return jnp.full((c, capacity), n_faces, jnp.int32), jnp.zeros((c,), bool)
+
+    idx, over = jax.lax.map(lambda ch: jax.lax.cond(jnp.any(ch[1]), search, skip, ch), (rows, live))
+    return idx.reshape(-1, capacity)[back], jnp.any(over)
 
 
 def _dedup(fid, ids7, point, real, in_range, tol, n_faces):
