@@ -21,6 +21,10 @@ Session 28 (2-core AMD EPYC without AVX-512, seed 2, 0.5 s after release, 1846 p
 a rebuild 10.1 and 11.0 ms, of it jax-md's update 12.5 and 6.6 ms and the funnel mesh's list
 4.6 and 3.1 ms when compiled alone. The machine's speed drifts that much: compare figures
 from one sitting only.
+
+Session 29, the same state, the session-28 code (a worktree at ``a69dd31``) and the rows' new
+update (``neighbors.update_rows``, commit ``3db0040``) one after the other: 1.473 against 1.405 ms
+per step; a rebuild 16.5 against 9.4 ms, of it the rows' update 11.1 against 3.5 ms.
 """
 
 from __future__ import annotations
