@@ -4,9 +4,12 @@ Contract:
 
 * The list holds every pair closer than ``cutoff + skin`` (cutoff = 2 R_max +
   attraction margin), in jax-md's Dense format (idx [N, K], padding = N).
-* jax-md is built with ``dr_threshold = 0`` so that its ``update`` always
-  rebuilds; *we* decide when: a rebuild is needed once any particle of any batch
-  member has moved more than skin/2 since the last build. Under ``vmap`` this is
+* A rebuild (:func:`update_rows`) bins the particles with jax-md's cell list and
+  fills the rows itself (one distance test per candidate, ``lax.top_k``: the same
+  pairs as jax-md's update, at half its cost); all-pairs lists use jax-md's update,
+  built with ``dr_threshold = 0`` so that it always rebuilds. *We* decide when:
+  a rebuild is needed once any particle of any batch member has moved more than
+  skin/2 since the last build. Under ``vmap`` this is
   one scalar decision for the whole batch (``lax.cond`` outside the ``vmap``), so
   a batch does not rebuild every step (a naive ``vmap`` of jax-md's own update
   turns its ``cond`` into a ``select`` that rebuilds every member every step).
