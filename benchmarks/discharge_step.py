@@ -9,8 +9,9 @@ the median printed in milliseconds:
 
 * a chunk of ``--steps`` steps (the per-step cost as a run sees it, rebuilds included) and the
   rebuilds it made;
-* one rebuild of every list (``Simulation._rebuild``) and, apart, its parts: jax-md's update of
-  the rows, the half list's slots, the history carried onto them, and each wall's list;
+* one rebuild of every list (``Simulation._rebuild``) and, apart, its parts: the update of
+  the rows (``neighbors.update_rows``), the half list's slots, the history carried onto them,
+  and each wall's list;
 * one step without a rebuild (``Simulation._advance``), compiled alone, so with the copies a
   program boundary costs: an upper bound of the step's share.
 
@@ -94,7 +95,7 @@ def main(argv=None) -> int:
     P = state.pair_slots.shape[-1]
     parts = {
         "rebuild, all lists": (jax.jit(jax.vmap(sim._rebuild)), (state,)),
-        "  jax-md update of the rows": (
+        "  update of the rows": (
             jax.jit(jax.vmap(lambda s: neighbors.update_rows(spec, s.nbrs, neighbors.to_box(spec, s.position)))),
             (state,),
         ),

@@ -255,11 +255,7 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
         score, at = jax.lax.top_k(jnp.where(inside, -d2, -jnp.inf), m)
         idx = jnp.where(score > -jnp.inf, at if faces is None else faces[at], n_faces)
         idx = jnp.pad(idx, (0, capacity - m), constant_values=n_faces)
-        over = jnp.sum(inside) > capacity
-        if faces is not None:  # a search beyond the grid's distance could miss faces: flagged, never answered short
-            # (the lists hold 1 % beyond it; half of that absorbs the rounding of radius + reach)
-            over = over | (cutoff > 1.005 * mesh.grid.cutoff.astype(cutoff.dtype))
-        return idx.astype(jnp.int32), over
+        return idx.astype(jnp.int32), jnp.sum(inside) > capacity
 
     radii = jax.lax.stop_gradient(radii).astype(positions.dtype)
     if mesh.grid is None:
@@ -267,8 +263,9 @@ def mesh_candidates(positions, radii, mesh: MeshArrays, capacity: int, reach):
         idx, over = jax.lax.map(lambda x: one(*x), (positions, radii), batch_size=chunk)
         return idx, jnp.any(over)
     idx, over = _grid_candidates(one, positions, radii, mesh.grid, n_faces, capacity)
-    # a sphere searching beyond the grid's distance is flagged wherever it is (its cell's list may lack faces
-    # it reaches): the skipped spheres included
+    # a search beyond the grid's distance could miss faces: flagged, never answered short, wherever the
+    # sphere is (skipped ones included). The lists hold 1 % beyond it; half of that absorbs the rounding
+    # of radius + reach.
     beyond = jnp.maximum(radii + reach, 0.0) > 1.005 * mesh.grid.cutoff.astype(positions.dtype)
     return idx, over | jnp.any(beyond)
 
@@ -304,10 +301,9 @@ def _grid_candidates(one, positions, radii, grid, n_faces: int, capacity: int):
     rows = jnp.pad(order, (0, pad), constant_values=0).reshape(n_chunks, c)
     live = jnp.pad(near[order], (0, pad), constant_values=False).reshape(n_chunks, c)
 
-    def search(chunk):
-        at, alive = chunk
-        idx, over = jax.vmap(one)(positions[at], radii[at])
-        return jnp.where(alive[:, None], idx, n_faces), over & alive
+    def search(chunk):  # a far sphere in a searched chunk finds no face by itself; padding rows repeat sphere 0
+        at, _ = chunk
+        return jax.vmap(one)(positions[at], radii[at])
 
     def skip(chunk):
         return jnp.full((c, capacity), n_faces, jnp.int32), jnp.zeros((c,), bool)
