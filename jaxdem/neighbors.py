@@ -8,8 +8,10 @@ Contract:
   fills the rows itself (one distance test per candidate, ``lax.top_k``: the same
   pairs as jax-md's update, at half its cost); all-pairs lists use jax-md's update,
   built with ``dr_threshold = 0`` so that it always rebuilds. *We* decide when:
-  a rebuild is needed once any particle of any batch member has moved more than
-  skin/2 since the last build. Under ``vmap`` this is
+  a rebuild is needed once two particles of a batch member may have closed their gap
+  by the skin (twice the largest distance of a displacement from the centre of
+  the displacements' bounding box, :func:`displacement_spread`), or a particle and a wall (the particle's displacement
+  plus the wall's) since the last build. Under ``vmap`` this is
   one scalar decision for the whole batch (``lax.cond`` outside the ``vmap``), so
   a batch does not rebuild every step (a naive ``vmap`` of jax-md's own update
   turns its ``cond`` into a ``select`` that rebuilds every member every step).
@@ -301,9 +303,9 @@ def pair_slots(idx, capacity: int, position=None, radius=None, reach: float | No
     With ``position`` [N, 3], ``radius`` [N] and ``reach`` (skin + attraction margin), only
     pairs whose gap is below ``reach`` are kept. The rows hold every pair closer than
     ``2 R_max + margin + skin``, which for a small particle beside a large one, or two small
-    ones, is far beyond what can touch before the next rebuild: each particle moves less than
-    skin/2 in between, so a pair whose gap exceeds skin + margin now cannot come within the
-    margin of contact. Measured: 56 % of the rows' pairs kept in the sawdust–leaf mixture,
+    ones, is far beyond what can touch before the next rebuild: a pair's gap closes by less than the
+    skin in between (``Simulation._needs_rebuild``), so a pair whose gap exceeds skin + margin
+    now cannot come within the margin of contact. Measured: 56 % of the rows' pairs kept in the sawdust–leaf mixture,
     82 % for sawdust alone (radii ±10 %); the pair laws run on the kept ones only."""
     N, K = idx.shape
     if position is not None:
@@ -350,9 +352,23 @@ def headroom_capacity(count: int, multiplier: float, n_particles: int, minimum: 
     return max(int(np.ceil(multiplier * count)) + 1, minimum, 2 * n_particles)
 
 
-def max_displacement(spec: NeighborSpec, position, nbrs, active):
-    disp = jnp.sum((to_box(spec, position) - nbrs.reference_position) ** 2, axis=-1)
-    return jnp.sqrt(jnp.max(jnp.where(active, disp, 0.0)))
+def displacement_spread(spec: NeighborSpec, position, nbrs, active):
+    """``(largest, spread)`` of the active particles' displacements Δ since the last build:
+    ``largest = max |Δ_i|`` and ``spread = max |Δ_i - c|``, c the centre of the displacements'
+    bounding box. Two particles' separation changed by ``|Δ_i - Δ_j| <= 2 spread``, whatever
+    their common motion: a stream falling together, or a bed sliding down a funnel as a whole,
+    changes no gap. (The bounding box's diagonal bounds it too, in one pass less, but counts the
+    funnel's converging flow in x and y as well: 47 instead of 38 rebuilds per 1000 steps on the
+    cross-check's discharge, session 30.) No active particle: ``(0, 0)``."""
+    moved = to_box(spec, position) - nbrs.reference_position
+    keep = active[:, None]
+    big = jnp.asarray(jnp.finfo(moved.dtype).max, moved.dtype)
+    lo = jnp.min(jnp.where(keep, moved, big), axis=0)
+    hi = jnp.max(jnp.where(keep, moved, -big), axis=0)
+    centre = jnp.where(jnp.any(active), 0.5 * lo + 0.5 * hi, 0.0)  # halves first: no overflow
+    spread = jnp.max(jnp.where(active, jnp.sum((moved - centre) ** 2, axis=-1), 0.0))
+    largest = jnp.max(jnp.where(active, jnp.sum(moved**2, axis=-1), 0.0))
+    return jnp.sqrt(largest), jnp.sqrt(spread)
 
 
 def overflowed(nbrs) -> jax.Array:

@@ -348,10 +348,20 @@ class Simulation:
 
     # ------------------------------------------------------------- one member
     def _needs_rebuild(self, state: State):
-        disp = neighbors.max_displacement(self.spec, state.position, state.nbrs, state.active)
-        for ws in state.walls:
-            disp = disp + jnp.sqrt(jnp.sum((ws.offset - ws.offset_at_build) ** 2))
-        return disp > 0.5 * self.skin
+        """Whether a list may miss a pair or a wall contact by the next step. The lists hold every
+        pair (particle and wall) whose gap was below skin + attraction margin at the build, so they
+        stay valid while no gap can have closed by more than the skin: between two particles by
+        ``|Δ_i - Δ_j| <= 2 spread`` (:func:`neighbors.displacement_spread`), between a particle and a
+        wall by ``|Δ_i| + |Δ_wall|``.
+        The bound on pairs ignores motion they share, so a stream falling from the funnel rebuilds
+        1.6-1.7x less often than with ``2 max |Δ_i|`` (measured on the cross-check's discharge,
+        docs/liggghts_crosscheck.md, session 30)."""
+        largest, spread = neighbors.displacement_spread(self.spec, state.position, state.nbrs, state.active)
+        need = 2.0 * spread > self.skin
+        if state.walls:  # without walls, motion shared by every particle needs no rebuild at all
+            wall = jnp.max(jnp.stack([jnp.sqrt(jnp.sum((ws.offset - ws.offset_at_build) ** 2)) for ws in state.walls]))
+            need = need | (largest + wall > self.skin)
+        return need
 
     def _carry_history(self, old_idx, old_slots, new_idx, new_slots, history):
         """The pair history of one member moved from the old lists to the new ones (by particle ids)."""

@@ -165,8 +165,8 @@ def test_a_removed_wall_costs_one_slot_and_is_refilled_when_restored():
 
     off = sim.set_wall(state, "floor", enabled=False)
     assert off.walls[k].rows.shape[-1] == 1 and int(jnp.sum(off.walls[k].rows < N)) == 0
-    out = sim.run(params, off, 300, chunk=300)
-    ref = sim.run(params, switched(state, 0.0), 300, chunk=300)
+    out = sim.run(params, off, 600, chunk=600)
+    ref = sim.run(params, switched(state, 0.0), 600, chunk=600)
     assert int(out.error[0]) == 0 and int(out.n_rebuilds[0]) > int(state.n_rebuilds[0])  # rebuilt while off
     assert out.walls[k].rows.shape[-1] == 1  # a disabled wall never overflows its one slot
     np.testing.assert_allclose(out.position, ref.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
