@@ -97,4 +97,6 @@ def load(path, sim, template: State) -> tuple[State, dict]:
             )
         )
     state = template.replace(nbrs=nbrs, history=history, pair_slots=pair_slots, walls=tuple(walls), **values)
-    return state, meta
+    # the wall lists are the saved ones, built at the last rebuild before the save, the rows above at the
+    # saved positions: one rebuild gives them a common reference again (Simulation._needs_rebuild)
+    return sim.fresh_lists(state), meta

@@ -35,6 +35,7 @@ Contract:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 
@@ -67,6 +68,12 @@ def _tree_where(pred, a, b):
 
 def _batch_fingerprint(params, state):
     return np.concatenate([distributed.fingerprint(params), distributed.fingerprint(state.position)])
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _largest_displacement(spec, position, nbrs, active):
+    """[B] the largest displacement of an active particle since the last rebuild, per member."""
+    return jax.vmap(lambda x, n, a: neighbors.displacement_spread(spec, x, n, a)[0])(position, nbrs, active)
 
 
 @jax.jit
@@ -270,13 +277,21 @@ class Simulation:
             error_particle=jnp.full((B,), -1, jnp.int32),
             n_rebuilds=jnp.zeros((B,), jnp.int32),
         )
-        state = self._jit_rebuild(state)  # chooses mesh candidates, keeps the fresh list
-        for _ in range(8):  # a member with more crowded cells than the sampled ones: grow the list
+        state = self.fresh_lists(state)  # chooses mesh candidates, keeps the fresh list
+        self.check(state)
+        return state
+
+    def fresh_lists(self, state: State) -> State:
+        """``state`` with every list rebuilt at its current positions (host side), grown where it
+        overflows (a member with more crowded cells than the sampled ones). All lists then share one
+        reference, which the rebuild criterion measures from (:meth:`_needs_rebuild`): a state whose
+        lists were built at different positions (a loaded checkpoint) must pass through here."""
+        state = self._jit_rebuild(state)
+        for _ in range(8):
             overflow = union_code(state.error) & LIST_OVERFLOW
             if not overflow:
                 break
-            state = self._jit_rebuild(self.reallocate(state, overflow=overflow))
-        self.check(state)
+            state = self.reallocate(state, overflow=overflow)
         return state
 
     def allocate_neighbors(self, position):
@@ -635,7 +650,7 @@ class Simulation:
         # the overflow that asked for this reallocation is resolved by it
         error = state.error & ~jnp.int32(overflow)
         clean = error == 0
-        return state.replace(
+        state = state.replace(
             nbrs=nbrs,
             history=history,
             pair_slots=pair_slots,
@@ -644,6 +659,11 @@ class Simulation:
             error_step=jnp.where(clean, -1, state.error_step),
             error_particle=jnp.where(clean, -1, state.error_particle),
         )
+        # one rebuild at the new sizes, so that every list holds what it must for the current positions
+        # and they share one reference again: the rows (if reallocated) and the half list were just built
+        # here, the wall lists at the last rebuild, and the rebuild criterion bounds the motion since a
+        # single reference (a particle may move a full skin before the next rebuild, _needs_rebuild)
+        return self._jit_rebuild(state)
 
     def tighten_pair_list(self, state: State, steps_left: int) -> State:
         """``state`` with a smaller half list where it pays, else ``state`` itself (host side).
@@ -779,19 +799,28 @@ class Simulation:
         count = self._wall_count_fns.get(k)
         if count is None:
             wall, aux = self.model.walls[k], self.wall_aux[k]
-            reach = self.skin + self.model.attraction_margin
             count = self._wall_count_fns[k] = jax.jit(
-                jax.vmap(lambda w, x, r: wall_lists.count(wall, w, aux, x, r, reach))
+                jax.vmap(lambda w, x, r, reach: wall_lists.count(wall, w, aux, x, r, reach))
             )
-        return count(ws, jax.lax.stop_gradient(state.position), state.radius)
+        return count(ws, jax.lax.stop_gradient(state.position), state.radius, self._refill_reach(state))
+
+    def _refill_reach(self, state: State):
+        """[B] the reach of a wall list filled between rebuilds: skin + attraction margin + the largest
+        displacement since the last rebuild. The rebuild criterion lets a particle move a skin from
+        where the last rebuild saw it (:meth:`_needs_rebuild`), so a list filled with the plain reach at
+        positions already moved from there could miss a particle that comes within the margin before
+        the next rebuild. (A mesh's list is the particles with candidate triangles, chosen at the last
+        rebuild: the reach does not enter it.)"""
+        moved = _largest_displacement(self.spec, jax.lax.stop_gradient(state.position), state.nbrs, state.active)
+        return self.skin + self.model.attraction_margin + moved
 
     def _refill_wall_list(self, k: int, state: State, ws: WallState, capacity: int) -> WallState:
-        """``ws`` with its list rebuilt at ``capacity`` slots for the current positions (history carried)."""
+        """``ws`` with its list rebuilt at ``capacity`` slots for the current positions (history carried),
+        holding every particle :meth:`_wall_list_counts` counts."""
         wall, aux = self.model.walls[k], self.wall_aux[k]
-        reach = self.skin + self.model.attraction_margin
-        rows, hist, _ = jax.vmap(lambda w, x, r: wall_lists.rebuild(wall, w, aux, x, r, reach, w.candidates, capacity))(
-            ws, jax.lax.stop_gradient(state.position), state.radius
-        )
+        rows, hist, _ = jax.vmap(
+            lambda w, x, r, reach: wall_lists.rebuild(wall, w, aux, x, r, reach, w.candidates, capacity)
+        )(ws, jax.lax.stop_gradient(state.position), state.radius, self._refill_reach(state))
         return ws.replace(rows=rows, history=hist)
 
     def check(self, state: State) -> None:

@@ -11,6 +11,10 @@ motion shared by all does not count), for a particle and a wall ``|Δ_i| + |Δ_w
 * A gas with a common drift towards a wall, stepped one step at a time through many rebuilds:
   after every step every overlapping pair is in the half list and every particle touching the
   wall in its list (exact: sets). A criterion one factor of 2 too lax fails this check.
+* A wall's list filled between rebuilds (``set_wall``) after the particles moved 0.8 skin away
+  from the wall still holds every particle that can come back within the margin before the next
+  rebuild (``Simulation._refill_reach``); a state saved after they moved 0.8 skin towards it loads
+  with a list of every particle within reach of the loaded positions (``Simulation.fresh_lists``).
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem import neighbors
+from jaxdem import checkpoint, neighbors
 from jaxdem.contact.law import ContactLaw
 from jaxdem.model import Model
 from jaxdem.params import make_params
@@ -135,3 +139,42 @@ def test_lists_hold_every_contact_between_rebuilds():
     rebuilds = int(np.asarray(state.n_rebuilds)[0])
     assert rebuilds >= 20, rebuilds  # the check spans many rebuilds
     assert pairs_seen > 50 and wall_seen > 20, (pairs_seen, wall_seen)  # and many contacts
+
+
+def _layer_over_a_floor(skin):
+    """Spheres over a floor (z = 0) with gaps from 0 to 3 skins, at rest, just rebuilt."""
+    rng = np.random.default_rng(2)
+    xy = _lattice(6, 2.5 * R)[:, :2]
+    xy = np.unique(xy, axis=0)
+    gap = rng.uniform(0.0, 3.0 * skin, len(xy))
+    pos = np.column_stack([xy, R + gap])
+    floor = PlaneWall("floor", (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    sim = Simulation(_model(skin, (floor,)), np.full(len(pos), R), np.zeros(len(pos), int))
+    return sim, sim.init(_params(), pos), gap
+
+
+def _listed(state):
+    rows = np.asarray(state.walls[0].rows[0])
+    return set(rows[rows < state.position.shape[1]].tolist())
+
+
+def test_a_list_filled_between_rebuilds_counts_the_motion_since_the_last():
+    skin = 0.1 * R
+    sim, state, gap = _layer_over_a_floor(skin)
+    assert _listed(state) == set(np.nonzero(gap < skin)[0].tolist())  # the rebuild's list: gap below the reach
+    lifted = state.replace(position=state.position + jnp.array([0.0, 0.0, 0.8 * skin]))
+    assert not bool(jax.vmap(sim._needs_rebuild)(lifted)[0])  # 0.8 skin: no rebuild due yet
+    refilled = sim.set_wall(lifted, "floor", enabled=True)
+    # any of these can move a skin from where the rebuild saw it, back to within the margin (0) of the floor
+    assert set(np.nonzero(gap < skin)[0].tolist()) <= _listed(refilled)
+
+
+def test_a_loaded_state_lists_what_its_positions_need(tmp_path):
+    skin = 0.1 * R
+    sim, state, gap = _layer_over_a_floor(skin)
+    lowered = state.replace(position=state.position - jnp.array([0.0, 0.0, 0.8 * skin]))
+    checkpoint.save(tmp_path / "c.npz", lowered)
+    loaded, _ = checkpoint.load(tmp_path / "c.npz", sim, state)
+    np.testing.assert_array_equal(loaded.position, lowered.position)
+    # the loaded state may move a skin from the loaded positions before its first rebuild
+    assert set(np.nonzero(gap - 0.8 * skin < skin)[0].tolist()) <= _listed(loaded)

@@ -269,8 +269,35 @@ def test_contact_slot_overflow_grows_the_slots_and_keeps_the_trajectory():
     K = grown.walls[0].contact_histogram.shape[-1] - 1
     assert 1 < K <= S
     np.testing.assert_allclose(grown.position, reference.position, rtol=0, atol=1e-15)
-    for a, b in zip(grown.walls[0].history, reference.walls[0].history, strict=True):
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * (float(jnp.abs(b).max()) or 1.0))
+    # the history by (particle, triangle): the reallocation's rebuild chose the candidates afresh, nearest
+    # first, so a triangle may sit in another slot of its particle's row
+    F = sim.model.walls[0].n_faces
+    for a, b in zip(_history_by_triangle(grown, F), _history_by_triangle(reference, F), strict=True):
+        assert a.keys() == b.keys()
+        scale = max((float(np.abs(v).max()) for v in b.values()), default=0.0) or 1.0
+        for key, v in b.items():
+            np.testing.assert_allclose(a[key], v, rtol=0, atol=1e-12 * scale, err_msg=str(key))
+
+
+def _history_by_triangle(state, F: int) -> tuple[dict, dict]:
+    """Member 0's mesh-wall history (tangential, rolling) as {(particle, triangle): value}, non-zero entries;
+    ``F``: the mesh's triangles (the padding of the candidates)."""
+    ws = state.walls[0]
+    rows, cand = np.asarray(ws.rows[0]), np.asarray(ws.candidates[0])
+    N = cand.shape[0]
+    out = []
+    for h in ws.history:
+        h = np.asarray(h[0])
+        out.append(
+            {
+                (int(p), int(cand[p, k])): h[w, k]
+                for w, p in enumerate(rows)
+                if p < N
+                for k in range(cand.shape[1])
+                if cand[p, k] < F and np.any(h[w, k] != 0)
+            }
+        )
+    return tuple(out)
 
 
 @pytest.mark.parametrize("kind", ["analytic", "mesh"])
