@@ -96,7 +96,10 @@ def load(path, sim, template: State) -> tuple[State, dict]:
                 ),
             )
         )
-    state = template.replace(nbrs=nbrs, history=history, pair_slots=pair_slots, walls=tuple(walls), **values)
     # the wall lists are the saved ones, built at the last rebuild before the save, the rows above at the
-    # saved positions: one rebuild gives them a common reference again (Simulation._needs_rebuild)
-    return sim.fresh_lists(state), meta
+    # saved positions: the first step rebuilds them all at one reference (Simulation._needs_rebuild)
+    stale = jnp.ones_like(template.lists_stale)
+    state = template.replace(
+        nbrs=nbrs, history=history, pair_slots=pair_slots, walls=tuple(walls), lists_stale=stale, **values
+    )
+    return state, meta

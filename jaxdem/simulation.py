@@ -276,6 +276,7 @@ class Simulation:
             error_step=jnp.full((B,), -1, jnp.int32),
             error_particle=jnp.full((B,), -1, jnp.int32),
             n_rebuilds=jnp.zeros((B,), jnp.int32),
+            lists_stale=jnp.zeros((B,), bool),
         )
         state = self.fresh_lists(state)  # chooses mesh candidates, keeps the fresh list
         self.check(state)
@@ -283,15 +284,13 @@ class Simulation:
 
     def fresh_lists(self, state: State) -> State:
         """``state`` with every list rebuilt at its current positions (host side), grown where it
-        overflows (a member with more crowded cells than the sampled ones). All lists then share one
-        reference, which the rebuild criterion measures from (:meth:`_needs_rebuild`): a state whose
-        lists were built at different positions (a loaded checkpoint) must pass through here."""
+        overflows (a member with more crowded cells than the sampled ones)."""
         state = self._jit_rebuild(state)
         for _ in range(8):
             overflow = union_code(state.error) & LIST_OVERFLOW
             if not overflow:
                 break
-            state = self.reallocate(state, overflow=overflow)
+            state = self._jit_rebuild(self.reallocate(state, overflow=overflow))
         return state
 
     def allocate_neighbors(self, position):
@@ -372,7 +371,7 @@ class Simulation:
         1.6-1.7x less often than with ``2 max |Δ_i|`` (measured on the cross-check's discharge,
         docs/liggghts_crosscheck.md, session 30)."""
         largest, spread = neighbors.displacement_spread(self.spec, state.position, state.nbrs, state.active)
-        need = 2.0 * spread > self.skin
+        need = (2.0 * spread > self.skin) | state.lists_stale
         if state.walls:  # without walls, motion shared by every particle needs no rebuild at all
             wall = jnp.max(jnp.stack([jnp.sqrt(jnp.sum((ws.offset - ws.offset_at_build) ** 2)) for ws in state.walls]))
             need = need | (largest + wall > self.skin)
@@ -410,7 +409,12 @@ class Simulation:
             walls.append(ws.replace(rows=rows, history=hist, candidates=cand, offset_at_build=ws.offset))
         state = self._record_error(state, error.astype(jnp.int32), jnp.int32(-1))
         return state.replace(
-            nbrs=nbrs, history=history, pair_slots=pair_slots, walls=tuple(walls), n_rebuilds=state.n_rebuilds + 1
+            nbrs=nbrs,
+            history=history,
+            pair_slots=pair_slots,
+            walls=tuple(walls),
+            n_rebuilds=state.n_rebuilds + 1,
+            lists_stale=jnp.zeros_like(state.lists_stale),
         )
 
     def _record_error(self, state, bits, particle):
@@ -659,11 +663,11 @@ class Simulation:
             error_step=jnp.where(clean, -1, state.error_step),
             error_particle=jnp.where(clean, -1, state.error_particle),
         )
-        # one rebuild at the new sizes, so that every list holds what it must for the current positions
-        # and they share one reference again: the rows (if reallocated) and the half list were just built
-        # here, the wall lists at the last rebuild, and the rebuild criterion bounds the motion since a
-        # single reference (a particle may move a full skin before the next rebuild, _needs_rebuild)
-        return self._jit_rebuild(state)
+        # the rows (if reallocated) and the half list were just built here, the wall lists at the last rebuild:
+        # the rebuild criterion bounds the motion since one reference (a particle may move a full skin before
+        # the next rebuild, _needs_rebuild), so the next step rebuilds every list at the new sizes (inside the
+        # chunk's program: no program of its own to compile)
+        return state.replace(lists_stale=jnp.ones_like(state.lists_stale))
 
     def tighten_pair_list(self, state: State, steps_left: int) -> State:
         """``state`` with a smaller half list where it pays, else ``state`` itself (host side).

@@ -69,6 +69,9 @@ class State:
     error_step: jax.Array  # [] int32 first step at which an error bit was set
     error_particle: jax.Array  # [] int32 particle that set it
     n_rebuilds: jax.Array  # [] int32 neighbour-list rebuilds so far
+    # [] bool: some list was built at other positions than the rest (a reallocation, a loaded checkpoint), so
+    # the rebuild criterion's one reference does not hold for all of them: the next step rebuilds every list
+    lists_stale: jax.Array
 
     def replace(self, **changes) -> State:
         return dataclasses.replace(self, **changes)

@@ -14,7 +14,8 @@ motion shared by all does not count), for a particle and a wall ``|Δ_i| + |Δ_w
 * A wall's list filled between rebuilds (``set_wall``) after the particles moved 0.8 skin away
   from the wall still holds every particle that can come back within the margin before the next
   rebuild (``Simulation._refill_reach``); a state saved after they moved 0.8 skin towards it loads
-  with a list of every particle within reach of the loaded positions (``Simulation.fresh_lists``).
+  with its lists marked stale (``State.lists_stale``): its first step rebuilds them for the loaded
+  positions.
 """
 
 from __future__ import annotations
@@ -176,5 +177,7 @@ def test_a_loaded_state_lists_what_its_positions_need(tmp_path):
     checkpoint.save(tmp_path / "c.npz", lowered)
     loaded, _ = checkpoint.load(tmp_path / "c.npz", sim, state)
     np.testing.assert_array_equal(loaded.position, lowered.position)
-    # the loaded state may move a skin from the loaded positions before its first rebuild
-    assert set(np.nonzero(gap - 0.8 * skin < skin)[0].tolist()) <= _listed(loaded)
+    # its first step rebuilds, at the loaded positions, after which it may move a skin before the next one
+    stepped = sim.run(_params(), loaded, 1)
+    assert int(stepped.n_rebuilds[0]) == int(loaded.n_rebuilds[0]) + 1
+    assert set(np.nonzero(gap - 0.8 * skin < skin)[0].tolist()) <= _listed(stepped)
