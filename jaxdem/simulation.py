@@ -278,19 +278,13 @@ class Simulation:
             n_rebuilds=jnp.zeros((B,), jnp.int32),
             lists_stale=jnp.zeros((B,), bool),
         )
-        state = self.fresh_lists(state)  # chooses mesh candidates, keeps the fresh list
-        self.check(state)
-        return state
-
-    def fresh_lists(self, state: State) -> State:
-        """``state`` with every list rebuilt at its current positions (host side), grown where it
-        overflows (a member with more crowded cells than the sampled ones)."""
-        state = self._jit_rebuild(state)
-        for _ in range(8):
+        state = self._jit_rebuild(state)  # chooses mesh candidates, keeps the fresh list
+        for _ in range(8):  # a member with more crowded cells than the sampled ones: grow the list
             overflow = union_code(state.error) & LIST_OVERFLOW
             if not overflow:
                 break
             state = self._jit_rebuild(self.reallocate(state, overflow=overflow))
+        self.check(state)
         return state
 
     def allocate_neighbors(self, position):
@@ -654,7 +648,7 @@ class Simulation:
         # the overflow that asked for this reallocation is resolved by it
         error = state.error & ~jnp.int32(overflow)
         clean = error == 0
-        state = state.replace(
+        return state.replace(
             nbrs=nbrs,
             history=history,
             pair_slots=pair_slots,
@@ -662,12 +656,12 @@ class Simulation:
             error=error,
             error_step=jnp.where(clean, -1, state.error_step),
             error_particle=jnp.where(clean, -1, state.error_particle),
+            # the rows (if reallocated) and the half list were just built here, the wall lists at the last
+            # rebuild: the rebuild criterion bounds the motion since one reference (a particle may move a full
+            # skin before the next rebuild, _needs_rebuild), so the next step rebuilds every list at the new
+            # sizes (inside the chunk's program: no program of its own to compile)
+            lists_stale=jnp.ones_like(state.lists_stale),
         )
-        # the rows (if reallocated) and the half list were just built here, the wall lists at the last rebuild:
-        # the rebuild criterion bounds the motion since one reference (a particle may move a full skin before
-        # the next rebuild, _needs_rebuild), so the next step rebuilds every list at the new sizes (inside the
-        # chunk's program: no program of its own to compile)
-        return state.replace(lists_stale=jnp.ones_like(state.lists_stale))
 
     def tighten_pair_list(self, state: State, steps_left: int) -> State:
         """``state`` with a smaller half list where it pays, else ``state`` itself (host side).
