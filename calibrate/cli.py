@@ -142,10 +142,17 @@ def _calibrate(args) -> int:
         print(f"  {k:<26} {v:10.4g} ± {result['param_std'][k]:.3g}")
     for name, t in result["targets"].items():
         c = result["confirm"][name]
+        res = result["resolution"][name]
+        se = f", SE {res['standard_error']:.2f}" if res["standard_error"] is not None else ""
         print(
-            f"  {name:<26} {c['mean']:8.2f} ± {c['std']:.2f} (n={c['n_seeds']})  target {t['value']:g} ± {t['std']:g}"
+            f"  {name:<26} {c['mean']:8.2f} ± {c['std']:.2f} (n={c['n_seeds']}{se})  target {t['value']:g} ± {t['std']:g}"
             f"  {'within std' if result['within_std'][name] else 'OUTSIDE std'}"
         )
+        if res["fills_to_resolve"] is not None and res["fills_to_resolve"] > c["n_seeds"]:
+            print(
+                f"  {'':<26} the fills scatter more than the measurement: about {res['fills_to_resolve']} fills "
+                f"would resolve its std (a mean's SE of {t['std'] / 2:g})"
+            )
     if result["undischarged_seeds"]:
         left = result["confirm"]["fraction_left_in_funnel"]["mean"]
         print(

@@ -7,8 +7,11 @@ holds the usual ``result.json``, heap images and trajectory, and resumes from
 its checkpoint when rerun) on the optimised scene, or on the paper's full scene
 (its particle count and geometry, 6 s) when ``full`` is set. It returns, per
 candidate, every observable's mean, std and number of seeds, the relative
-error against each target, the fills that did not empty the funnel (``undischarged_seeds``: more
-than 1 % of the sample left in it at the end) and the particle-steps spent.
+error against each target, whether the mean lies within the target's std (``within_std``), what
+the fills can resolve (``resolution``: the mean's standard error and the number of fills whose
+standard error would be half the target's std, :func:`resolution`), the fills that did not empty
+the funnel (``undischarged_seeds``: more than 1 % of the sample left in it at the end) and the
+particle-steps spent.
 """
 
 from __future__ import annotations
@@ -22,6 +25,23 @@ import numpy as np
 from jaxdem.funnel.experiment import DISCHARGED_FRACTION, AorConfig, run_aor
 
 CONFIRM_SEED0 = 1000
+
+
+def resolution(fill_std: float, n_seeds: int, target_std: float) -> dict:
+    """What a confirmation over ``n_seeds`` fills can say about a target measured to ``target_std``.
+
+    ``standard_error`` = fill_std / sqrt(n); ``fills_to_resolve`` = the fills whose standard error
+    would be half the target's std, ceil((2 fill_std / target_std)^2), so that the mean's 2-SE band
+    fits inside the measurement's +- std. Why: on the default proxy one fill's angle scatters by
+    3-5 deg between fills while the measured std is 0.88 deg, and a mean over 3 fills then lands
+    inside or outside the std by chance; the number says how far the confirmation is from deciding.
+    Both are None where the fill-to-fill std is unknown (one fill) or not finite."""
+    if n_seeds < 2 or not math.isfinite(fill_std) or not target_std > 0:
+        return {"standard_error": None, "fills_to_resolve": None}
+    return {
+        "standard_error": float(fill_std / math.sqrt(n_seeds)),
+        "fills_to_resolve": max(2, math.ceil((2.0 * fill_std / target_std) ** 2)),
+    }
 
 
 def observables_of(member: dict) -> dict:
@@ -84,6 +104,9 @@ def confirm(problem, candidates: list, out: Path, *, full: bool, progress: bool 
             for t in problem.tasks[0].targets
         }
         within = {t.name: abs(stats[t.name]["mean"] - t.value) <= t.std for t in problem.tasks[0].targets}
+        resolved = {
+            t.name: resolution(stats[t.name]["std"], stats[t.name]["n_seeds"], t.std) for t in problem.tasks[0].targets
+        }
         # fills that ended with their funnel not emptied (the discharge time's 99 %): an arch at the outlet,
         # or a discharge slower than the run; both pull the heap's angles down
         undischarged = [
@@ -95,6 +118,7 @@ def confirm(problem, candidates: list, out: Path, *, full: bool, progress: bool 
                 "observables": stats,
                 "rel_error": rel,
                 "within_std": within,
+                "resolution": resolved,
                 "seeds": [CONFIRM_SEED0 + j for j in range(n)],
                 "undischarged_seeds": undischarged,
             }

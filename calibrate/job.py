@@ -7,7 +7,8 @@ over fresh seeds (:mod:`calibrate.confirm`), estimates what the data constrain
 
 * ``calibration.json``: ``material, params`` (user units, best confirmed
   candidate), ``param_std`` (Laplace), ``targets``, ``confirm`` (per
-  observable: ``mean, std, n_seeds``), ``rel_error``, ``within_std``,
+  observable: ``mean, std, n_seeds``), ``rel_error``, ``within_std``, ``resolution``
+  (per target: the mean's standard error and the fills that would resolve the std),
   ``cost`` (``particle_steps, wall_time_s, n_full_runs, n_gradient_evals``),
   ``identifiability``, ``config``, ``versions``, ``seeds``, ``complete``;
 * ``loss.png``, ``parameters.png``, ``tradeoff.png``; ``log.h5`` (every
@@ -142,6 +143,7 @@ def _run_calibration(config, out, full, overwrite, progress):
         "confirm_seeds": best["seeds"],
         "rel_error": best["rel_error"],
         "within_std": best["within_std"],
+        "resolution": best["resolution"],
         "undischarged_seeds": best["undischarged_seeds"],
         "candidates": confirmed["candidates"],
         "cost": cost,

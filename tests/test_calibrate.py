@@ -182,6 +182,22 @@ def test_window_derivative_equals_finite_differences(tmp_path):
         assert np.all(np.abs(d[:, p] - numeric) <= allowed), (p, d[:, p], numeric, allowed)
 
 
+def test_resolution_says_how_many_fills_would_decide_a_target():
+    """The mean over n fills of std s has standard error s / sqrt(n); a 2-SE band fits inside a
+    target's +- std once n >= (2 s / std)^2. Checked on numbers worked by hand: the session-29 default
+    job's image angle scattered by 5.39 deg over 3 fills against a measured 0.88 deg."""
+    from calibrate.confirm import resolution
+
+    r = resolution(5.39, 3, 0.88)
+    assert r["standard_error"] == pytest.approx(5.39 / np.sqrt(3), rel=1e-12)  # 3.112
+    assert r["fills_to_resolve"] == 151  # (2 x 5.39 / 0.88)^2 = 150.07, rounded up
+    assert resolution(0.2, 3, 0.88)["fills_to_resolve"] == 2  # fills tighter than the measurement: 2 suffice
+    assert resolution(1.0, 4, 1.0) == {"standard_error": 0.5, "fills_to_resolve": 4}  # exactly 4
+    # one fill has no fill-to-fill std; a NaN std (a missing observable) says nothing either
+    assert resolution(float("nan"), 1, 0.88) == {"standard_error": None, "fills_to_resolve": None}
+    assert resolution(float("nan"), 3, 0.88)["fills_to_resolve"] is None
+
+
 # ------------------------------------------------------------- end to end
 def run_cli(args, **kw):
     return subprocess.run([sys.executable, "-m", "jaxdem.cli", *args], capture_output=True, text=True, **kw)
@@ -198,6 +214,12 @@ def test_tiny_calibration_writes_results_and_a_rerun_resumes(tmp_path):
     for key in ("particle_steps", "wall_time_s", "n_full_runs", "n_gradient_evals"):
         assert result["cost"][key] > 0
     assert result["confirm"]["aor_formula_deg"]["n_seeds"] == 2
+    # what the two fills resolve: the mean's standard error, and the fills a 2-SE band inside the std needs
+    for name, t in result["targets"].items():
+        c, res = result["confirm"][name], result["resolution"][name]
+        if np.isfinite(c["std"]):
+            assert res["standard_error"] == pytest.approx(c["std"] / np.sqrt(2), rel=1e-12)
+            assert res["fills_to_resolve"] == max(2, int(np.ceil((2 * c["std"] / t["std"]) ** 2)))
     # the fills that left more than 1 % of the sample in the funnel, named by seed
     left = [m["fraction_left_in_funnel"] for m in json.loads((full / "confirm/result.json").read_text())["members"]]
     assert result["undischarged_seeds"] == [1000 + j for j, f in enumerate(left[:2]) if f > 0.01]
