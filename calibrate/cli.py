@@ -145,7 +145,8 @@ def _calibrate(args) -> int:
         res = result["resolution"][name]
         se = f", SE {res['standard_error']:.2f}" if res["standard_error"] is not None else ""
         print(
-            f"  {name:<26} {c['mean']:8.2f} ± {c['std']:.2f} (n={c['n_seeds']}{se})  target {t['value']:g} ± {t['std']:g}"
+            f"  {name:<26} {c['mean']:8.2f} ± {c['std']:.2f} (n={c['n_seeds']}{se})"
+            f"  target {t['value']:g} ± {t['std']:g}"
             f"  {'within std' if result['within_std'][name] else 'OUTSIDE std'}"
         )
         if res["fills_to_resolve"] is not None and res["fills_to_resolve"] > c["n_seeds"]:
