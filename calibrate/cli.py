@@ -152,7 +152,7 @@ def _calibrate(args) -> int:
         if res["fills_to_resolve"] is not None and res["fills_to_resolve"] > c["n_seeds"]:
             print(
                 f"  {'':<26} the fills scatter more than the measurement: about {res['fills_to_resolve']} fills "
-                f"would resolve its std (a mean's SE of {t['std'] / 2:g})"
+                f"would resolve its std (a mean's SE of {t['std'] / 2:.2g})"
             )
     if result["undischarged_seeds"]:
         left = result["confirm"]["fraction_left_in_funnel"]["mean"]
