@@ -725,13 +725,14 @@ class Simulation:
             return state
         B = state.position.shape[0]
         local = distributed.to_local(state)
+        reach = self._refill_reach(local)
         walls = list(state.walls)
         for k, (wall, ws) in enumerate(zip(self.model.walls, local.walls, strict=True)):
             if not np.any(np.asarray(ws.enabled) > 0.5):
                 continue  # a removed wall's list is one row already
             W = ws.rows.shape[-1]
             # what the refill below puts on the list: the particles near the wall now (never fewer)
-            now = int(np.max(np.asarray(self._wall_list_counts(k, local, ws)), initial=0))
+            now = int(np.max(np.asarray(self._wall_list_counts(k, local, ws, reach)), initial=0))
             S = wall_lists.slots(wall, ws)
             # never below the wall slots of the floor list (wall_lists.floor_capacity rows of one slot): a pad
             # cut to its few particles while the sample is still in the funnel overflowed 16 times, with a
@@ -741,7 +742,7 @@ class Simulation:
             want = min(rungs.capacity(want), self.n_particles)
             if W < TIGHTEN_SLACK * want or B * (W - want) * S * steps_left < TIGHTEN_MIN_SLOT_STEPS:
                 continue
-            walls[k] = self._refill_wall_list(k, local, ws, want)
+            walls[k] = self._refill_wall_list(k, local, ws, want, reach)
         if all(a is b for a, b in zip(walls, state.walls, strict=True)):
             return state
         return state.replace(walls=tuple(walls))
@@ -758,11 +759,13 @@ class Simulation:
         spread (3 -> 283 rows and on) also grew the funnel's (495 -> 953 rows), which
         ``tighten_wall_lists`` then cut back; 16 overflows 0.16-0.68 s after release, each a
         recompile and a rerun chunk (7-18 s of wall time for a chunk that otherwise takes 2 s)."""
-        counts = [np.asarray(self._wall_list_counts(k, state, ws)) for k, ws in enumerate(state.walls)]
+        reach = self._refill_reach(state)
+        counts = [np.asarray(self._wall_list_counts(k, state, ws, reach)) for k, ws in enumerate(state.walls)]
         overflowed = [True] * len(counts)
         if seen is not None:
+            seen_reach = self._refill_reach(seen)
             for k, ws in enumerate(seen.walls):
-                there = np.asarray(self._wall_list_counts(k, seen, ws))
+                there = np.asarray(self._wall_list_counts(k, seen, ws, seen_reach))
                 full = np.any(np.all(np.asarray(ws.rows) < self.n_particles, axis=-1))
                 overflowed[k] = bool(full or np.max(there, initial=0) > ws.rows.shape[-1])
                 counts[k] = np.maximum(counts[k], there)
@@ -777,6 +780,7 @@ class Simulation:
                     wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier),
                     self.n_particles,
                 ),
+                reach,
             )
             if grows
             else ws
@@ -791,16 +795,17 @@ class Simulation:
             return ws
         return ws.replace(contact_histogram=jnp.zeros(ws.contact_histogram.shape[:-1] + (grown + 1,), jnp.int32))
 
-    def _wall_list_counts(self, k: int, state: State, ws: WallState):
-        """Particles near wall ``k`` in each member. Jitted once per wall: ``tighten_wall_lists`` asks
-        after every chunk, and op by op the mesh funnel's count took 20 ms (x 315 chunks of a 6 s run)."""
+    def _wall_list_counts(self, k: int, state: State, ws: WallState, reach):
+        """Particles near wall ``k`` in each member, within ``reach`` ([B], :meth:`_refill_reach` of
+        ``state``, which callers compute once for all walls). Jitted once per wall: ``tighten_wall_lists``
+        asks after every chunk, and op by op the mesh funnel's count took 20 ms (x 315 chunks of a 6 s run)."""
         count = self._wall_count_fns.get(k)
         if count is None:
             wall, aux = self.model.walls[k], self.wall_aux[k]
             count = self._wall_count_fns[k] = jax.jit(
                 jax.vmap(lambda w, x, r, reach: wall_lists.count(wall, w, aux, x, r, reach))
             )
-        return count(ws, jax.lax.stop_gradient(state.position), state.radius, self._refill_reach(state))
+        return count(ws, jax.lax.stop_gradient(state.position), state.radius, reach)
 
     def _refill_reach(self, state: State):
         """[B] the reach of a wall list filled between rebuilds: skin + attraction margin + the largest
@@ -812,13 +817,13 @@ class Simulation:
         moved = _largest_displacement(self.spec, jax.lax.stop_gradient(state.position), state.nbrs, state.active)
         return self.skin + self.model.attraction_margin + moved
 
-    def _refill_wall_list(self, k: int, state: State, ws: WallState, capacity: int) -> WallState:
+    def _refill_wall_list(self, k: int, state: State, ws: WallState, capacity: int, reach) -> WallState:
         """``ws`` with its list rebuilt at ``capacity`` slots for the current positions (history carried),
-        holding every particle :meth:`_wall_list_counts` counts."""
+        holding every particle :meth:`_wall_list_counts` counts within the same ``reach``."""
         wall, aux = self.model.walls[k], self.wall_aux[k]
         rows, hist, _ = jax.vmap(
             lambda w, x, r, reach: wall_lists.rebuild(wall, w, aux, x, r, reach, w.candidates, capacity)
-        )(ws, jax.lax.stop_gradient(state.position), state.radius, self._refill_reach(state))
+        )(ws, jax.lax.stop_gradient(state.position), state.radius, reach)
         return ws.replace(rows=rows, history=hist)
 
     def check(self, state: State) -> None:
@@ -928,8 +933,9 @@ class Simulation:
         B = ws.enabled.shape[0]
         if enabled is not None:
             ws = ws.replace(enabled=jnp.full((B,), 1.0 if enabled else 0.0, ws.enabled.dtype))
+            reach = self._refill_reach(state)
             if enabled:
-                now = np.asarray(self._wall_list_counts(k, state, ws))
+                now = np.asarray(self._wall_list_counts(k, state, ws, reach))
                 capacity = max(
                     ws.rows.shape[-1],
                     wall_lists.floor_capacity(self.n_particles),
@@ -937,7 +943,7 @@ class Simulation:
                 )
             else:
                 capacity = wall_lists.disabled_capacity(self.n_particles, ws.rows.shape[-1])
-            ws = self._refill_wall_list(k, state, ws, min(capacity, self.n_particles))
+            ws = self._refill_wall_list(k, state, ws, min(capacity, self.n_particles), reach)
         if velocity is not None:
             ws = ws.replace(velocity=jnp.broadcast_to(jnp.asarray(velocity, ws.velocity.dtype), (B, 3)))
         if offset is not None:
