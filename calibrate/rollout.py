@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem.errors import LIST_OVERFLOW, union_code
-from jaxdem.funnel.experiment import _discharge_time, _fraction_in_funnel
+from jaxdem.funnel.experiment import _discharge_time, _discharged, _fraction_in_funnel
 from jaxdem.funnel.measure import heap_metrics
 
 from .scene import Scene, build_scene, member_theta
@@ -116,15 +116,14 @@ def forward(scene: Scene, theta_members, snapshot_steps=(), progress=None) -> Fo
     while done < n_main:
         state = sim.run(params, state, chunk, chunk=chunk)
         done += chunk
+        in_funnel = np.asarray(_fraction_in_funnel(state, masses, run.config.geometry.outlet_z_m))
         if done > (marks[-1] if marks else 0):  # the windows start from snapshots of one shape (one compile)
             state = sim.tighten_pair_list(state, n_main - done)
-            state = sim.tighten_wall_lists(state, n_main - done)
+            state = sim.tighten_wall_lists(state, n_main - done, idle=_discharged(True, in_funnel))
         if done in marks:
             snapshots.append(state)
         records["time_s"].append(done * dt)
-        records["fraction_in_funnel"].append(
-            np.asarray(_fraction_in_funnel(state, masses, run.config.geometry.outlet_z_m)).tolist()
-        )
+        records["fraction_in_funnel"].append(in_funnel.tolist())
         if progress is not None:
             progress(done / n_main)
     wall = time.perf_counter() - t0

@@ -37,7 +37,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -703,7 +703,7 @@ class Simulation:
             return state  # the rebuild raised an error bit (an overflow): keep the larger lists
         return tight
 
-    def tighten_wall_lists(self, state: State, steps_left: int) -> State:
+    def tighten_wall_lists(self, state: State, steps_left: int, idle: Sequence[str] = ()) -> State:
         """``state`` with smaller lists of the particles near each wall where it pays, else ``state``
         itself (host side); the rule of :meth:`tighten_pair_list`, counted in wall slots.
 
@@ -720,12 +720,23 @@ class Simulation:
         again. The contacts are unchanged: the rows dropped are padding or particles too far from
         the wall to touch it before the next rebuild. Scenes of up to ``wall_lists.SMALL_SCENE``
         particles keep every particle on every list (no reallocation, no recompile: the lists'
-        contract there)."""
+        contract there).
+
+        ``idle`` names walls the caller expects no particle to come back to (the funnel once it has
+        discharged). Such a wall with no particle near it in any member is cut to one row instead
+        of the floor: the emptied mesh funnel's floor list (60 rows x 4 contact slots) cost 11 % of
+        a heap-phase step with nothing on it (session 31). The expectation is only about cost: if
+        particles do come near again, the next rebuild flags ``WALL_LIST_OVERFLOW`` and
+        :meth:`_grow_wall_lists` regrows the list straight to the floor, so the contacts are the
+        same either way."""
         if self.n_particles <= wall_lists.SMALL_SCENE:
             return state
         B = state.position.shape[0]
         local = distributed.to_local(state)
         reach = self._refill_reach(local)
+        unknown = sorted(set(idle) - {w.name for w in self.model.walls})
+        if unknown:
+            raise ValueError(f"tighten_wall_lists: no wall named {', '.join(map(repr, unknown))} (idle)")
         walls = list(state.walls)
         for k, (wall, ws) in enumerate(zip(self.model.walls, local.walls, strict=True)):
             if not np.any(np.asarray(ws.enabled) > 0.5):
@@ -734,18 +745,24 @@ class Simulation:
             # what the refill below puts on the list: the particles near the wall now (never fewer)
             now = int(np.max(np.asarray(self._wall_list_counts(k, local, ws, reach)), initial=0))
             S = wall_lists.slots(wall, ws)
-            # never below the wall slots of the floor list (wall_lists.floor_capacity rows of one slot): a pad
-            # cut to its few particles while the sample is still in the funnel overflowed 16 times, with a
-            # recompile each, as the heap spread over it; a mesh's rows hold S slots each, so fewer of them
-            floor = max(1, wall_lists.floor_capacity(self.n_particles) // max(S, 1))
-            want = max(floor, int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
-            want = min(rungs.capacity(want), self.n_particles)
+            if now == 0 and wall.name in idle:
+                want = 1
+            else:
+                want = max(self._floor_rows(wall, ws), int(math.ceil(self.spec.capacity_multiplier * now)) + 1)
+                want = min(rungs.capacity(want), self.n_particles)
             if W < TIGHTEN_SLACK * want or B * (W - want) * S * steps_left < TIGHTEN_MIN_SLOT_STEPS:
                 continue
             walls[k] = self._refill_wall_list(k, local, ws, want, reach)
         if all(a is b for a, b in zip(walls, state.walls, strict=True)):
             return state
         return state.replace(walls=tuple(walls))
+
+    def _floor_rows(self, wall, ws: WallState) -> int:
+        """The fewest rows a list is cut to (or regrown to from one idle row): the wall slots of the floor
+        list, ``wall_lists.floor_capacity`` rows of one slot, so fewer rows for a mesh's S slots each. A pad
+        cut to its few particles while the sample was still in the funnel overflowed 16 times, with a
+        recompile each, as the heap spread over it."""
+        return max(1, wall_lists.floor_capacity(self.n_particles) // max(wall_lists.slots(wall, ws), 1))
 
     def _grow_wall_lists(self, state: State, grow: float, seen: State | None) -> tuple:
         """The wall lists after ``WALL_LIST_OVERFLOW``: each list that overflowed grows to ``grow`` x
@@ -777,14 +794,19 @@ class Simulation:
                 state,
                 ws,
                 min(
-                    wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier),
+                    max(  # an idle list (one row, tighten_wall_lists) that particles came back to: the floor at once
+                        self._floor_rows(wall, ws),
+                        wall_lists.grown_capacity(ws.rows.shape[-1], now, grow, self.spec.capacity_multiplier),
+                    ),
                     self.n_particles,
                 ),
                 reach,
             )
             if grows
             else ws
-            for k, (ws, now, grows) in enumerate(zip(state.walls, counts, overflowed, strict=True))
+            for k, (wall, ws, now, grows) in enumerate(
+                zip(self.model.walls, state.walls, counts, overflowed, strict=True)
+            )
         )
 
     @staticmethod

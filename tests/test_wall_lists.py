@@ -359,3 +359,62 @@ def test_more_triangles_within_reach_than_candidate_slots_grows_the_slots_and_ke
     # the same candidates in the same order (nearest first), so the same contacts: float64 round-off
     np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-15)
     np.testing.assert_allclose(a.angular_velocity, b.angular_velocity, rtol=1e-9, atol=1e-9)
+
+
+def _layer_under_a_lid():
+    """Two layers of spheres without gravity under a lid 1 mm above them (beyond the lists' reach:
+    nothing is near it at the start); three of the upper layer fly up at 1 m/s, the others drift."""
+    r, side = 1e-3, 5
+    g = np.stack(np.meshgrid(np.arange(side), np.arange(side), np.arange(2), indexing="ij"), -1).reshape(-1, 3)
+    pos = (g - [(side - 1) / 2, (side - 1) / 2, 0]) * 2.05e-3 + [0.0, 0.0, 1.005e-3]
+    n = len(pos)
+    lid_z = float(pos[:, 2].max()) + r + 1e-3
+    half = side * 2.05e-3
+    model = Model(
+        dt=5e-6,  # 9 % of the Rayleigh time of these soft spheres
+        domain_lower=(-half, -half, -0.002),
+        domain_upper=(half, half, lid_z + 0.002),
+        law=ContactLaw(normal="jkr", rolling="constant_torque"),
+        walls=(PlaneWall("floor", (0, 0, 0), (0, 0, 1)), PlaneWall("lid", (0, 0, lid_z), (0, 0, -1))),
+        gravity=(0.0, 0.0, 0.0),
+        attraction_margin=2e-5,
+        dtype="float64",
+    )
+    sim = Simulation(model, np.full(n, r), np.zeros(n, np.int32))
+    rng = np.random.default_rng(3)
+    vel = rng.normal(scale=0.02, size=(n, 3))
+    vel[np.flatnonzero(g[:, 2] == 1)[[3, 12, 20]], 2] = 1.0
+    state = sim.init(B._cluster_params(), pos, velocity=vel, angular_velocity=rng.normal(scale=20.0, size=(n, 3)))
+    return sim, B._cluster_params(), state, lid_z
+
+
+def test_an_idle_wall_is_cut_to_one_row_and_regrown_to_the_floor_when_particles_come_back():
+    """A wall nothing is near keeps its floor list, unless the caller names it idle (the funnel once it
+    has discharged): then it is cut to one row and the run is unchanged while nothing reaches it. When
+    particles do come back, the rebuild that sees them overflows the row, ``run`` regrows the list
+    straight to the floor, and the run equals one whose list was never cut."""
+    sim, params, state, lid_z = _layer_under_a_lid()
+    k, N = sim.model.wall_index("lid"), sim.n_particles
+    floor = max(1, wall_lists.floor_capacity(N))  # a plane: one slot per row
+    kept = sim.tighten_wall_lists(state, 10**9)
+    assert kept.walls[k].rows.shape[-1] >= floor  # not idle: cut no lower than the floor list (exact: shapes)
+    cut = sim.tighten_wall_lists(state, 10**9, idle=("lid",))
+    assert cut.walls[k].rows.shape[-1] == 1 and int(jnp.sum(cut.walls[k].rows < N)) == 0
+    assert [ws.rows.shape for i, ws in enumerate(cut.walls) if i != k] == [
+        ws.rows.shape for i, ws in enumerate(state.walls) if i != k
+    ]
+    with pytest.raises(ValueError, match="no wall named 'roof'"):
+        sim.tighten_wall_lists(state, 10**9, idle=("roof",))
+    # 100 steps (0.5 mm of the 1 mm gap): nothing near the lid, the same run on one row (float64 round-off)
+    a, b = sim.run(params, cut, 100, chunk=100), sim.run(params, state, 100, chunk=100)
+    assert a.walls[k].rows.shape[-1] == 1 and int(a.error[0]) == 0
+    np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-15)
+    # on through the impact on the lid and back: the row overflows, the list is regrown to the floor
+    a, b = sim.run(params, a, 400, chunk=100), sim.run(params, b, 400, chunk=100)
+    assert int(a.error[0]) == 0 and a.walls[k].rows.shape[-1] >= floor
+    assert float(jnp.max(b.position[0][:, 2])) < lid_z  # the three hit the lid ...
+    assert int(jnp.sum(b.velocity[0][:, 2] < -0.1)) == 3  # ... and came back down
+    # a few particles came back, and the list went to the floor at once, not to a few rows (exact: shapes)
+    # the same contacts, summed in another order after the reallocation: float64 round-off
+    np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
+    np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-9)

@@ -419,6 +419,12 @@ def _fraction_in_funnel(state, masses, outlet_z):
     return jnp.sum(jnp.where(above, masses, 0.0), axis=-1) / jnp.sum(masses)
 
 
+def _discharged(released: bool, fraction_in_funnel) -> tuple[str, ...]:
+    """The walls ``Simulation.tighten_wall_lists`` may cut to one idle row: the funnel, once released and
+    empty in every member (a funnel that arches keeps its list, and so does every funnel before release)."""
+    return ("funnel",) if released and not np.any(np.asarray(fraction_in_funnel) > 0) else ()
+
+
 def _kinetic(state, masses, radius):
     v2 = jnp.sum(state.velocity**2, -1)
     w2 = jnp.sum(state.angular_velocity**2, -1)
@@ -525,8 +531,10 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
             n = min(chunk, limit - done)
             state = sim.run(params, state, n, chunk=n)
             done += n
+            in_funnel = np.asarray(_fraction_in_funnel(state, masses, geometry.outlet_z_m))
             state = sim.tighten_pair_list(state, total - done)  # e.g. after the heap lost particles over the rim
-            state = sim.tighten_wall_lists(state, total - done)  # e.g. the funnel's, once it is empty
+            # e.g. the funnel's, once it is empty; from then on to one row (idle: nothing falls back up into it)
+            state = sim.tighten_wall_lists(state, total - done, idle=_discharged(done > n_settle, in_funnel))
             if done == n_settle:
                 record["settle_wall_time_s"] = wall_before + time.perf_counter() - t0
                 record["settle_compile_s"] = compiled()
@@ -535,9 +543,7 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
                 record["time_s"].append(t)
                 record["wall_clock_s"].append(wall_before + time.perf_counter() - t0)
                 record["compile_clock_s"].append(compiled())
-                record["fraction_in_funnel"].append(
-                    np.asarray(_fraction_in_funnel(state, masses, geometry.outlet_z_m)).tolist()
-                )
+                record["fraction_in_funnel"].append(in_funnel.tolist())
                 record["kinetic_energy_J"].append(np.asarray(jnp.sum(_kinetic(state, masses, radius), -1)).tolist())
                 if (done - n_settle) % frame_every < n or done == total:
                     writer.write_frame(
