@@ -29,6 +29,10 @@ doubles M (:func:`widen`) and reruns the chunk.
 A disabled wall's list holds no particle; in scenes above ``SMALL_SCENE``
 particles ``Simulation.set_wall`` shrinks it to one slot when the wall is
 removed and sizes and fills it again when it is restored (one recompile each).
+An enabled wall that the caller names idle and that no particle is near (the
+funnel once it has discharged) is cut to one row by
+``Simulation.tighten_wall_lists``; particles that come back overflow it, and it
+is regrown straight to the floor list.
 """
 
 from __future__ import annotations

@@ -304,3 +304,14 @@ def test_sigterm_ends_a_run_like_ctrl_c(tmp_path, soft_params):
     result = json.loads((out / "result.json").read_text())
     assert result["complete"] is False and result["steps"] > 0
     assert (out / "checkpoint.npz").exists()
+
+
+def test_the_funnel_is_named_idle_only_once_released_and_empty_in_every_member():
+    """The hint ``run_aor`` and the calibration's forward runs give ``tighten_wall_lists``: a funnel
+    before release (the sample sits in it) or one that any member still holds mass in (an arched
+    outlet) keeps its floor list; exact (a rule on the recorded fractions)."""
+    from jaxdem.funnel.experiment import _discharged
+
+    assert _discharged(False, np.zeros(3)) == ()
+    assert _discharged(True, np.zeros(3)) == ("funnel",)
+    assert _discharged(True, np.array([0.0, 0.004, 0.0])) == ()
