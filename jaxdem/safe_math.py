@@ -56,12 +56,6 @@ def safe_unit(v, axis=-1):
     return safe_divide(v, n)
 
 
-def safe_pow(x, p):
-    """max(x, 0) ** p for p > 0 with derivative 0 at x <= 0."""
-    positive = x > 0
-    return jnp.where(positive, jnp.where(positive, x, 1.0) ** p, 0.0)
-
-
 def vdot(a, b):
     """Dot product over the last axis of 3-vectors, written out component by
     component: XLA's CPU backend turns ``jnp.dot`` and even ``sum(axis=-1)`` of a

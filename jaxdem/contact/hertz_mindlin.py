@@ -40,7 +40,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..safe_math import safe_divide, safe_norm, safe_pow, safe_sqrt, vdot
+from ..safe_math import safe_divide, safe_norm, safe_sqrt, vdot
 from .geometry import ContactGeometry, PairConstants
 
 DAMPING_FACTOR = 2.0 * (5.0 / 6.0) ** 0.5
@@ -63,7 +63,9 @@ def hertz_normal(g: ContactGeometry, c: PairConstants) -> NormalResult:
     active = g.in_range & (g.overlap > 0)
     delta = jnp.where(active, g.overlap, 0.0)
     a = safe_sqrt(g.radius_eff * delta)
-    elastic = 4.0 / 3.0 * c.youngs_eff * jnp.sqrt(g.radius_eff) * safe_pow(delta, 1.5)
+    # 4/3 E* sqrt(R*) δ^1.5 written as 4/3 E* a δ: the contact radius a is needed anyway, and XLA's float32
+    # pow (a log and an exp per pair) was 5 % of a funnel step (session 32, runs/s32/ab_pow.py)
+    elastic = 4.0 / 3.0 * c.youngs_eff * a * delta
     stiffness = 2.0 * c.youngs_eff * a
     v_n = vdot(g.rel_velocity, g.normal)
     force = elastic + damping_coefficient(c.beta, stiffness, g.mass_eff) * v_n
