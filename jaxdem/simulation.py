@@ -729,14 +729,14 @@ class Simulation:
         particles do come near again, the next rebuild flags ``WALL_LIST_OVERFLOW`` and
         :meth:`_grow_wall_lists` regrows the list straight to the floor, so the contacts are the
         same either way."""
+        unknown = sorted(set(idle) - {w.name for w in self.model.walls})
+        if unknown:  # in every scene, small ones too: a misspelt name must not pass unseen where it is moot
+            raise ValueError(f"tighten_wall_lists: no wall named {', '.join(map(repr, unknown))} (idle)")
         if self.n_particles <= wall_lists.SMALL_SCENE:
             return state
         B = state.position.shape[0]
         local = distributed.to_local(state)
         reach = self._refill_reach(local)
-        unknown = sorted(set(idle) - {w.name for w in self.model.walls})
-        if unknown:
-            raise ValueError(f"tighten_wall_lists: no wall named {', '.join(map(repr, unknown))} (idle)")
         walls = list(state.walls)
         for k, (wall, ws) in enumerate(zip(self.model.walls, local.walls, strict=True)):
             if not np.any(np.asarray(ws.enabled) > 0.5):

@@ -388,7 +388,7 @@ def _layer_under_a_lid():
     return sim, B._cluster_params(), state, lid_z
 
 
-def test_an_idle_wall_is_cut_to_one_row_and_regrown_to_the_floor_when_particles_come_back():
+def test_an_idle_wall_is_cut_to_one_row_and_regrown_to_the_floor_when_particles_come_back(monkeypatch):
     """A wall nothing is near keeps its floor list, unless the caller names it idle (the funnel once it
     has discharged): then it is cut to one row and the run is unchanged while nothing reaches it. When
     particles do come back, the rebuild that sees them overflows the row, ``run`` regrows the list
@@ -405,16 +405,20 @@ def test_an_idle_wall_is_cut_to_one_row_and_regrown_to_the_floor_when_particles_
     ]
     with pytest.raises(ValueError, match="no wall named 'roof'"):
         sim.tighten_wall_lists(state, 10**9, idle=("roof",))
+    with monkeypatch.context() as m:  # a small scene, whose lists are never cut, still refuses an unknown name
+        m.setattr(wall_lists, "SMALL_SCENE", 10**6)
+        with pytest.raises(ValueError, match="no wall named 'roof'"):
+            sim.tighten_wall_lists(state, 10**9, idle=("roof",))
     # 100 steps (0.5 mm of the 1 mm gap): nothing near the lid, the same run on one row (float64 round-off)
     a, b = sim.run(params, cut, 100, chunk=100), sim.run(params, state, 100, chunk=100)
     assert a.walls[k].rows.shape[-1] == 1 and int(a.error[0]) == 0
     np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-15)
     # on through the impact on the lid and back: the row overflows, the list is regrown to the floor
     a, b = sim.run(params, a, 400, chunk=100), sim.run(params, b, 400, chunk=100)
+    # a few particles came back, and the list went to the floor at once, not to a few rows (exact: shapes)
     assert int(a.error[0]) == 0 and a.walls[k].rows.shape[-1] >= floor
     assert float(jnp.max(b.position[0][:, 2])) < lid_z  # the three hit the lid ...
     assert int(jnp.sum(b.velocity[0][:, 2] < -0.1)) == 3  # ... and came back down
-    # a few particles came back, and the list went to the floor at once, not to a few rows (exact: shapes)
     # the same contacts, summed in another order after the reallocation: float64 round-off
     np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-12 * float(sim.radius.max()))
     np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-9)

@@ -531,14 +531,15 @@ def _run_aor(config, out, overwrite, progress, prepared, show_warnings) -> dict:
             n = min(chunk, limit - done)
             state = sim.run(params, state, n, chunk=n)
             done += n
-            in_funnel = np.asarray(_fraction_in_funnel(state, masses, geometry.outlet_z_m))
+            released = done > n_settle
+            in_funnel = np.asarray(_fraction_in_funnel(state, masses, geometry.outlet_z_m)) if released else None
             state = sim.tighten_pair_list(state, total - done)  # e.g. after the heap lost particles over the rim
             # e.g. the funnel's, once it is empty; from then on to one row (idle: nothing falls back up into it)
-            state = sim.tighten_wall_lists(state, total - done, idle=_discharged(done > n_settle, in_funnel))
+            state = sim.tighten_wall_lists(state, total - done, idle=_discharged(released, in_funnel))
             if done == n_settle:
                 record["settle_wall_time_s"] = wall_before + time.perf_counter() - t0
                 record["settle_compile_s"] = compiled()
-            if done > n_settle:
+            if released:
                 t = (done - n_settle) * dt
                 record["time_s"].append(t)
                 record["wall_clock_s"].append(wall_before + time.perf_counter() - t0)
