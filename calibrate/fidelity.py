@@ -18,11 +18,26 @@ parameter whose finite-difference slope is significant at 2σ, and the cosine
 similarity of the two gradient vectors, each component scaled by its
 parameter's range (so that the cosine does not depend on units). The
 complete runs of one point and all its ± steps are one batch.
+
+Every complete run is kept in the result (``runs``: point, parameter, side, seed and
+its observables), and each row counts, per parameter, the fills of the + and the −
+step whose funnel did not empty (``undischarged``: more than
+:data:`~jaxdem.funnel.experiment.DISCHARGED_FRACTION` of the sample left in it at the end).
+Why: near the outlet's arching threshold one side of a step can arch where the other
+does not, and the difference quotient then measures the jump of a heap that never
+formed, not a slope of the heap's angle (session 33, the default proxy at μ_s 0.6,
+μ_r 0.25, γ 0.006 J/m², e 0.45: rolling friction's finite-difference slope came out at
+−96 ± 24 °/unit on the image angle over 6 fills; rerun for 3 fills, two at μ_r + h kept
+69-71 % of the sample in the funnel and built 11-14 mm heaps, the third kept 22 % and
+built 37.5 mm, against 28-32 mm for the three emptied fills at μ_r − h). The console
+names such parameters.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from jaxdem.funnel.experiment import DISCHARGED_FRACTION
 
 from .rollout import WindowGradient, forward, observable_sensitivities, window_starts
 from .scene import build_scene, member_theta
@@ -111,10 +126,14 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
     bar.bar.update(1)
     cost = fwd_c.particle_steps + len(d_soft) * window.particle_steps() + fwd_fd.particle_steps
 
+    def undischarged(observables, k0):  # the seeds of members k0 ... k0 + n_seeds - 1 that kept their sample
+        return [s for i, s in enumerate(seeds) if observables[k0 + i]["fraction_left_in_funnel"] > DISCHARGED_FRACTION]
+
     report = []
     for j, x in enumerate(points):
         for name in names:
             fd_mean, fd_se, sur = np.zeros(P), np.zeros(P), np.zeros(P)
+            arched = []
             for p in range(P):
                 k_plus = ((j * P + p) * 2) * n_seeds
                 k_minus = k_plus + n_seeds
@@ -125,6 +144,8 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
                 fd_mean[p] = slopes[good].mean() if good.any() else np.nan
                 fd_se[p] = slopes[good].std(ddof=1) / np.sqrt(good.sum()) if good.sum() > 1 else np.nan
                 sur[p] = np.mean([sens[j * n_seeds + s][name][p] for s in range(n_seeds)])
+                obs = fwd_fd.observables
+                arched.append({"plus": undischarged(obs, k_plus), "minus": undischarged(obs, k_minus)})
             significant = np.abs(fd_mean) > 2 * fd_se
             agree = np.sign(fd_mean) == np.sign(sur)
             a, b = fd_mean * width, sur * width
@@ -141,10 +162,22 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
                     "sign_agrees": agree.tolist(),
                     "signs_ok": bool(np.all(agree[significant])),
                     "cosine": cosine,
+                    "undischarged": arched,
+                    "center_undischarged": undischarged(fwd_c.observables, j * n_seeds),
                 }
             )
+    runs = [
+        {"point": j, "parameter": None, "side": 0, "seed": s, "observables": fwd_c.observables[j * n_seeds + i]}
+        for j in range(n_points)
+        for i, s in enumerate(seeds)
+    ]
+    for m, obs in enumerate(fwd_fd.observables):
+        group, s = divmod(m, n_seeds)
+        (j, p), side = divmod(group // 2, P), 1 - 2 * (group % 2)
+        runs.append({"point": j, "parameter": space.names[p], "side": side, "seed": seeds[s], "observables": obs})
     return {
         "rows": report,
+        "runs": runs,
         "step_fraction": step,
         "n_seeds": n_seeds,
         "seeds": list(seeds),
@@ -167,6 +200,14 @@ def format_report(result: dict) -> str:
             f"  cosine similarity (range-scaled) {r['cosine']:.3f}; signs of significant slopes "
             f"{'agree' if r['signs_ok'] else 'DISAGREE'}"
         )
+        if r.get("center_undischarged"):
+            lines.append(f"  the funnel did not empty in fill(s) {r['center_undischarged']} at the point itself")
+        for name, a in zip(r["parameters"], r.get("undischarged", []), strict=False):
+            if a["plus"] or a["minus"]:
+                lines.append(
+                    f"  {name}: the funnel did not empty in fill(s) {a['plus']} at + and {a['minus']} at -: "
+                    "this slope spans the outlet's arching threshold, not a smooth change of the heap"
+                )
     lines.append(
         f"targets (same sign where significant, cosine >= 0.8): {'met' if result['targets_met'] else 'NOT met'}"
     )

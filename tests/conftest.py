@@ -31,21 +31,23 @@ def pytest_configure(config):
     compile_cache.enable()  # every program, the small ones too, as the commands keep them
 
 
-# Seconds each module's default tests took (session 7, `--durations`, 2 workers): the longest go
-# first, so no worker ends the run alone on a long module (xdist's default order, most tests first,
-# left the 256 s whole-workflow test to the end). Modules not listed follow in collection order.
+# Seconds each module's default tests took (session 33, `--durations=0` summed per module, 2 workers,
+# fresh clone and empty cache: 2113 s of work in 1077 s of wall time): the longest go first, so no worker
+# ends the run alone on a long module (xdist's default order, most tests first, left the whole-workflow
+# test to the end in session 7). Modules not listed (under 30 s each) follow in collection order.
 MODULE_SECONDS = {
-    "test_hidden_effect.py": 256,
-    "test_sharding.py": 215,
-    "test_calibrate.py": 250,
-    "test_aor_experiment.py": 175,
-    "test_half_list.py": 170,
-    "test_wall_lists.py": 160,
-    "test_notebooks.py": 145,
-    "test_engine_physics.py": 140,
-    "test_verify.py": 130,
-    "test_synthetic.py": 90,
-    "test_study.py": 60,
+    "test_hidden_effect.py": 447,
+    "test_calibrate.py": 444,
+    "test_wall_lists.py": 279,
+    "test_sharding.py": 177,
+    "test_engine_physics.py": 131,
+    "test_half_list.py": 121,
+    "test_aor_experiment.py": 114,
+    "test_notebooks.py": 91,
+    "test_verify.py": 76,
+    "test_mesh_walls.py": 65,
+    "test_synthetic.py": 48,
+    "test_rebuild_criterion.py": 39,
 }
 
 

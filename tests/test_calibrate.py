@@ -332,6 +332,27 @@ def test_fidelity_command_at_a_given_point(tmp_path):
     assert np.all(np.isfinite(row["fd_slope"])) and np.all(np.isfinite(row["surrogate_slope"]))
     assert np.all(np.asarray(row["fd_stderr"]) >= 0)
     assert result["n_seeds"] == 2 and result["particle_steps"] > 0
+    # every complete run is kept: the point's 2 fills and, per parameter, 2 at + and 2 at -
+    runs = result["runs"]
+    assert len(runs) == 2 + 2 * 2 * 2
+    assert sorted((r["parameter"] or "", r["side"], r["seed"]) for r in runs) == sorted(
+        [("", 0, s) for s in (0, 1)]
+        + [(p, side, s) for p in ("static_friction", "rolling_friction") for side in (1, -1) for s in (0, 1)]
+    )
+
+    # the fills counted as undischarged are those runs that kept more than 1 % in the funnel, and the
+    # console names a slope only where one did
+    def kept(parameter, side):
+        return [
+            r["seed"]
+            for r in runs
+            if r["parameter"] == parameter and r["side"] == side and r["observables"]["fraction_left_in_funnel"] > 0.01
+        ]
+
+    for name, arched in zip(row["parameters"], row["undischarged"], strict=True):
+        assert arched == {"plus": kept(name, 1), "minus": kept(name, -1)}
+        assert (f"{name}: the funnel did not empty" in r.stdout) == bool(arched["plus"] or arched["minus"])
+    assert row["center_undischarged"] == kept(None, 0)
     bad = run_cli(["fidelity", "--config", str(config), "--at", "static_friction=0.5"])
     assert bad.returncode == 2 and "no value for rolling_friction" in bad.stderr
 
