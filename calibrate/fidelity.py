@@ -22,10 +22,11 @@ complete runs of one point and all its ± steps are one batch.
 Every complete run is kept in the result (``runs``: point, parameter, side, seed and
 its observables), and each row counts, per parameter, the fills of the + and the −
 step whose funnel did not empty (``undischarged``: more than
-:data:`~jaxdem.funnel.experiment.DISCHARGED_FRACTION` of the sample left in it at the end).
-Why: near the outlet's arching threshold one side of a step can arch where the other
-does not, and the difference quotient then measures the jump of a heap that never
-formed, not a slope of the heap's angle (session 33, the default proxy at μ_s 0.6,
+:data:`~jaxdem.funnel.experiment.DISCHARGED_FRACTION` of the sample left in it at the end:
+an arch at the outlet, or a discharge slower than the run). Why: near the outlet's
+arching threshold one side of a step can arch where the other does not, and the
+difference quotient then measures the jump of a heap that never formed, not a slope
+of the heap's angle (session 33, the default proxy at μ_s 0.6,
 μ_r 0.25, γ 0.006 J/m², e 0.45: rolling friction's finite-difference slope came out at
 −96 ± 24 °/unit on the image angle over 6 fills; rerun for 3 fills, two at μ_r + h kept
 69-71 % of the sample in the funnel and built 11-14 mm heaps, the third kept 22 % and
@@ -205,8 +206,9 @@ def format_report(result: dict) -> str:
         for name, a in zip(r["parameters"], r.get("undischarged", []), strict=False):
             if a["plus"] or a["minus"]:
                 lines.append(
-                    f"  {name}: the funnel did not empty in fill(s) {a['plus']} at + and {a['minus']} at -: "
-                    "this slope spans the outlet's arching threshold, not a smooth change of the heap"
+                    f"  {name}: the funnel did not empty in fill(s) {a['plus']} at + and {a['minus']} at - "
+                    "(an arch, or a discharge slower than the run): this slope may measure the discharge, "
+                    "not the heap's angle"
                 )
     lines.append(
         f"targets (same sign where significant, cosine >= 0.8): {'met' if result['targets_met'] else 'NOT met'}"
