@@ -257,13 +257,17 @@ def test_huge_domain_is_refused_with_the_reason():
 def test_a_signal_during_a_deferred_block_waits_for_its_end():
     """interrupts.deferred(): SIGINT sent to this process inside the block raises nothing there, the block
     runs to its end, and KeyboardInterrupt comes on leaving it; the previous handler is back afterwards;
-    a block without a signal leaves quietly."""
+    a block without a signal leaves quietly; where SIGINT is ignored it stays ignored and the block
+    leaves quietly too.
+
+    The test sets SIGINT's disposition itself: a suite started in the background by a non-interactive
+    shell (``cmd &``) inherits SIGINT ignored, and the first part then failed (session 33)."""
     import os
     import signal
 
     from jaxdem import interrupts
 
-    before = signal.getsignal(signal.SIGINT)
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
     finished = []
     try:
         with pytest.raises(KeyboardInterrupt, match="signal 2"):
@@ -273,12 +277,20 @@ def test_a_signal_during_a_deferred_block_waits_for_its_end():
                     pass
                 finished.append(True)
         assert finished == [True]
-        assert signal.getsignal(signal.SIGINT) is before
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
         assert interrupts.requested() is None  # nothing left pending for a library caller's next run
         with interrupts.deferred():
             finished.append(True)
         assert finished == [True, True]
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a background job's SIGINT: the shell's choice, kept
+        with interrupts.deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):
+                pass
+            finished.append(True)
+        assert finished == [True, True, True] and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
+        signal.signal(signal.SIGINT, inherited)
         interrupts.clear()
 
 
