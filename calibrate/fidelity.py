@@ -132,9 +132,14 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
 
     report = []
     for j, x in enumerate(points):
+        # the same fills for every observable: counted once per point, listed in each of its rows
+        arched = [
+            {"plus": undischarged(fwd_fd.observables, k), "minus": undischarged(fwd_fd.observables, k + n_seeds)}
+            for k in (((j * P + p) * 2) * n_seeds for p in range(P))
+        ]
+        center_arched = undischarged(fwd_c.observables, j * n_seeds)
         for name in names:
             fd_mean, fd_se, sur = np.zeros(P), np.zeros(P), np.zeros(P)
-            arched = []
             for p in range(P):
                 k_plus = ((j * P + p) * 2) * n_seeds
                 k_minus = k_plus + n_seeds
@@ -145,8 +150,6 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
                 fd_mean[p] = slopes[good].mean() if good.any() else np.nan
                 fd_se[p] = slopes[good].std(ddof=1) / np.sqrt(good.sum()) if good.sum() > 1 else np.nan
                 sur[p] = np.mean([sens[j * n_seeds + s][name][p] for s in range(n_seeds)])
-                obs = fwd_fd.observables
-                arched.append({"plus": undischarged(obs, k_plus), "minus": undischarged(obs, k_minus)})
             significant = np.abs(fd_mean) > 2 * fd_se
             agree = np.sign(fd_mean) == np.sign(sur)
             a, b = fd_mean * width, sur * width
@@ -164,7 +167,7 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
                     "signs_ok": bool(np.all(agree[significant])),
                     "cosine": cosine,
                     "undischarged": arched,
-                    "center_undischarged": undischarged(fwd_c.observables, j * n_seeds),
+                    "center_undischarged": center_arched,
                 }
             )
     runs = [
