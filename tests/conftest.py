@@ -14,15 +14,6 @@ os.environ.setdefault("TQDM_DISABLE", "1")
 # fixtures' expected outcomes were set on single-device rounding (a sharded batch differs in the last
 # bits); tests/test_sharding.py runs its workers with the device counts it tests
 os.environ.setdefault("JAXDEM_CPU_DEVICES", "1")
-# LLVM's optimisation level 0 for the suite's programs (the HLO, its fusions and its order of operations
-# are XLA's and unchanged; only the machine code is less optimised). Most of a small test's time is
-# compiling: test_half_list.py took 43-48 s instead of 75-78 s, side by side on the two cores with empty
-# caches (session 34, runs/s34/ab_optlevel.sh). JAXDEM_TEST_XLA_OPTIMIZED=1 tests the commands' own code
-# generation instead; a level the user set in XLA_FLAGS is kept.
-if not os.environ.get("JAXDEM_TEST_XLA_OPTIMIZED") and "xla_backend_optimization_level" not in os.environ.get(
-    "XLA_FLAGS", ""
-):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
 
 import jaxdem  # noqa: E402,F401  (enables x64 and the XLA CPU flags before JAX starts)
 from jaxdem import compile_cache  # noqa: E402
