@@ -13,7 +13,11 @@ the median printed in milliseconds:
   the rows (``neighbors.update_rows``), the half list's slots, the history carried onto them,
   and each wall's list;
 * one step without a rebuild (``Simulation._advance``), compiled alone, so with the copies a
-  program boundary costs: an upper bound of the step's share.
+  program boundary costs: an upper bound of the step's share; and, compiled alone the same way, its
+  pair forces, its wall contacts and forces (every wall) and a mesh wall's contact geometry.
+
+Since session 34 the lists are cut as ``jaxdem aor`` cuts them, the emptied funnel's to one idle row
+included (before, the script kept the funnel's floor list, which runs no longer evaluate).
 
     .venv/bin/python benchmarks/discharge_step.py --seed 2 --at 0.5
 
@@ -26,6 +30,10 @@ from one sitting only.
 Session 29, the same state, the session-28 code (a worktree at ``a69dd31``) and the rows' new
 update (``neighbors.update_rows``, commit ``3db0040``) one after the other: 1.473 against 1.405 ms
 per step; a rebuild 16.5 against 9.4 ms, of it the rows' update 11.1 against 3.5 ms.
+
+Session 34, seed 2, 0.5 s after release (1847 active, P = 6144, mesh rows 512 x 8 candidates): 0.97 ms
+per step in a chunk; compiled alone, the pair forces 0.73 ms, the walls' 0.72 ms, of which the mesh
+funnel's contact geometry 0.39 ms (``runs/s34/parts.py``, the same parts on session 31's saved state).
 """
 
 from __future__ import annotations
@@ -61,9 +69,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import jax
+    import jax.numpy as jnp
     import liggghts_crosscheck as cc
 
-    from jaxdem import compile_cache, neighbors, wall_lists
+    from jaxdem import compile_cache, forces, neighbors, wall_lists
+    from jaxdem.funnel import experiment
 
     compile_cache.enable()
     scene = cc.build_scene(args.seed, duration_s=6.0)
@@ -73,12 +83,17 @@ def main(argv=None) -> int:
     state = sim.run(params, state, scene.settle_steps, chunk=scene.record_every)
     state = sim.set_wall(state, "plug", enabled=False)
     done, target = 0, int(round(args.at / sim.model.dt))
+    masses = jnp.asarray(run.particles.mass(), sim.dtype)
+    outlet_z = run.config.geometry.outlet_z_m
     while done < target:  # as jaxdem aor's loop: chunks, then the lists cut where it pays
         n = min(scene.record_every, target - done)
         state = sim.run(params, state, n, chunk=n)
         done += n
+        in_funnel = np.asarray(experiment._fraction_in_funnel(state, masses, outlet_z))
         state = sim.tighten_pair_list(state, scene.main_steps - done)
-        state = sim.tighten_wall_lists(state, scene.main_steps - done)
+        # the emptied funnel's list cut to one idle row, as jaxdem aor does (before session 34 the script kept
+        # its floor list, so its heap-phase figures carried about 11 % of a step that runs no longer have)
+        state = sim.tighten_wall_lists(state, scene.main_steps - done, idle=experiment._discharged(True, in_funnel))
     params = sim.check_params(params)
     print(
         f"seed {args.seed}, {done * sim.model.dt:.3f} s after release: {int(state.active.sum())} active particles, "
@@ -120,6 +135,31 @@ def main(argv=None) -> int:
 
         parts[f"  wall {k} ({type(wall).__name__}) list"] = (jax.jit(jax.vmap(wall_rebuild)), (state,))
     parts["step without a rebuild, compiled alone"] = (jax.jit(jax.vmap(sim._advance)), (params, state))
+    model, pair_fx = sim.model, forces._pair_effects(sim.model, params, "pair")
+
+    def pair_forces(p, s):
+        m, inertia = forces.masses(p, s)
+        return forces.particle_pairs(model, p, s, m, inertia, pair_fx)[:2]
+
+    def wall_forces(p, s):
+        m, inertia = forces.masses(p, s)
+        return forces.wall_contacts(model, p, s, m, inertia, sim.wall_aux, pair_fx)[:2]
+
+    parts["  of it: the pair forces"] = (jax.jit(jax.vmap(pair_forces)), (params, state))
+    parts["  of it: every wall's contacts and forces"] = (jax.jit(jax.vmap(wall_forces)), (params, state))
+    for k, wall in enumerate(sim.model.walls):
+        if wall_lists.is_mesh(wall):
+
+            def mesh_geometry(s, wall=wall, aux=sim.wall_aux[k], k=k):
+                ws, N = s.walls[k], s.position.shape[0]
+                q = jnp.minimum(ws.rows, N - 1)
+                K = ws.contact_histogram.shape[-1] - 1
+                c = wall.contacts(
+                    s.position[q], s.radius[q], ws.offset, model.attraction_margin, aux, ws.candidates[q], slots=K
+                )
+                return c.distance, c.normal
+
+            parts[f"    of that: wall {k}'s contact geometry"] = (jax.jit(jax.vmap(mesh_geometry)), (state,))
     for name, (fn, fn_args) in parts.items():
         med, best = _median_ms(fn, *fn_args, reps=args.reps)
         print(f"{name:44s} {med:8.3f} ms (best {best:.3f})")
