@@ -26,7 +26,7 @@ physical range or inverted, a budget that cannot confirm anything), raising
     outlet_diameter_mm = 45.0
     outlet_height_mm = 60.0
     pad_diameter_mm = 100.0
-    duration_s = 0.8                     # after release
+    duration_s = 1.5                     # after release (0.8 until session 34: slow discharges did not finish)
     settle_s = 0.05
     dtype = "float64"
 
@@ -135,7 +135,10 @@ class SceneConfig:
     pad_diameter_mm: float = 100.0
     cone_angle_deg: float = 60.0
     top_diameter_mm: float = 150.0
-    duration_s: float = 0.8
+    # 1.5 s after release: near the measured angles the proxy discharges in 0.7-1.35 s (session 31), so a 0.8 s
+    # run (the default until session 34) ended many fills with part of the sample still in the funnel, and the
+    # loss and the confirmation read a slow discharge as an arch (README: Calibration, session 34)
+    duration_s: float = 1.5
     settle_s: float = 0.05
     dtype: str = "float64"
 
