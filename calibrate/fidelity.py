@@ -132,16 +132,18 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
 
     report = []
     for j, x in enumerate(points):
+        # member of the first fill at + of each parameter (its fills at - follow): the order of `shifted`
+        plus_at = [((j * P + p) * 2) * n_seeds for p in range(P)]
         # the same fills for every observable: counted once per point, listed in each of its rows
         arched = [
             {"plus": undischarged(fwd_fd.observables, k), "minus": undischarged(fwd_fd.observables, k + n_seeds)}
-            for k in (((j * P + p) * 2) * n_seeds for p in range(P))
+            for k in plus_at
         ]
         center_arched = undischarged(fwd_c.observables, j * n_seeds)
         for name in names:
             fd_mean, fd_se, sur = np.zeros(P), np.zeros(P), np.zeros(P)
             for p in range(P):
-                k_plus = ((j * P + p) * 2) * n_seeds
+                k_plus = plus_at[p]
                 k_minus = k_plus + n_seeds
                 plus = np.array([fwd_fd.observables[k_plus + s][name] for s in range(n_seeds)], float)
                 minus = np.array([fwd_fd.observables[k_minus + s][name] for s in range(n_seeds)], float)
