@@ -15,7 +15,7 @@ simulation.
 - :func:`rank`: the significant candidates by the chi²/dof that adding each reaches, the others by p;
 - :func:`rivals`: the candidates the data cannot tell from the best-ranked one.
 
-``ALPHA``, ``ONE_SIDED`` and ``RIVAL_MARGIN`` are read from this module when they are used (here, in
+``ALPHA``, ``ONE_SIDED``, ``RIVAL_MARGIN`` and ``RIVAL_MAX_P`` are read from this module when they are used (here, in
 :mod:`calibrate.diagnose` and in :mod:`calibrate.diagnosis_report`), so a test that patches them here
 reaches every use.
 """
@@ -29,6 +29,9 @@ import numpy as np
 ALPHA = 0.05
 ONE_SIDED = {"air_drag": True, "cohesion": True}  # strength >= 0 when the base has none of it
 RIVAL_MARGIN = 4.0  # chi² gap below which another candidate fits the misfit as well as the top one
+# a candidate whose own score test has p at or above this says nothing for its effect (a one-sided one
+# pointing the impossible way has p > 0.5), so however close its chi², it is no rival explanation
+RIVAL_MAX_P = 0.5
 
 
 def _efficient(J, sigma, residual, p: int):
@@ -150,7 +153,7 @@ def rivals(J, sigma, present: list, ranking: list, candidates: list, margin=None
                 noise = 2.0 * math.hypot(top.get("refit_chi2_se") or 0.0, entry.get("refit_chi2_se") or 0.0)
         else:
             gap = top["statistic"] - entry["statistic"]
-        if gap >= max(margin, noise) or entry["p_value"] >= 0.5:
+        if gap >= max(margin, noise) or entry["p_value"] >= RIVAL_MAX_P:
             continue
         k = candidates.index(entry["effect"])
         denom = math.sqrt(max(eff[t, t], 0.0) * max(eff[k, k], 0.0))
@@ -198,6 +201,7 @@ __all__ = [
     "ALPHA",
     "ONE_SIDED",
     "RIVAL_MARGIN",
+    "RIVAL_MAX_P",
     "chi2_se",
     "mark_significant",
     "point_chi2",

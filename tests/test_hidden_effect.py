@@ -397,7 +397,11 @@ def test_diagnose_breaks_a_tie_with_more_fills(tmp_path, capsys, monkeypatch):
     from jaxdem.cli import main
     from jaxdem.study.synthetic import synthesize
 
+    # every other candidate a rival, whatever its chi² and its own p: the tiny study is chaotic, and until
+    # session 35 a change of rounding alone (LLVM's optimisation level, session 34) could leave the second
+    # candidate with p >= 0.5 and so no rival and no tie-break to check
     monkeypatch.setattr(score_test_mod, "RIVAL_MARGIN", 1e9)
+    monkeypatch.setattr(score_test_mod, "RIVAL_MAX_P", 1.01)
     monkeypatch.setattr(score_test_mod, "ALPHA", 1.0)
     design = tmp_path / "design.toml"
     design.write_text(ONE_EXPERIMENT)
