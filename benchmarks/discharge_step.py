@@ -151,12 +151,7 @@ def main(argv=None) -> int:
         if wall_lists.is_mesh(wall):
 
             def mesh_geometry(s, wall=wall, aux=sim.wall_aux[k], k=k):
-                ws, N = s.walls[k], s.position.shape[0]
-                q = jnp.minimum(ws.rows, N - 1)
-                K = ws.contact_histogram.shape[-1] - 1
-                c = wall.contacts(
-                    s.position[q], s.radius[q], ws.offset, model.attraction_margin, aux, ws.candidates[q], slots=K
-                )
+                c = forces.listed_wall_geometry(model, s, wall, s.walls[k], aux)[1]
                 return c.distance, c.normal
 
             parts[f"    of that: wall {k}'s contact geometry"] = (jax.jit(jax.vmap(mesh_geometry)), (state,))

@@ -229,6 +229,30 @@ def particle_rows(model, params, state, mass, inertia, pair_effects):
     return force, torque, history, largest_overlap(ratio, rows), row_sum(normal_result.active.astype(jnp.int32))
 
 
+def listed_wall_geometry(model, state, wall, ws, aux):
+    """The contact geometry of one wall with the particles of its list: ``(p, c, K, S)``.
+
+    ``p`` [W]: the list's rows clipped to a particle index (empty rows read particle N - 1 and are
+    masked by the caller); ``c``: ``wall.contacts`` of those particles; ``S``: the wall's slots per
+    row; ``K``: the entries kept per row, from the width of its contact histogram. ``K < S`` is a
+    mesh, of whose candidates only the first K in range are evaluated. Shared by
+    :func:`wall_contacts` and the benchmark that times the geometry alone."""
+    N = state.position.shape[0]
+    p = jnp.minimum(ws.rows, N - 1)
+    S = wall_lists.slots(wall, ws)
+    K = ws.contact_histogram.shape[-1] - 1
+    c = wall.contacts(
+        state.position[p],
+        state.radius[p],
+        ws.offset,
+        model.attraction_margin,
+        aux,
+        ws.candidates[p],
+        **({"slots": K} if K < S else {}),
+    )
+    return p, c, K, S
+
+
 def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     """All walls at once, on their lists of nearby particles (:mod:`jaxdem.wall_lists`).
 
@@ -255,19 +279,8 @@ def wall_contacts(model, params, state, mass, inertia, wall_aux, pair_effects):
     history = []
     overflow = jnp.array(False)
     for wall, ws, aux in zip(model.walls, state.walls, wall_aux, strict=True):
-        p = jnp.minimum(ws.rows, N - 1)
-        S = wall_lists.slots(wall, ws)
-        K = ws.contact_histogram.shape[-1] - 1
-        compact = K < S  # a mesh: only the first K candidates in range
-        c = wall.contacts(
-            state.position[p],
-            state.radius[p],
-            ws.offset,
-            model.attraction_margin,
-            aux,
-            ws.candidates[p],
-            **({"slots": K} if compact else {}),
-        )
+        p, c, K, S = listed_wall_geometry(model, state, wall, ws, aux)
+        compact = K < S
         W = c.distance.shape[0]
         listed = (ws.rows < N) & (ws.enabled > 0.5)
         touching = c.valid & listed[:, None] & state.active[p][:, None]
