@@ -18,7 +18,7 @@ def _config(args):
 
     try:
         if args.config:
-            cfg = load_config(args.config)
+            cfg = load_config(args.config, full=bool(getattr(args, "full", False)))
             if args.material and args.material != cfg.material:
                 raise ParameterError(
                     f"--material {args.material} contradicts material = {cfg.material} in {args.config}"
@@ -26,7 +26,7 @@ def _config(args):
             return cfg
         if not args.material:
             raise ParameterError("give --material (sawdust, tree_leaves, mixture) or --config FILE")
-        return default_config(args.material)
+        return default_config(args.material, full=bool(getattr(args, "full", False)))
     except ParameterError as e:
         print(f"jaxdem {args.command}: error: {e}", file=sys.stderr)
         return None
@@ -131,9 +131,7 @@ def _calibrate(args) -> int:
         cfg = dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, **_optimizer_values(args)))
 
     try:
-        result = run_calibration(
-            cfg, args.out, full=True if args.full else None, overwrite=args.overwrite, progress=not args.no_progress
-        )
+        result = run_calibration(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     except FileExistsError as e:
         print(f"jaxdem calibrate: error: {e}", file=sys.stderr)
         return 2
@@ -223,7 +221,11 @@ def add_commands(sub) -> None:
     c.add_argument("--material", help="sawdust, tree_leaves or mixture (the default job of the preset)")
     c.add_argument("--config", help="TOML calibration config (targets, parameters, bounds, budget)")
     c.add_argument("--out", required=True, help="output folder; the same job in the same folder resumes")
-    c.add_argument("--full", action="store_true", help="confirm on the paper's full scene (N, geometry, 6 s)")
+    c.add_argument(
+        "--full",
+        action="store_true",
+        help="the full job: confirm on the paper's scene (N, geometry, 6 s), by default the best candidate, 9 fills",
+    )
     c.add_argument("--overwrite", action="store_true", help="replace a folder holding another job")
     c.add_argument("--no-progress", action="store_true")
     c.add_argument("--study", help="calibrate a model (--model) on a study folder instead of a preset")

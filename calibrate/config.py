@@ -43,13 +43,15 @@ physical range or inverted, a budget that cannot confirm anything), raising
     [confirm]
     top = 2                              # best candidates confirmed (one per start; default min(2, starts))
     seeds = 3                            # fresh fills per candidate (seeds 1000, 1001, ...)
-    full = false                         # true: confirm on the paper's scene (N, geometry, 6 s)
+    full = false                         # true: confirm on the paper's scene (N, geometry, 6 s);
+                                         # then top defaults to 1 and seeds to 9 (FULL_CONFIRM_*)
 
 Observables: ``aor_formula_deg, aor_image_deg, heap_height_mm,
 bulk_density_kg_m3, discharge_time_s, mass_on_pad_g``. Defaults are the
 documented smaller job that finishes within about 30 minutes on a 2-core
-machine; ``--full`` (or ``[confirm] full = true`` plus the paper's ``[scene]``)
-is the full job.
+machine; ``--full`` (or ``[confirm] full = true``) is the full job, whose
+confirmation runs on the paper's scene and, unless the file names ``top`` or
+``seeds``, confirms the best candidate over nine fills.
 """
 
 from __future__ import annotations
@@ -95,6 +97,16 @@ OPTIMIZER_KEYS = {
 }
 STARTS = ("best-fit", "latin-hypercube")
 CONFIRM_KEYS = {"top": int, "seeds": int, "full": bool}
+
+# The full job's confirmation defaults: the best candidate only, over nine fresh fills. On the paper's
+# scene (1946 particles, 6 s) a candidate's fills scatter by 1.0-1.6 deg from fill to fill (session 35),
+# so three fills leave the mean's standard error at 0.6-0.9 deg, as large as the measurement stds
+# (0.87-0.88 deg for sawdust), and their verdict is a coin toss; nine leave it near half of it (0.35 and
+# 0.53 deg over session 35's nine fills). The proxy's reason for a second candidate (its best start can
+# arch the outlet in a fresh fill) did not appear there: both candidates emptied every fill. Nine
+# members cost about as much as session 35's 2 x 3 plus half again (about 45 of the job's 55 minutes).
+FULL_CONFIRM_TOP = 1
+FULL_CONFIRM_SEEDS = 9
 
 
 # The default job's upper bound on the JKR surface energy (J/m², jaxdem's = EDEM's convention). In
@@ -242,7 +254,7 @@ def _check_numbers(cfg: CalibrationConfig, where: str) -> None:
         raise ConfigError(f"{where}: confirm.seeds = {c.seeds} gives no std over seeds; use at least 2 (3 advised)")
 
 
-def _parse(data: dict, where: str) -> CalibrationConfig:
+def _parse(data: dict, where: str, full: bool = False) -> CalibrationConfig:
     unknown = set(data) - SECTIONS
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; sections are {', '.join(sorted(SECTIONS))}")
@@ -325,17 +337,23 @@ def _parse(data: dict, where: str) -> CalibrationConfig:
             f"{where} [optimizer]",
             OptimizerConfig,
         ),
-        confirm=_typed(_confirm_section(data), CONFIRM_KEYS, f"{where} [confirm]", ConfirmConfig),
+        confirm=_typed(_confirm_section(data, full), CONFIRM_KEYS, f"{where} [confirm]", ConfirmConfig),
         source=where,
     )
     _check_numbers(cfg, where)
     return cfg
 
 
-def _confirm_section(data: dict) -> dict:
+def _confirm_section(data: dict, full: bool = False) -> dict:
     """The [confirm] table, ``top`` defaulting to the default top or the number of starts if fewer (a
-    ``top`` the file names is checked against the starts as it stands)."""
+    ``top`` the file names is checked against the starts as it stands). ``full`` (``--full``) sets
+    ``full = true``; a confirmation on the paper's scene defaults to FULL_CONFIRM_TOP and _SEEDS."""
     section = dict(data.get("confirm") or {})
+    if full:
+        section["full"] = True
+    if section.get("full") is True:
+        section.setdefault("top", FULL_CONFIRM_TOP)
+        section.setdefault("seeds", FULL_CONFIRM_SEEDS)
     if "top" not in section:
         starts = (data.get("optimizer") or {}).get("starts", OptimizerConfig.starts)
         if isinstance(starts, int) and not isinstance(starts, bool) and starts > 0:
@@ -343,7 +361,8 @@ def _confirm_section(data: dict) -> dict:
     return section
 
 
-def load_config(path) -> CalibrationConfig:
+def load_config(path, *, full: bool = False) -> CalibrationConfig:
+    """The job a TOML file describes; ``full`` as ``--full``: ``[confirm] full = true``."""
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"configuration file '{path}' does not exist")
@@ -351,11 +370,12 @@ def load_config(path) -> CalibrationConfig:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return _parse(data, str(path))
+    return _parse(data, str(path), full)
 
 
-def default_config(material: str, **overrides) -> CalibrationConfig:
-    """The default job for a preset (the paper's measured AoR, Table 1 bounds but the surface energy's)."""
+def default_config(material: str, *, full: bool = False, **overrides) -> CalibrationConfig:
+    """The default job for a preset (the paper's measured AoR, Table 1 bounds but the surface energy's);
+    ``full``: the full job (confirmation on the paper's scene, FULL_CONFIRM_TOP x FULL_CONFIRM_SEEDS)."""
     data = {"material": material}
     data.update(overrides)
-    return _parse(data, f"<default config for {material}>")
+    return _parse(data, f"<default config for {material}>", full)

@@ -102,6 +102,24 @@ def test_confirmation_takes_two_candidates_unless_there_are_fewer_starts(tmp_pat
     assert load_config(write(tmp_path, TINY, "top1.toml")).confirm.top == 1
 
 
+def test_full_job_confirms_the_best_candidate_over_nine_fills(tmp_path):
+    """--full (or [confirm] full = true) confirms on the paper's scene with the full job's defaults,
+    FULL_CONFIRM_TOP candidates x FULL_CONFIRM_SEEDS fills; a top or seeds the file names stays, and the
+    proxy job keeps its 2 x 3. Exact values: these are the documented defaults."""
+    from calibrate.config import FULL_CONFIRM_SEEDS, FULL_CONFIRM_TOP, default_config, load_config
+
+    assert (FULL_CONFIRM_TOP, FULL_CONFIRM_SEEDS) == (1, 9)
+    full = default_config("sawdust", full=True).confirm
+    assert (full.full, full.top, full.seeds) == (True, 1, 9)
+    proxy = default_config("sawdust").confirm
+    assert (proxy.full, proxy.top, proxy.seeds) == (False, 2, 3)
+    in_file = 'material = "sawdust"\n[confirm]\nfull = true\n'
+    assert load_config(write(tmp_path, in_file, "full.toml")).confirm.seeds == 9
+    named = load_config(write(tmp_path, TINY, "named.toml"), full=True).confirm  # TINY names top 1, seeds 2
+    assert (named.full, named.top, named.seeds) == (True, 1, 2)
+    assert default_config("sawdust", full=True, confirm={"top": 2}).confirm.top == 2
+
+
 def test_transform_round_trip_and_jacobian():
     space = ParameterSpace(("static_friction", "restitution"), (0.1, 0.05), (0.9, 0.8))
     theta = np.array([[0.3, 0.5], [0.89, 0.06]])
