@@ -104,7 +104,7 @@ CONFIRM_KEYS = {"top": int, "seeds": int, "full": bool}
 # (0.87-0.88 deg for sawdust), and their verdict is a coin toss; nine leave it near half of it (0.35 and
 # 0.53 deg over session 35's nine fills). The proxy's reason for a second candidate (its best start can
 # arch the outlet in a fresh fill) did not appear there: both candidates emptied every fill. Nine
-# members cost about as much as session 35's 2 x 3 plus half again (about 45 of the job's 55 minutes).
+# members cost about as much as session 35's 2 x 3 plus half again (session 36: 38 of the job's 46 minutes).
 FULL_CONFIRM_TOP = 1
 FULL_CONFIRM_SEEDS = 9
 

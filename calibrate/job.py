@@ -61,23 +61,24 @@ def _check_folder(out: Path, config: CalibrationConfig, overwrite: bool) -> None
     write_json(marker, {"key": key})
 
 
-def run_calibration(config: CalibrationConfig, out_dir, *, full: bool | None = None, overwrite=False, progress=True):
+def run_calibration(config: CalibrationConfig, out_dir, *, overwrite=False, progress=True):
     """The calibration job into ``out_dir``, which stays locked while it runs (a second job into
-    the same folder fails at once, :mod:`jaxdem.io.folder_lock`)."""
+    the same folder fails at once, :mod:`jaxdem.io.folder_lock`). Where it confirms is the config's
+    ``confirm.full`` (``load_config``/``default_config`` with ``full``, as ``--full``)."""
     from jaxdem import distributed
     from jaxdem.io.folder_lock import folder_lock
 
     out = Path(out_dir)
     if not distributed.is_primary():  # several processes: only process 0 writes into the folder
-        return _run_calibration(config, out, full, overwrite, progress)
+        return _run_calibration(config, out, overwrite, progress)
     out.mkdir(parents=True, exist_ok=True)
     with folder_lock(out):
-        return _run_calibration(config, out, full, overwrite, progress)
+        return _run_calibration(config, out, overwrite, progress)
 
 
-def _run_calibration(config, out, full, overwrite, progress):
+def _run_calibration(config, out, overwrite, progress):
     _check_folder(out, config, overwrite)
-    full = config.confirm.full if full is None else full
+    full = config.confirm.full
     t0 = time.perf_counter()
     problem = from_config(config)
     bar = Progress(config.optimizer.iterations, progress, f"calibrate {config.material}")
