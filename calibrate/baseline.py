@@ -7,7 +7,8 @@ simulated particle-steps is spent. CMA-ES works in the box normalised to
 [0, 1]^P with its own bound handling. The result lists every evaluation with
 the cumulative particle-steps at which it finished, so the cost to reach a
 tolerance can be read off (:func:`cost_to_tolerance`), for this baseline and
-for the gradient history alike.
+for the gradient history alike, and the first hits picked out for confirmation
+over fresh fills (:func:`first_hits`).
 """
 
 from __future__ import annotations
@@ -72,10 +73,28 @@ def within_tolerance(problem, observables: dict) -> bool:
 
 def cost_to_tolerance(problem, evaluations: list) -> float | None:
     """Particle-steps spent when an evaluation first had every target within its std (None: never)."""
+    hits = first_hits(problem, evaluations, 1)
+    return float(hits[0]["particle_steps"]) if hits else None
+
+
+def first_hits(problem, evaluations: list, n: int) -> list:
+    """The first ``n`` evaluations (in the order of their cost) with every target within its std, one per
+    distinct point: a CMA-ES population or a backtracking start can evaluate the same theta twice, and
+    confirming it twice would spend fresh fills on nothing new.
+
+    Why the experiment confirms these and not only the first: an evaluation's mean is over the optimiser's
+    two fills, which scatter by 3-5 deg on the proxy against a measured std of 0.88 deg, so a hit there
+    can be chance; the cost that counts is that of the first hit that holds over fresh fills."""
+    out, seen = [], set()
     for h in sorted(evaluations, key=lambda h: h["particle_steps"]):
-        if within_tolerance(problem, h["observables"]):
-            return float(h["particle_steps"])
-    return None
+        key = tuple(round(float(x), 12) for x in h["theta"])
+        if key in seen or not within_tolerance(problem, h["observables"]):
+            continue
+        seen.add(key)
+        out.append(h)
+        if len(out) == n:
+            break
+    return out
 
 
-__all__ = ["cma_es", "cost_to_tolerance", "within_tolerance"]
+__all__ = ["cma_es", "cost_to_tolerance", "first_hits", "within_tolerance"]

@@ -7,12 +7,19 @@ times what the gradient job spent. For each it reports the simulated
 particle-steps at which some evaluated point first had every target within
 its measurement std (the mean over the optimiser's seeds), the best loss and
 the wall time, and the ratio of the two costs (the issue's target: gradient
-<= 1/3 of CMA-ES). Results go to ``--out/comparison.json``.
+<= 1/3 of CMA-ES). A hit on the optimiser's own two fills can be chance (a
+600-particle heap's angle scatters by 3-5 deg between fills, the measured std is
+0.88 deg), so each method's first ``--confirm-hits`` hits and its best point are
+then confirmed over fresh fills (the config's ``[confirm] seeds``, seeds 1000...,
+one batch) and the cost of the first hit that holds is reported beside it.
+``--cma-seeds 0,1,2`` runs CMA-ES once per seed, each with the whole budget.
+Results go to ``--out/comparison.json``.
 
 Usage::
 
     .venv/bin/python experiments/calibration_vs_cmaes.py --material sawdust --out runs/cmp-sawdust
     .venv/bin/python experiments/calibration_vs_cmaes.py --config my.toml --out runs/cmp --budget-factor 3
+    .venv/bin/python experiments/calibration_vs_cmaes.py --material sawdust --out runs/cmp --cma-seeds 0,1
 """
 
 from __future__ import annotations
@@ -32,8 +39,26 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--budget-factor", type=float, default=3.0, help="CMA-ES budget / gradient job cost")
     ap.add_argument("--popsize", type=int, default=None)
+    ap.add_argument(
+        "--cma-seeds",
+        default="0",
+        help="comma-separated seeds of CMA-ES runs, each with the full budget (its path is random: several "
+        "runs show its spread)",
+    )
+    ap.add_argument(
+        "--confirm-hits",
+        type=int,
+        default=3,
+        help="confirm each method's first N hits (and its best point) over the config's confirmation fills; "
+        "0: no confirmation",
+    )
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    cma_seeds = [int(x) for x in args.cma_seeds.split(",") if x.strip()]
+    if not cma_seeds:
+        ap.error("--cma-seeds names no seed")
+    if args.confirm_hits < 0:
+        ap.error("--confirm-hits must be >= 0")
 
     from calibrate.baseline import cma_es, cost_to_tolerance
     from calibrate.config import default_config, load_config
@@ -53,66 +78,127 @@ def main(argv=None) -> int:
         meta = optimize(problem, out / "gradient", cfg.to_dict(), progress=bar)
     finally:
         bar.close()
-    grad_wall = time.perf_counter() - t0
-    grad_cost = meta["cost"]["particle_steps"]
-    grad_hit = cost_to_tolerance(problem, meta["history"])
-
-    t0 = time.perf_counter()
-    budget = args.budget_factor * grad_cost
-
-    def report(generation, spent, best):
-        if not args.no_progress:
-            print(
-                f"CMA-ES generation {generation}: {spent:.3g} / {budget:.3g} particle-steps, "
-                f"best loss of the generation {best:.3g}"
-            )
-
-    cma = cma_es(problem, budget, popsize=args.popsize, seed=cfg.optimizer.seed, progress=report)
-    cma_wall = time.perf_counter() - t0
-    cma_hit = cost_to_tolerance(problem, cma["history"])
-
-    rows = [
-        (
-            "gradient (windowed surrogate, Adam)",
-            grad_hit,
-            grad_cost,
-            min(h["loss"] for h in meta["history"]),
-            grad_wall,
-        ),
-        ("CMA-ES (complete runs)", cma_hit, cma["particle_steps"], cma["best"]["loss"], cma_wall),
+    methods = [
+        {
+            "name": "gradient (windowed surrogate, Adam)",
+            "history": meta["history"],
+            "particle_steps": meta["cost"]["particle_steps"],
+            "wall_time_s": time.perf_counter() - t0,
+        }
     ]
-    print(f"{'method':<38} {'p-steps to tolerance':>22} {'p-steps spent':>14} {'best loss':>10} {'wall s':>8}")
-    for name, hit, spent, loss, wall in rows:
+    budget = args.budget_factor * methods[0]["particle_steps"]
+
+    for cma_seed in cma_seeds:
+        t0 = time.perf_counter()
+
+        def report(generation, spent, best, cma_seed=cma_seed):
+            if not args.no_progress:
+                print(
+                    f"CMA-ES (seed {cma_seed}) generation {generation}: {spent:.3g} / {budget:.3g} "
+                    f"particle-steps, best loss of the generation {best:.3g}",
+                    flush=True,
+                )
+
+        cma = cma_es(problem, budget, popsize=args.popsize, seed=cma_seed, progress=report)
+        methods.append(
+            {
+                "name": f"CMA-ES (complete runs, seed {cma_seed})",
+                "history": cma["history"],
+                "particle_steps": cma["particle_steps"],
+                "wall_time_s": time.perf_counter() - t0,
+                "popsize": cma["popsize"],
+                "seed": cma_seed,
+            }
+        )
+
+    for m in methods:
+        m["cost_to_tolerance"] = cost_to_tolerance(problem, m["history"])
+        m["best"] = min(m["history"], key=lambda h: h["loss"])
+    if args.confirm_hits:
+        _confirm_hits(problem, methods, args.confirm_hits, out / "confirm_hits", not args.no_progress)
+
+    print(
+        f"{'method':<40} {'p-steps to tolerance':>21} {'to confirmed':>13} {'p-steps spent':>14} "
+        f"{'best loss':>10} {'wall s':>8}"
+    )
+    for m in methods:
+        hit = m["cost_to_tolerance"]
+        held = m.get("cost_to_confirmed_tolerance")
         hit_s = f"{hit:.3g}" if hit is not None else "not reached"
-        print(f"{name:<38} {hit_s:>22} {spent:14.3g} {loss:10.3g} {wall:8.0f}")
-    if grad_hit is not None and cma_hit is not None:
-        print(f"ratio gradient / CMA-ES = {grad_hit / cma_hit:.2f} (target <= 0.33)")
-    elif grad_hit is not None:
-        print(f"CMA-ES did not reach the tolerance within {cma['particle_steps']:.3g} particle-steps")
-    else:
-        print("the gradient job did not reach the tolerance")
+        held_s = f"{held:.3g}" if held is not None else ("-" if args.confirm_hits == 0 else "none held")
+        print(
+            f"{m['name']:<40} {hit_s:>21} {held_s:>13} {m['particle_steps']:14.3g} "
+            f"{m['best']['loss']:10.3g} {m['wall_time_s']:8.0f}"
+        )
+    for m in methods:
+        for c in m.get("confirmed", []):
+            obs = ", ".join(
+                f"{k} {v['mean']:.2f} +- {v['std']:.2f}" for k, v in c["observables"].items() if k in c["within_std"]
+            )
+            when = f"iteration {c['iteration']}" if "iteration" in c else f"generation {c['generation']}"
+            print(
+                f"  {m['name']}: {c['role']} ({when}) at {c['particle_steps']:.3g} p-steps, confirmed over "
+                f"{len(c['seeds'])} fills: {obs}; within std: {all(c['within_std'].values())}"
+            )
+    _print_ratio(methods, "cost_to_tolerance", "on the optimiser's own fills")
+    if args.confirm_hits:
+        _print_ratio(methods, "cost_to_confirmed_tolerance", "of the first hit that held over fresh fills")
     write_json(
         out / "comparison.json",
         {
             "config": cfg.to_dict(),
-            "gradient": {
-                "cost_to_tolerance": grad_hit,
-                "particle_steps": grad_cost,
-                "wall_time_s": grad_wall,
-                "history": meta["history"],
-            },
-            "cma_es": {
-                "cost_to_tolerance": cma_hit,
-                "particle_steps": cma["particle_steps"],
-                "wall_time_s": cma_wall,
-                "popsize": cma["popsize"],
-                "history": cma["history"],
-            },
+            "budget_factor": args.budget_factor,
+            "cma_seeds": cma_seeds,
+            "confirm_hits": args.confirm_hits,
+            "methods": methods,
             **provenance(),
         },
     )
     print(f"-> {out / 'comparison.json'}")
     return 0
+
+
+def _confirm_hits(problem, methods, n_hits, folder, progress) -> None:
+    """Confirm every method's first ``n_hits`` hits and its best point over fresh fills, in one batch.
+
+    Each method gets ``confirmed`` (a list: role, cost, the confirmation's observables and
+    ``within_std``) and ``cost_to_confirmed_tolerance``: the cost of its first hit that holds over the
+    fresh fills (None: none of the confirmed hits held, or it had none)."""
+    from calibrate.baseline import first_hits
+    from calibrate.confirm import confirm
+
+    rows, owners = [], []
+    for k, m in enumerate(methods):
+        picks = [("hit", h) for h in first_hits(problem, m["history"], n_hits)]
+        if not any(h is m["best"] for _, h in picks):
+            picks.append(("best loss", m["best"]))
+        for role, h in picks:
+            rows.append(h["theta"])
+            owners.append((k, role, h))
+    result = confirm(problem, rows, folder, full=False, progress=progress)
+    for m in methods:
+        m["confirmed"], m["cost_to_confirmed_tolerance"] = [], None
+    for (k, role, h), c in zip(owners, result["candidates"], strict=True):
+        m = methods[k]
+        when = {k: h[k] for k in ("iteration", "start", "generation") if k in h}
+        m["confirmed"].append({"role": role, "particle_steps": h["particle_steps"], **when, **c})
+        if role == "hit" and all(c["within_std"].values()) and m["cost_to_confirmed_tolerance"] is None:
+            m["cost_to_confirmed_tolerance"] = float(h["particle_steps"])
+    for m in methods:
+        m["confirmation_particle_steps_total"] = result["particle_steps"]
+
+
+def _print_ratio(methods, key, what) -> None:
+    grad, baselines = methods[0], methods[1:]
+    for b in baselines:
+        if grad[key] is not None and b[key] is not None:
+            print(f"{what}: gradient / {b['name']} = {grad[key] / b[key]:.2f} (target <= 0.33)")
+        elif grad[key] is not None:
+            print(f"{what}: {b['name']} did not reach the tolerance within {b['particle_steps']:.3g} particle-steps")
+        elif b[key] is not None:
+            print(f"{what}: the gradient job did not reach the tolerance; {b['name']} did at {b[key]:.3g}")
+        else:
+            print(f"{what}: neither the gradient job nor {b['name']} reached the tolerance")
 
 
 if __name__ == "__main__":
