@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+from test_calibrate import TINY
 
 from calibrate.baseline import cost_to_tolerance, first_hits
 from calibrate.config import load_config
@@ -13,33 +14,12 @@ from calibrate.problem import from_config
 
 ROOT = Path(__file__).parent.parent
 
-CONFIG = """
-material = "sawdust"
-[targets]
-aor_formula_deg = { value = 30.0, std = 2.0 }
-aor_image_deg = { value = 31.0, std = 1.0 }
-[parameters]
-static_friction = [0.2, 0.8]
-rolling_friction = [0.02, 0.3]
-[fixed]
-jkr_surface_energy_J_m2 = 0.0
-[scene]
-particles = 60
-outlet_diameter_mm = 30.0
-outlet_height_mm = 40.0
-pad_diameter_mm = 50.0
-duration_s = 0.25
-settle_s = 0.02
-[optimizer]
-starts = 2
-seeds = 1
-iterations = 1
-windows = 1
-window_steps = 50
-[confirm]
-top = 1
-seeds = 2
-"""
+# the calibration tests' tiny job (60 particles, 0.25 s), with an image target beside the formula one and
+# one iteration (the experiment's gradient job need not step to show its bookkeeping)
+CONFIG = TINY.replace(
+    "aor_formula_deg = { value = 30.0, std = 2.0 }\n",
+    "aor_formula_deg = { value = 30.0, std = 2.0 }\naor_image_deg = { value = 31.0, std = 1.0 }\n",
+).replace("iterations = 2", "iterations = 1")
 
 
 def _problem(tmp_path, text=CONFIG):
