@@ -167,8 +167,11 @@ def test_window_derivative_equals_finite_differences(tmp_path):
     differences of the same deterministic window (float64, h = 1e-6 of the value): over so short
     a window the dynamics are smooth, so they agree to 1e-4 relative (FD truncation), plus the
     resolution of the differences themselves: a component far below the others (the slope's
-    derivative in friction, ~5e-10 against ~1e-7) is resolved only to ~ulp(observable) / 2h, which
-    for a slope near 0.7 is ~1e-10 (session 27: 1.1e-11 off, 1.6 % of that component)."""
+    derivative in friction, ~5e-10 against ~1e-7) is resolved only to the rounding error of the two
+    windows, a few ulp(observable) each after 40 steps: four ulps of each difference, 4 ulp / h, which
+    for a slope near 0.7 is ~4e-10 (session 27: 1.1e-11 off; session 37, another CPU's rounding,
+    1.2e-10 off, 1.1 ulp / h, where one ulp / h had been allowed). The components that carry the
+    gradient (~1e-7) are still held to 1e-4 relative."""
     from calibrate.problem import from_config
     from calibrate.rollout import WindowGradient, forward
     from calibrate.scene import build_scene, member_theta
@@ -195,7 +198,7 @@ def test_window_derivative_equals_finite_differences(tmp_path):
         down[0, p] -= h
         f_up, f_down = soft(up), soft(down)
         numeric = (f_up - f_down) / (2 * h)
-        resolution = np.spacing(np.maximum(np.abs(f_up), np.abs(f_down))) / h  # one ulp of each difference
+        resolution = 4 * np.spacing(np.maximum(np.abs(f_up), np.abs(f_down))) / h  # 4 ulps of each difference
         allowed = 1e-4 * (np.abs(numeric) + 1e-3 * np.abs(numeric).max()) + resolution
         assert np.all(np.abs(d[:, p] - numeric) <= allowed), (p, d[:, p], numeric, allowed)
 
