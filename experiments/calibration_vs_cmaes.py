@@ -114,8 +114,10 @@ def main(argv=None) -> int:
     for m in methods:
         m["cost_to_tolerance"] = cost_to_tolerance(problem, m["history"])
         m["best"] = min(m["history"], key=lambda h: h["loss"])
+    confirmation_steps = None
     if args.confirm_hits:
-        _confirm_hits(problem, methods, args.confirm_hits, out / "confirm_hits", not args.no_progress)
+        folder = out / "confirm_hits"
+        confirmation_steps = _confirm_hits(problem, methods, args.confirm_hits, folder, not args.no_progress)
 
     print(
         f"{'method':<40} {'p-steps to tolerance':>21} {'to confirmed':>13} {'p-steps spent':>14} "
@@ -150,6 +152,7 @@ def main(argv=None) -> int:
             "budget_factor": args.budget_factor,
             "cma_seeds": cma_seeds,
             "confirm_hits": args.confirm_hits,
+            "confirmation_particle_steps": confirmation_steps,
             "methods": methods,
             **provenance(),
         },
@@ -158,19 +161,20 @@ def main(argv=None) -> int:
     return 0
 
 
-def _confirm_hits(problem, methods, n_hits, folder, progress) -> None:
+def _confirm_hits(problem, methods, n_hits, folder, progress) -> int:
     """Confirm every method's first ``n_hits`` hits and its best point over fresh fills, in one batch.
 
     Each method gets ``confirmed`` (a list: role, cost, the confirmation's observables and
     ``within_std``) and ``cost_to_confirmed_tolerance``: the cost of its first hit that holds over the
-    fresh fills (None: none of the confirmed hits held, or it had none)."""
+    fresh fills (None: none of the confirmed hits held, or it had none). Returns the batch's particle-steps."""
     from calibrate.baseline import first_hits
     from calibrate.confirm import confirm
 
     rows, owners = [], []
     for k, m in enumerate(methods):
         picks = [("hit", h) for h in first_hits(problem, m["history"], n_hits)]
-        if not any(h is m["best"] for _, h in picks):
+        # by value: the best may be a later evaluation of a hit's point, which needs no fills of its own
+        if not any(h["theta"] == m["best"]["theta"] for _, h in picks):
             picks.append(("best loss", m["best"]))
         for role, h in picks:
             rows.append(h["theta"])
@@ -180,12 +184,11 @@ def _confirm_hits(problem, methods, n_hits, folder, progress) -> None:
         m["confirmed"], m["cost_to_confirmed_tolerance"] = [], None
     for (k, role, h), c in zip(owners, result["candidates"], strict=True):
         m = methods[k]
-        when = {k: h[k] for k in ("iteration", "start", "generation") if k in h}
+        when = {key: h[key] for key in ("iteration", "start", "generation") if key in h}
         m["confirmed"].append({"role": role, "particle_steps": h["particle_steps"], **when, **c})
         if role == "hit" and all(c["within_std"].values()) and m["cost_to_confirmed_tolerance"] is None:
             m["cost_to_confirmed_tolerance"] = float(h["particle_steps"])
-    for m in methods:
-        m["confirmation_particle_steps_total"] = result["particle_steps"]
+    return result["particle_steps"]
 
 
 def _print_ratio(methods, key, what) -> None:
