@@ -25,12 +25,12 @@ from .scene import build_scene, member_theta
 
 def evaluate(problem, theta, seeds, *, gradients=True, progress=False, desc="evaluate") -> dict:
     """Mean observables (keys of the problem), their std over seeds, d(mean)/d(theta) and the cost, at one point."""
-    from tqdm import tqdm
+    from jaxdem.io.progress import progress_bar
 
     o = problem.optimizer
     theta = np.asarray(theta, float)[None, :]
     per_task, cost = [], 0
-    bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
+    bar = progress_bar(iterable=problem.tasks, desc=desc, unit="experiment", enabled=progress, dynamic_ncols=True)
     for task in bar:
         bar.set_postfix_str(task.id)
         scene = build_scene(problem, task, 1, seeds)

@@ -1,6 +1,7 @@
 """The progress display of optimisation jobs (calibration, diagnosis).
 
-Contract: :class:`Progress` is one tqdm bar over iterations; :meth:`Progress.sub`
+Contract: :class:`Progress` is one bar over iterations
+(:func:`jaxdem.io.progress.progress_bar`: plain lines in a log); :meth:`Progress.sub`
 returns a callback that shows the phase of the current iteration (forward run,
 gradient windows) with its completion; :meth:`Progress.iteration_done` shows the
 best loss and parameters and advances the bar. Disabled, it prints nothing.
@@ -13,9 +14,9 @@ class Progress:
     """Iteration bar (tqdm) whose description shows the phase and whose postfix shows loss and parameters."""
 
     def __init__(self, total: int, enabled: bool, desc: str):
-        from tqdm import tqdm
+        from jaxdem.io.progress import progress_bar
 
-        self.bar = tqdm(total=total, disable=not enabled, desc=desc, unit="it", dynamic_ncols=True)
+        self.bar = progress_bar(total=total, enabled=enabled, desc=desc, unit="it", dynamic_ncols=True)
 
     def sub(self, it: int | None, phase: str):
         prefix = "" if it is None else f"iteration {it} "

@@ -193,13 +193,13 @@ def run_points(problem, points, seeds, *, progress=False, desc="complete runs", 
     experiment: (per task, the observables of its members, point-major as :func:`member_theta` repeats
     them; particle-steps). With a :class:`calibrate.run_cache.RunCache`, a call made before is read back
     (its particle-steps counted again: the figure is what the result cost) and a new one is stored."""
-    from tqdm import tqdm
+    from jaxdem.io.progress import progress_bar
 
     points = np.atleast_2d(np.asarray(points, float))
     if cache is not None and (done := cache.get(points, seeds)) is not None:
         return done
     per_task, cost = [], 0
-    bar = tqdm(problem.tasks, desc=desc, unit="experiment", disable=not progress, dynamic_ncols=True)
+    bar = progress_bar(iterable=problem.tasks, desc=desc, unit="experiment", enabled=progress, dynamic_ncols=True)
     for task in bar:
         bar.set_postfix_str(task.id)
         scene = build_scene(problem, task, len(points), seeds)

@@ -724,12 +724,12 @@ def _result(config, run, state, record, done, n_settle, wall, complete, out):
 
 
 def _progress(total, initial, enabled, desc):
-    from tqdm import tqdm
+    from jaxdem.io.progress import progress_bar
 
-    return tqdm(
+    return progress_bar(
         total=total,
         initial=initial,
-        disable=not enabled,
+        enabled=enabled,
         desc=desc,
         unit="step",
         unit_scale=True,
