@@ -31,6 +31,10 @@ on one device. ``JAXDEM_CPU_DEVICES=N`` sets the count (1: one device, the forme
 default); results of a sharded batch equal the unsharded ones in every discrete
 quantity and to a few ulps in floating point (``tests/test_sharding.py``).
 
+A device of a sharded batch waits at each step's collective for the others; on a loaded
+machine a device thread can be starved for tens of seconds, and XLA's default (abort the
+process a minute into the wait) is raised to 10 minutes.
+
 ``JAXDEM_KEEP_XLA_FLAGS=1`` leaves XLA_FLAGS untouched; a flag already present in
 XLA_FLAGS is not overridden. This only works if jaxdem is imported before JAX
 runs its first computation.
@@ -42,8 +46,20 @@ The ``jaxdem`` commands keep XLA's persistent compilation cache
 
 import os
 
-# (flag name, setting): CPU code-generation choices measured faster for DEM steps (see above)
-_CPU_FLAGS = (("xla_cpu_experimental_ynn_fusion_type", ""), ("xla_cpu_use_fusion_emitters", "false"))
+# (flag name, setting): CPU code-generation choices measured faster for DEM steps (see above), and
+# how long a device of a sharded batch may wait at a collective for the others. XLA's default (a
+# warning after 20 s, abort 40 s later) killed a full calibration job: SIGABRT in the all-gather of a
+# 2-device batch of 9, an hour in, on the 2-core machine shared with another job and the test suite,
+# where the job's rate had fallen to 40 % (session 38). A starved device thread catches up, so a wait
+# is reported after 60 s and the process ends after 10 minutes (a true deadlock; the job resumes from
+# its checkpoint when rerun). The terminate flag alone leaves XLA's 40 s in place: a device held back
+# 75 s aborted with it and finished with both (tests/test_sharding.py).
+_CPU_FLAGS = (
+    ("xla_cpu_experimental_ynn_fusion_type", ""),
+    ("xla_cpu_use_fusion_emitters", "false"),
+    ("xla_cpu_collective_call_warn_stuck_timeout_seconds", "60"),
+    ("xla_cpu_collective_call_terminate_timeout_seconds", "600"),
+)
 if not os.environ.get("JAXDEM_KEEP_XLA_FLAGS"):
     from importlib.metadata import PackageNotFoundError, version
 

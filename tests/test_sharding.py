@@ -509,6 +509,62 @@ def test_the_host_is_split_into_one_cpu_device_per_usable_core():
     assert rc != 0 and "JAXDEM_CPU_DEVICES must be at least 1, got 0" in err
 
 
+_STALL_SCRIPT = """
+import sys, time
+import jaxdem  # noqa: F401  (its XLA_FLAGS: the collective timeouts)
+import jax, jax.numpy as jnp, numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+mesh = Mesh(np.array(jax.devices()[:2]), ("b",))
+
+def held_back(i):  # device 1 arrives at the all-gather STALL seconds after device 0
+    if int(i) == 1:
+        time.sleep(float(sys.argv[1]))
+    return np.zeros((1,), np.float32)
+
+def body(x):
+    d = jax.pure_callback(held_back, jax.ShapeDtypeStruct((1,), jnp.float32), jax.lax.axis_index("b"))
+    return jax.lax.all_gather(x + d, "b", tiled=True)
+
+f = jax.jit(jax.shard_map(body, mesh=mesh, in_specs=P("b"), out_specs=P("b")))
+print(np.asarray(f(jax.device_put(jnp.arange(2.0, dtype=jnp.float32), NamedSharding(mesh, P("b"))))).tolist())
+"""
+
+
+def _run_held_back(stall_s: float, **env_vars):
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXDEM_CPU_DEVICES", "JAX_PLATFORMS")}
+    env.update({"JAXDEM_CPU_DEVICES": "2", **env_vars})
+    return subprocess.run(
+        [sys.executable, "-c", _STALL_SCRIPT, str(stall_s)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=stall_s + 120,
+    )
+
+
+def test_importing_jaxdem_raises_xlas_collective_timeouts():
+    """Both flags are set (the terminate flag alone leaves XLA's abort a minute into the wait, measured)."""
+    code = "import os, jaxdem; print(os.environ['XLA_FLAGS'])"
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXDEM_KEEP_XLA_FLAGS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "--xla_cpu_collective_call_warn_stuck_timeout_seconds=60" in out.stdout
+    assert "--xla_cpu_collective_call_terminate_timeout_seconds=600" in out.stdout
+
+
+@pytest.mark.slow
+def test_a_device_held_back_past_xlas_limit_does_not_abort_the_process():
+    """A sharded batch on a loaded machine: one device reaches the step's collective 110 s after the other.
+    XLA's own limit (abort 60 s into the wait, SIGABRT: a full calibration job died of it in session 38)
+    would end the process; with jaxdem's flags (report after 60 s, abort after 600 s) it finishes with the
+    right values. 110 s is past XLA's 60 s and past 60 + 40 s, so the terminate flag itself is honoured."""
+    proc = _run_held_back(110.0)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split("\n")[-2] == "[0.0, 1.0, 0.0, 1.0]"
+
+
 def test_padding_repeats_the_last_member():
     from jaxdem import distributed
 
