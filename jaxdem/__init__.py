@@ -52,8 +52,8 @@ import os
 # 2-device batch of 9, an hour in, on the 2-core machine shared with another job and the test suite,
 # where the job's rate had fallen to 40 % (session 38). A starved device thread catches up, so a wait
 # is reported after 60 s and the process ends after 10 minutes (a true deadlock; the job resumes from
-# its checkpoint when rerun). The terminate flag alone leaves XLA's 40 s in place: a device held back
-# 75 s aborted with it and finished with both (tests/test_sharding.py).
+# its checkpoint when rerun). The terminate flag alone leaves XLA's 40 s in place (measured: a device
+# held back 75 s aborted with it, finished with both; tests/test_sharding.py holds one back 110 s).
 _CPU_FLAGS = (
     ("xla_cpu_experimental_ynn_fusion_type", ""),
     ("xla_cpu_use_fusion_emitters", "false"),

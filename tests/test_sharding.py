@@ -531,19 +531,6 @@ print(np.asarray(f(jax.device_put(jnp.arange(2.0, dtype=jnp.float32), NamedShard
 """
 
 
-def _run_held_back(stall_s: float, **env_vars):
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXDEM_CPU_DEVICES", "JAX_PLATFORMS")}
-    env.update({"JAXDEM_CPU_DEVICES": "2", **env_vars})
-    return subprocess.run(
-        [sys.executable, "-c", _STALL_SCRIPT, str(stall_s)],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=ROOT,
-        timeout=stall_s + 120,
-    )
-
-
 def test_importing_jaxdem_raises_xlas_collective_timeouts():
     """Both flags are set (the terminate flag alone leaves XLA's abort a minute into the wait, measured)."""
     code = "import os, jaxdem; print(os.environ['XLA_FLAGS'])"
@@ -560,7 +547,11 @@ def test_a_device_held_back_past_xlas_limit_does_not_abort_the_process():
     XLA's own limit (abort 60 s into the wait, SIGABRT: a full calibration job died of it in session 38)
     would end the process; with jaxdem's flags (report after 60 s, abort after 600 s) it finishes with the
     right values. 110 s is past XLA's 60 s and past 60 + 40 s, so the terminate flag itself is honoured."""
-    proc = _run_held_back(110.0)
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS")}
+    env["JAXDEM_CPU_DEVICES"] = "2"
+    proc = subprocess.run(
+        [sys.executable, "-c", _STALL_SCRIPT, "110"], capture_output=True, text=True, env=env, cwd=ROOT, timeout=230
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.split("\n")[-2] == "[0.0, 1.0, 0.0, 1.0]"
 
