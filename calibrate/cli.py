@@ -129,6 +129,11 @@ def _calibrate(args) -> int:
 
     if _optimizer_values(args):  # command-line values override the config's [optimizer]
         cfg = dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, **_optimizer_values(args)))
+    if args.refine is not None:
+        if args.refine < 0:
+            print(f"jaxdem calibrate: error: --refine must be >= 0, got {args.refine}", file=sys.stderr)
+            return 2
+        cfg = dataclasses.replace(cfg, confirm=dataclasses.replace(cfg.confirm, refine=args.refine))
 
     try:
         result = run_calibration(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
@@ -159,6 +164,7 @@ def _calibrate(args) -> int:
             f"({100 * left:.0f} % of the sample left in it on average): an arch at the outlet or a slow "
             "discharge, which pulls the angles down"
         )
+    _print_rounds(result)
     cost = result["cost"]
     print(
         f"  cost: {cost['particle_steps']:.3g} particle-steps, {cost['wall_time_s']:.0f} s, "
@@ -168,6 +174,24 @@ def _calibrate(args) -> int:
         print(f"  stopped early: {result['stopped']}")
     print(f"-> {args.out}/calibration.json")
     return 0 if result["complete"] else 1
+
+
+def _print_rounds(result: dict) -> None:
+    """One line per refinement round: its confirmed angles, its offsets, and which round was chosen."""
+    ref = result.get("refinement") or {}
+    if len(ref.get("rounds", ())) < 2 and not ref.get("asked"):
+        return
+    for rd in ref["rounds"]:
+        values = ", ".join(f"{name} {c['mean']:.2f}" for name, c in rd["confirm"].items())
+        shift = (
+            ""
+            if rd["offset"] is None
+            else "  targets shifted by " + ", ".join(f"{n} {-v:+.2f}" for n, v in rd["offset"].items())
+        )
+        mark = "  <- chosen" if rd["round"] == ref["chosen_round"] else ""
+        print(f"  round {rd['round']}: confirmed {values}, loss {rd['confirmed_loss']:.2f}{shift}{mark}")
+    if ref.get("stopped"):
+        print(f"  refinement: {ref['stopped']}")
 
 
 def _fidelity(args) -> int:
@@ -225,6 +249,14 @@ def add_commands(sub) -> None:
         "--full",
         action="store_true",
         help="the full job: confirm on the paper's scene (N, geometry, 6 s), by default the best candidate, 9 fills",
+    )
+    c.add_argument(
+        "--refine",
+        type=int,
+        metavar="ROUNDS",
+        help="after the confirmation, up to ROUNDS rounds that shift the proxy's targets by the offset the last "
+        "confirmation measured, optimise again and confirm on fresh fills (overrides [confirm] refine; a finished "
+        "job in the same folder keeps its first round)",
     )
     c.add_argument("--overwrite", action="store_true", help="replace a folder holding another job")
     c.add_argument("--no-progress", action="store_true")

@@ -45,6 +45,9 @@ physical range or inverted, a budget that cannot confirm anything), raising
     seeds = 3                            # fresh fills per candidate (seeds 1000, 1001, ...)
     full = false                         # true: confirm on the paper's scene (N, geometry, 6 s);
                                          # then top defaults to 1 and seeds to 9 (FULL_CONFIRM_*)
+    refine = 0                           # rounds that shift the proxy's targets by the offset the last
+                                         # confirmation measured, optimise again and confirm on fresh
+                                         # fills (calibrate.refine); they stop once within every std
 
 Observables: ``aor_formula_deg, aor_image_deg, heap_height_mm,
 bulk_density_kg_m3, discharge_time_s, mass_on_pad_g``. Defaults are the
@@ -96,7 +99,7 @@ OPTIMIZER_KEYS = {
     "start": str,
 }
 STARTS = ("best-fit", "latin-hypercube")
-CONFIRM_KEYS = {"top": int, "seeds": int, "full": bool}
+CONFIRM_KEYS = {"top": int, "seeds": int, "full": bool, "refine": int}
 
 # The full job's confirmation defaults: the best candidate only, over nine fresh fills. On the paper's
 # scene (1946 particles, 6 s) a candidate's fills scatter by 1.0-1.6 deg from fill to fill (session 35),
@@ -178,6 +181,9 @@ class ConfirmConfig:
     top: int = 2
     seeds: int = 3
     full: bool = False
+    # refinement rounds after the first confirmation (calibrate.refine): 0 keeps the job as it was; each
+    # round costs an optimisation on the proxy and a confirmation as large as the first
+    refine: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,6 +210,15 @@ class CalibrationConfig:
             "confirm": dataclasses.asdict(self.confirm),
             "source": self.source,
         }
+
+    def job_description(self) -> dict:
+        """:meth:`to_dict` without ``confirm.refine``: the identity of the job's first round (its folder
+        key and its optimiser's checkpoint). Why: refinement rounds only add to a job, so asking for one
+        more round on a finished job reuses its optimisation and confirmation instead of refusing the
+        folder or starting again (and a job written before ``refine`` existed keeps its key)."""
+        d = self.to_dict()
+        d["confirm"] = {k: v for k, v in d["confirm"].items() if k != "refine"}
+        return d
 
 
 def _typed(section: dict, keys: dict, where: str, cls):
@@ -252,6 +267,8 @@ def _check_numbers(cfg: CalibrationConfig, where: str) -> None:
         raise ConfigError(f"{where}: scene.settle_s must be >= 0, got {s.settle_s}")
     if c.seeds < 2:
         raise ConfigError(f"{where}: confirm.seeds = {c.seeds} gives no std over seeds; use at least 2 (3 advised)")
+    if c.refine < 0:
+        raise ConfigError(f"{where}: confirm.refine must be >= 0 (refinement rounds), got {c.refine}")
 
 
 def _parse(data: dict, where: str, full: bool = False) -> CalibrationConfig:

@@ -1,7 +1,8 @@
 """Confirmation of calibrated candidates by complete funnel runs over fresh seeds.
 
 Contract: :func:`confirm` runs every candidate (SI parameter dicts) with
-``confirm.seeds`` fills the optimiser never saw (seeds 1000, 1001, ...) as one
+``confirm.seeds`` fills the optimiser never saw (seeds 1000, 1001, ...; a
+refinement round's own ``seed0``) as one
 ``jaxdem aor`` batch (:func:`jaxdem.funnel.experiment.run_aor`, so the folder
 holds the usual ``result.json``, heap images and trajectory, and resumes from
 its checkpoint when rerun) on the optimised scene, or on the paper's full scene
@@ -56,8 +57,9 @@ def observables_of(member: dict) -> dict:
     }
 
 
-def confirm_config(problem, candidates: list, n_seeds: int) -> AorConfig:
-    """One batch: every candidate (theta rows) x ``n_seeds`` fresh fills, on the problem's (only) task."""
+def confirm_config(problem, candidates: list, n_seeds: int, seed0: int = CONFIRM_SEED0) -> AorConfig:
+    """One batch: every candidate (theta rows) x ``n_seeds`` fresh fills (seeds ``seed0``, ...), on the
+    problem's (only) task."""
     from .scene import member_values
 
     task = problem.tasks[0]
@@ -65,7 +67,7 @@ def confirm_config(problem, candidates: list, n_seeds: int) -> AorConfig:
     for k, theta in enumerate(candidates):
         params, effects = member_values(task, problem.space.names, theta)
         for j in range(n_seeds):
-            members.append({"label": f"candidate{k}", "params": params, "effects": effects, "seed": CONFIRM_SEED0 + j})
+            members.append({"label": f"candidate{k}", "params": params, "effects": effects, "seed": seed0 + j})
     return dataclasses.replace(task.aor, members=members)
 
 
@@ -81,10 +83,13 @@ def _finished(out: Path, aor: AorConfig) -> dict | None:
     return result if result.get("complete") and same else None
 
 
-def confirm(problem, candidates: list, out: Path, *, full: bool, progress: bool = True) -> dict:
-    """Confirm candidate theta rows of a one-task problem (built for the scene to confirm on)."""
+def confirm(
+    problem, candidates: list, out: Path, *, full: bool, progress: bool = True, seed0: int = CONFIRM_SEED0
+) -> dict:
+    """Confirm candidate theta rows of a one-task problem (built for the scene to confirm on) over the fills
+    ``seed0``, ``seed0 + 1``, ... (a refinement round passes its own, :func:`calibrate.refine.round_seed0`)."""
     n = problem.confirm.seeds
-    aor = confirm_config(problem, candidates, n)
+    aor = confirm_config(problem, candidates, n, seed0)
     result = _finished(out, aor) or run_aor(aor, out, overwrite=False, progress=progress)
     per_candidate = []
     for k, theta in enumerate(candidates):
@@ -109,9 +114,7 @@ def confirm(problem, candidates: list, out: Path, *, full: bool, progress: bool 
         }
         # fills that ended with their funnel not emptied (the discharge time's 99 %): an arch at the outlet,
         # or a discharge slower than the run; both pull the heap's angles down
-        undischarged = [
-            CONFIRM_SEED0 + j for j, r in enumerate(rows) if r["fraction_left_in_funnel"] > DISCHARGED_FRACTION
-        ]
+        undischarged = [seed0 + j for j, r in enumerate(rows) if r["fraction_left_in_funnel"] > DISCHARGED_FRACTION]
         per_candidate.append(
             {
                 "params": values,
@@ -119,7 +122,7 @@ def confirm(problem, candidates: list, out: Path, *, full: bool, progress: bool 
                 "rel_error": rel,
                 "within_std": within,
                 "resolution": resolved,
-                "seeds": [CONFIRM_SEED0 + j for j in range(n)],
+                "seeds": [seed0 + j for j in range(n)],
                 "undischarged_seeds": undischarged,
             }
         )

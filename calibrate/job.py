@@ -15,12 +15,25 @@ over fresh seeds (:mod:`calibrate.confirm`), estimates what the data constrain
   iteration), ``history.json``, ``checkpoint.npz``; ``confirm/`` (the
   confirmation runs: ``result.json``, heap images, trajectory).
 
+With ``confirm.refine = R`` (``--refine R``) up to R refinement rounds follow
+(:mod:`calibrate.refine`): each optimises again on the proxy, from the last
+round's best points, against the targets shifted by the offset the last
+confirmation measured between the paper's scene (or fresh fills) and the proxy,
+and confirms on fills of its own in ``refine<r>/`` (same files as the first
+round's). They stop once a confirmation is within every target's std. The
+result is the round whose confirmation is nearest the measured targets;
+``calibration.json`` gains ``refinement`` (every round's targets, offsets,
+candidate, confirmation and cost, the chosen round, why the rounds stopped), and
+the cost counts every round.
+
 Rerun with the same configuration in the same folder, it resumes; a folder
-holding another job is refused unless ``overwrite``.
+holding another job is refused unless ``overwrite``. ``refine`` is not part of
+a job's identity: asking a finished job for more rounds reuses what it ran.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import time
@@ -31,18 +44,19 @@ import numpy as np
 from jaxdem.io.results import provenance, write_json
 
 from .config import CalibrationConfig
-from .confirm import confirm
+from .confirm import CONFIRM_SEED0, confirm
 from .identify import identifiability
-from .optimize import best_points, optimize
+from .optimize import best_points, optimize, zero_cost
 from .plots import plot_loss, plot_parameters, plot_tradeoff
 from .problem import from_config
 from .progress import Progress
+from .refine import offsets, round_seed0, shifted_targets, stop_reason
 from .space import SI_TO_USER
 
 
 def _check_folder(out: Path, config: CalibrationConfig, overwrite: bool) -> None:
     marker = out / "job.json"
-    key = json.dumps(config.to_dict(), sort_keys=True)
+    key = json.dumps(config.job_description(), sort_keys=True)
     if out.exists() and any(out.iterdir()):
         same = marker.exists() and json.loads(marker.read_text()).get("key") == key
         if not same:
@@ -76,29 +90,99 @@ def run_calibration(config: CalibrationConfig, out_dir, *, overwrite=False, prog
         return _run_calibration(config, out, overwrite, progress)
 
 
-def _run_calibration(config, out, overwrite, progress):
-    _check_folder(out, config, overwrite)
-    full = config.confirm.full
-    t0 = time.perf_counter()
-    problem = from_config(config)
-    bar = Progress(config.optimizer.iterations, progress, f"calibrate {config.material}")
+def _confirmed_loss(targets, candidate: dict) -> float:
+    """Sum over the measured targets of ((confirmed mean - measured) / std)²."""
+    return sum(((candidate["observables"][t.name]["mean"] - t.value) / t.std) ** 2 for t in targets)
+
+
+def _round(config, problem, confirm_problem, folder, description, progress, index, start_points=None) -> dict:
+    """One round: optimise ``problem`` (round 0: the config's; later rounds: shifted targets) into
+    ``folder``, confirm its best ``confirm.top`` candidates on fills of the round's own, and pick the one
+    whose confirmation is nearest the measured targets (``config.targets``, never the shifted ones)."""
+    label = f"calibrate {config.material}" + (f" (refinement {index})" if index else "")
+    bar = Progress(config.optimizer.iterations, progress, label)
     try:
-        meta = optimize(problem, out, config.to_dict(), progress=bar)
+        meta = optimize(problem, folder, description, progress=bar, start_points=start_points)
     finally:
         bar.close()
-    history = meta["history"]
-    space = config.space
-    candidates = best_points(history, config.confirm.top)
+    candidates = best_points(meta["history"], config.confirm.top)
     confirmed = confirm(
-        from_config(config, full=full), [c["theta"] for c in candidates], out / "confirm", full=full, progress=progress
+        confirm_problem,
+        [c["theta"] for c in candidates],
+        folder / "confirm",
+        full=config.confirm.full,
+        progress=progress,
+        seed0=round_seed0(CONFIRM_SEED0, index),
     )
+    losses = [_confirmed_loss(config.targets, c) for c in confirmed["candidates"]]
+    k = int(np.argmin(losses))
+    return {
+        "index": index,
+        "folder": folder,
+        "meta": meta,
+        "targets": problem.tasks[0].targets,
+        "confirmed": confirmed,
+        "best": confirmed["candidates"][k],
+        "proxy": candidates[k]["observables"],
+        "loss": float(losses[k]),
+    }
 
-    # the best confirmed candidate: lowest loss over the confirmation seeds
-    def confirmed_loss(c):
-        return sum(((c["observables"][t.name]["mean"] - t.value) / t.std) ** 2 for t in config.targets)
 
-    order = sorted(range(len(confirmed["candidates"])), key=lambda k: confirmed_loss(confirmed["candidates"][k]))
-    best = confirmed["candidates"][order[0]]
+def _round_summary(rd: dict, offset: dict | None) -> dict:
+    best = rd["best"]
+    return {
+        "round": rd["index"],
+        "folder": str(rd["folder"]),
+        "optimised_targets": {t.name: {"value": t.value, "std": t.std} for t in rd["targets"]},
+        "params_si": best["params"],
+        "proxy": {t.name: rd["proxy"].get(t.name) for t in rd["targets"]},
+        "confirm": {t.name: best["observables"][t.name] for t in rd["targets"]},
+        "confirmed_loss": rd["loss"],
+        "within_std": best["within_std"],
+        "seeds": best["seeds"],
+        "offset": offset,
+        "particle_steps": rd["meta"]["cost"]["particle_steps"] + rd["confirmed"]["particle_steps"],
+    }
+
+
+def _run_calibration(config, out, overwrite, progress):
+    _check_folder(out, config, overwrite)
+    t0 = time.perf_counter()
+    description = config.job_description()
+    problem = from_config(config)
+    confirm_problem = from_config(config, full=config.confirm.full)
+    rounds = [_round(config, problem, confirm_problem, out, description, progress, 0)]
+    offsets_of, refine_stop = [], None
+    for r in range(1, config.confirm.refine + 1):
+        prev = rounds[-1]
+        offset = offsets(config.targets, prev["best"]["observables"], prev["proxy"])
+        refine_stop = stop_reason(config.targets, prev["best"]["within_std"], offset, prev["meta"].get("stopped"))
+        if refine_stop:
+            break
+        offsets_of.append(offset)
+        shifted = dataclasses.replace(problem.tasks[0], targets=shifted_targets(config.targets, offset))
+        # every start of the round begins where a start of the last round did best, best first
+        starts = [h["theta"] for h in best_points(prev["meta"]["history"], config.optimizer.starts)]
+        starts += [starts[0]] * (config.optimizer.starts - len(starts))
+        rounds.append(
+            _round(
+                config,
+                dataclasses.replace(problem, tasks=(shifted,)),
+                confirm_problem,
+                out / f"refine{r}",
+                {**description, "refine_round": r, "offset": offset},
+                progress,
+                r,
+                start_points=np.asarray(starts, float),
+            )
+        )
+    else:
+        if config.confirm.refine:
+            refine_stop = f"the {config.confirm.refine} refinement round(s) asked for were run"
+    # the round whose confirmation is nearest the measurements (each round's on fills of its own)
+    chosen = min(rounds, key=lambda rd: rd["loss"])
+    meta, confirmed, best, history = chosen["meta"], chosen["confirmed"], chosen["best"], chosen["meta"]["history"]
+    space = config.space
     theta_best = np.array([best["params"][n] for n in space.names])
     ident = identifiability(
         history,
@@ -109,16 +193,26 @@ def _run_calibration(config, out, overwrite, progress):
         space.upper,
         n_seeds=config.optimizer.seeds,
     )
-    cost = dict(meta["cost"])
-    cost["optimisation_particle_steps"] = cost["particle_steps"]
-    cost["confirmation_particle_steps"] = confirmed["particle_steps"]
-    cost["particle_steps"] += confirmed["particle_steps"]
-    cost["n_full_runs"] = confirmed["n_full_runs"]
+    cost = zero_cost()
+    cost.update({"optimisation_particle_steps": 0, "confirmation_particle_steps": 0, "n_full_runs": 0})
+    for rd in rounds:
+        for key in ("particle_steps", "forward_particle_steps", "n_gradient_evals", "n_windows", "wall_time_s"):
+            cost[key] += rd["meta"]["cost"][key]
+        cost["optimisation_particle_steps"] += rd["meta"]["cost"]["particle_steps"]
+        cost["confirmation_particle_steps"] += rd["confirmed"]["particle_steps"]
+        cost["particle_steps"] += rd["confirmed"]["particle_steps"]
+        cost["n_full_runs"] += rd["confirmed"]["n_full_runs"]
+        cost["wall_time_s"] += rd["confirmed"]["wall_time_s"]
     cost["wall_time_s_this_session"] = time.perf_counter() - t0
-    cost["wall_time_s"] += confirmed["wall_time_s"]
-    title = f"{config.material}: {len(history)} evaluations"
-    plot_loss(out / "loss.png", history, title)
-    plot_parameters(out / "parameters.png", history, list(space.names), space.lower, space.upper, title)
+    # the loss and parameter plots run on through the rounds (a later round's loss is against its shifted
+    # targets, so the curve may step at a round's first iteration); the trade-off is the chosen round's
+    trail, offset_it = [], 0
+    for rd in rounds:
+        trail += [{**h, "iteration": h["iteration"] + offset_it} for h in rd["meta"]["history"]]
+        offset_it += rd["meta"]["iteration"]
+    title = f"{config.material}: {len(trail)} evaluations" + (f", {len(rounds)} rounds" if len(rounds) > 1 else "")
+    plot_loss(out / "loss.png", trail, title)
+    plot_parameters(out / "parameters.png", trail, list(space.names), space.lower, space.upper, title)
     primary = config.targets[0]
     plot_tradeoff(
         out / "tradeoff.png",
@@ -132,7 +226,7 @@ def _run_calibration(config, out, overwrite, progress):
     )
     user = space.user_dict(theta_best)
     result = {
-        "complete": bool(confirmed["complete"]) and meta.get("stopped") is None,
+        "complete": all(rd["confirmed"]["complete"] for rd in rounds) and meta.get("stopped") is None,
         "stopped": meta.get("stopped"),
         "material": config.material,
         "params": user,
@@ -150,12 +244,18 @@ def _run_calibration(config, out, overwrite, progress):
         "cost": cost,
         "identifiability": ident,
         "optimisation": {
-            "iterations": meta["iteration"],
+            "iterations": sum(rd["meta"]["iteration"] for rd in rounds),
             "best_loss": min(h["loss"] for h in history),
             "dt_s": meta.get("dt_s"),
             "n_particles": meta.get("n_particles"),
             "optimiser_seeds": list(range(config.optimizer.seeds)),
             "start_seed": config.optimizer.seed,
+        },
+        "refinement": {
+            "asked": config.confirm.refine,
+            "chosen_round": chosen["index"],
+            "stopped": refine_stop,
+            "rounds": [_round_summary(rd, offsets_of[rd["index"] - 1] if rd["index"] else None) for rd in rounds],
         },
         "config": config.to_dict(),
         **provenance(),

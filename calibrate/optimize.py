@@ -224,7 +224,7 @@ def optimize(problem, out: Path, description: dict, progress=None, *, start_poin
         "code": code_fingerprint(),
         "iteration": 0,
         "history": [],
-        "cost": _zero_cost(),
+        "cost": zero_cost(),
         "stopped": None,
     }
     if ckpt.exists():
@@ -350,7 +350,7 @@ def starting_points(problem) -> np.ndarray:
     return np.concatenate([np.asarray(first)[None, :], rest], axis=0)
 
 
-def _zero_cost() -> dict:
+def zero_cost() -> dict:
     return {"particle_steps": 0, "forward_particle_steps": 0, "n_gradient_evals": 0, "n_windows": 0, "wall_time_s": 0.0}
 
 
@@ -363,4 +363,4 @@ def best_points(history: list, top: int) -> list:
     return sorted(best.values(), key=lambda h: h["loss"])[:top]
 
 
-__all__ = ["best_points", "optimize", "point_loss", "problem_identity", "starting_points", "summarize"]
+__all__ = ["best_points", "optimize", "zero_cost", "point_loss", "problem_identity", "starting_points", "summarize"]

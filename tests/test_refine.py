@@ -1,0 +1,119 @@
+"""Refinement rounds (calibrate.refine and the job's rounds): the offset, the shifted targets, the stop rule,
+every round's own fills, and a finished job that keeps its first round when one more is asked for.
+
+The end-to-end test runs the tiny funnel of tests/test_calibrate.py (60 particles, 0.25 s) with a target
+std of 0.1 deg, so that no confirmation lands within it and the round is run; it checks what the round
+was given and what it wrote, not that the tiny heap calibrates (that is the experiments' job).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from test_calibrate import TINY, run_cli, write
+
+from calibrate.config import Target, load_config
+from calibrate.refine import ROUND_SEED_STRIDE, offsets, round_seed0, shifted_targets, stop_reason
+
+TARGETS = (Target("aor_image_deg", 40.08, 1.03), Target("aor_formula_deg", 37.55, 0.59))
+
+
+def test_offsets_and_shifted_targets_from_session_38s_mixture_candidate():
+    """The numbers of session 38's mixture job (calibrate/refine.py's docstring): a proxy 3.75 deg low on the
+    image angle gets an image target 3.75 deg lower, and the formula target 0.43 deg higher. Exact
+    arithmetic: tolerance 1e-12."""
+    confirmed = {"aor_image_deg": {"mean": 39.21}, "aor_formula_deg": {"mean": 36.51}}
+    proxy = {"aor_image_deg": 35.46, "aor_formula_deg": 36.94}
+    off = offsets(TARGETS, confirmed, proxy)
+    assert off["aor_image_deg"] == pytest.approx(3.75, abs=1e-12)
+    assert off["aor_formula_deg"] == pytest.approx(-0.43, abs=1e-12)
+    shifted = shifted_targets(TARGETS, off)
+    assert [t.name for t in shifted] == [t.name for t in TARGETS]
+    assert shifted[0].value == pytest.approx(36.33, abs=1e-12) and shifted[0].std == 1.03
+    assert shifted[1].value == pytest.approx(37.98, abs=1e-12) and shifted[1].std == 0.59
+
+
+def test_a_missing_observable_gives_no_offset_and_stops_the_rounds():
+    off = offsets(TARGETS, {"aor_image_deg": {"mean": math.nan}, "aor_formula_deg": {"mean": 36.5}}, {})
+    assert math.isnan(off["aor_image_deg"]) and math.isnan(off["aor_formula_deg"])
+    reason = stop_reason(TARGETS, {"aor_image_deg": False, "aor_formula_deg": False}, off, None)
+    assert "no offset for aor_image_deg, aor_formula_deg" in reason
+
+
+def test_stop_rule_within_every_std_or_after_a_stopped_optimisation():
+    finite = {"aor_image_deg": 1.0, "aor_formula_deg": -0.5}
+    assert "within the std of every target" in stop_reason(
+        TARGETS, {"aor_image_deg": True, "aor_formula_deg": True}, finite, None
+    )
+    # one target outside: another round is worth running
+    assert stop_reason(TARGETS, {"aor_image_deg": True, "aor_formula_deg": False}, finite, None) is None
+    assert "stopped early (iteration 3: x)" in stop_reason(
+        TARGETS, {"aor_image_deg": False, "aor_formula_deg": False}, finite, "iteration 3: x"
+    )
+
+
+def test_every_round_confirms_on_fills_no_earlier_round_used():
+    nine = 9
+    seen = set()
+    for r in range(4):
+        seeds = set(range(round_seed0(1000, r), round_seed0(1000, r) + nine))
+        assert not seeds & seen and min(seeds) >= 1000
+        seen |= seeds
+    assert ROUND_SEED_STRIDE >= 100  # room for a confirmation of many fills per round
+
+
+def test_refine_is_validated_and_left_out_of_the_first_rounds_identity(tmp_path):
+    with pytest.raises(Exception, match="confirm.refine must be >= 0"):
+        load_config(write(tmp_path, TINY.replace("seeds = 2\n", "seeds = 2\nrefine = -1\n"), "bad.toml"))
+    plain = load_config(write(tmp_path, TINY, "plain.toml"))
+    refined = load_config(write(tmp_path, TINY.replace("seeds = 2\n", "seeds = 2\nrefine = 2\n"), "r.toml"))
+    assert refined.confirm.refine == 2 and refined.to_dict()["confirm"]["refine"] == 2
+    assert "refine" not in refined.job_description()["confirm"]
+    assert json.dumps(plain.job_description(), sort_keys=True) == json.dumps(
+        {**refined.job_description(), "source": plain.source}, sort_keys=True
+    )
+
+
+def test_a_refinement_round_on_a_finished_job_shifts_its_targets_and_confirms_on_fresh_fills(tmp_path):
+    text = TINY.replace("{ value = 30.0, std = 2.0 }", "{ value = 30.0, std = 0.1 }").replace(
+        "iterations = 2", "iterations = 1"
+    )
+    config = write(tmp_path, text)
+    out = tmp_path / "job"
+    r = run_cli(["calibrate", "--config", str(config), "--out", str(out), "--no-progress"])
+    assert r.returncode in (0, 1), r.stderr
+    first = json.loads((out / "calibration.json").read_text())
+    assert first["refinement"]["asked"] == 0 and len(first["refinement"]["rounds"]) == 1
+    assert not first["within_std"]["aor_formula_deg"]  # std 0.1 deg: the tiny heap misses it
+    round0_mtime = (out / "confirm" / "result.json").stat().st_mtime_ns
+
+    r = run_cli(["calibrate", "--config", str(config), "--out", str(out), "--no-progress", "--refine", "1"])
+    assert r.returncode in (0, 1), r.stderr
+    assert "round 0: confirmed aor_formula_deg" in r.stdout and "round 1:" in r.stdout
+    result = json.loads((out / "calibration.json").read_text())
+    ref = result["refinement"]
+    assert ref["asked"] == 1 and [rd["round"] for rd in ref["rounds"]] == [0, 1]
+    r0, r1 = ref["rounds"]
+    # the first round was read back, not run again
+    assert (out / "confirm" / "result.json").stat().st_mtime_ns == round0_mtime
+    assert r0["particle_steps"] == first["cost"]["particle_steps"]
+    # round 1 optimised against target - (confirmed - proxy) at round 0's candidate, same std
+    offset = r0["confirm"]["aor_formula_deg"]["mean"] - r0["proxy"]["aor_formula_deg"]
+    assert r1["offset"]["aor_formula_deg"] == pytest.approx(offset, rel=1e-12, abs=1e-12)
+    shifted = r1["optimised_targets"]["aor_formula_deg"]
+    assert shifted["value"] == pytest.approx(30.0 - offset, rel=1e-12) and shifted["std"] == 0.1
+    # its own folder and its own fills (seeds 2000, 2001), and every round's cost in the total
+    rows = json.loads((out / "refine1" / "confirm" / "result.json").read_text())["members"]
+    assert [m["seed"] for m in rows] == [2000, 2001] and r1["seeds"] == [2000, 2001]
+    assert (out / "refine1" / "log.h5").exists()
+    assert result["cost"]["particle_steps"] == r0["particle_steps"] + r1["particle_steps"]
+    assert result["cost"]["n_full_runs"] == 4
+    # the result is the round whose confirmation is nearest the measured (unshifted) target
+    chosen = min(ref["rounds"], key=lambda rd: rd["confirmed_loss"])
+    assert ref["chosen_round"] == chosen["round"]
+    assert result["confirm"]["aor_formula_deg"] == chosen["confirm"]["aor_formula_deg"]
+    for rd in ref["rounds"]:
+        z = (rd["confirm"]["aor_formula_deg"]["mean"] - 30.0) / 0.1
+        assert rd["confirmed_loss"] == pytest.approx(z * z, rel=1e-12)
