@@ -30,7 +30,7 @@ def evaluate(problem, theta, seeds, *, gradients=True, progress=False, desc="eva
     o = problem.optimizer
     theta = np.asarray(theta, float)[None, :]
     per_task, cost = [], 0
-    bar = progress_bar(iterable=problem.tasks, desc=desc, unit="experiment", enabled=progress, dynamic_ncols=True)
+    bar = progress_bar(iterable=problem.tasks, desc=desc, unit="experiment", enabled=progress)
     for task in bar:
         bar.set_postfix_str(task.id)
         scene = build_scene(problem, task, 1, seeds)

@@ -16,7 +16,7 @@ class Progress:
     def __init__(self, total: int, enabled: bool, desc: str):
         from jaxdem.io.progress import progress_bar
 
-        self.bar = progress_bar(total=total, enabled=enabled, desc=desc, unit="it", dynamic_ncols=True)
+        self.bar = progress_bar(total=total, enabled=enabled, desc=desc, unit="it")
 
     def sub(self, it: int | None, phase: str):
         prefix = "" if it is None else f"iteration {it} "

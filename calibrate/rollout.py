@@ -199,7 +199,7 @@ def run_points(problem, points, seeds, *, progress=False, desc="complete runs", 
     if cache is not None and (done := cache.get(points, seeds)) is not None:
         return done
     per_task, cost = [], 0
-    bar = progress_bar(iterable=problem.tasks, desc=desc, unit="experiment", enabled=progress, dynamic_ncols=True)
+    bar = progress_bar(iterable=problem.tasks, desc=desc, unit="experiment", enabled=progress)
     for task in bar:
         bar.set_postfix_str(task.id)
         scene = build_scene(problem, task, len(points), seeds)

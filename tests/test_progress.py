@@ -71,3 +71,15 @@ def test_a_disabled_bar_prints_nothing():
     bar.update(2)
     bar.close()
     assert out.getvalue() == ""
+
+
+def test_a_log_line_is_not_cut_at_any_width():
+    """A calibration's bar carries the current parameters after its loss: a log must keep all of it."""
+    out = io.StringIO()
+    bar = progress_bar(total=2, desc="calibrate", stream=out, interval=0.0)
+    postfix = {f"parameter_{k}": 0.123456 for k in range(8)}
+    bar.set_postfix(postfix)
+    bar.update(2)
+    bar.close()
+    last = out.getvalue().splitlines()[-1]
+    assert len(last) > 150 and "parameter_7=0.123" in last

@@ -733,6 +733,5 @@ def _progress(total, initial, enabled, desc):
         desc=desc,
         unit="step",
         unit_scale=True,
-        dynamic_ncols=True,
         smoothing=0.05,
     )

@@ -66,10 +66,12 @@ def progress_bar(*, enabled: bool = True, stream=None, interval: float = LOG_INT
 
     stream = sys.stderr if stream is None else stream
     if enabled and not _is_terminal(stream):
-        # ncols fixed: tqdm cannot measure a file, and a log line needs no padding to the width.
-        tqdm_kwargs = {**tqdm_kwargs, "file": _LogLines(stream, interval), "dynamic_ncols": False, "ncols": 100}
+        # no width: a log line is never cut (until session 39 it was cut at 100 columns, which dropped the
+        # current parameters a calibration's bar shows after its loss); tqdm then draws a 10-column bar
+        tqdm_kwargs = {**tqdm_kwargs, "file": _LogLines(stream, interval), "dynamic_ncols": False, "ncols": None}
     else:
-        tqdm_kwargs = {**tqdm_kwargs, "file": stream}
+        # on a terminal the bar follows the window's width (a resized window would otherwise wrap it)
+        tqdm_kwargs = {"dynamic_ncols": True, **tqdm_kwargs, "file": stream}
     return tqdm(disable=not enabled, **tqdm_kwargs)
 
 
