@@ -119,6 +119,13 @@ def _diagnose(args) -> int:
 
 def _calibrate(args) -> int:
     if args.study:
+        if args.refine is not None:
+            # a study job confirms in its own way (calibrate.study_job) and has no refinement rounds
+            print(
+                "jaxdem calibrate: error: --refine goes with a material job (--material/--config), not --study",
+                file=sys.stderr,
+            )
+            return 2
         return _calibrate_study(args)
     cfg = _config(args)
     if cfg is None:

@@ -117,3 +117,12 @@ def test_a_refinement_round_on_a_finished_job_shifts_its_targets_and_confirms_on
     for rd in ref["rounds"]:
         z = (rd["confirm"]["aor_formula_deg"]["mean"] - 30.0) / 0.1
         assert rd["confirmed_loss"] == pytest.approx(z * z, rel=1e-12)
+
+
+def test_refine_with_a_study_or_below_zero_is_refused_before_anything_runs(tmp_path):
+    r = run_cli(["calibrate", "--study", str(tmp_path), "--out", str(tmp_path / "o"), "--refine", "1"])
+    assert r.returncode == 2 and "--refine goes with a material job" in r.stderr
+    config = write(tmp_path, TINY)
+    r = run_cli(["calibrate", "--config", str(config), "--out", str(tmp_path / "o"), "--refine", "-1"])
+    assert r.returncode == 2 and "--refine must be >= 0" in r.stderr
+    assert not (tmp_path / "o").exists()
