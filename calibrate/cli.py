@@ -147,6 +147,14 @@ def _calibrate(args) -> int:
     except FileExistsError as e:
         print(f"jaxdem calibrate: error: {e}", file=sys.stderr)
         return 2
+    if result.get("interrupted"):
+        # the confirmation runs stopped part-way: their heaps were still forming, so no verdict is printed
+        print(
+            f"jaxdem calibrate: interrupted during a confirmation; {args.out}/calibration.json holds the unfinished "
+            "runs' values (complete: false). Rerun the same command to resume from the checkpoint.",
+            file=sys.stderr,
+        )
+        return 130  # as every jaxdem command that was stopped after writing what it has
     print(f"calibrated {result['material']} ({result['confirm_scene']} scene confirmation):")
     for k, v in result["params"].items():
         print(f"  {k:<26} {v:10.4g} ± {result['param_std'][k]:.3g}")

@@ -155,6 +155,11 @@ def _run_calibration(config, out, overwrite, progress):
     offsets_of, refine_stop = [], None
     for r in range(1, config.confirm.refine + 1):
         prev = rounds[-1]
+        if not prev["confirmed"][
+            "complete"
+        ]:  # stopped mid-run (Ctrl-C, SIGTERM): its means are of a heap still forming
+            refine_stop = "the last confirmation did not finish (interrupted); rerun the same command to resume"
+            break
         offset = offsets(config.targets, prev["best"]["observables"], prev["proxy"])
         refine_stop = stop_reason(config.targets, prev["best"]["within_std"], offset, prev["meta"].get("stopped"))
         if refine_stop:
@@ -227,6 +232,8 @@ def _run_calibration(config, out, overwrite, progress):
     user = space.user_dict(theta_best)
     result = {
         "complete": all(rd["confirmed"]["complete"] for rd in rounds) and meta.get("stopped") is None,
+        # a confirmation stopped mid-run: its values are of unfinished runs, not a verdict
+        "interrupted": not all(rd["confirmed"]["complete"] for rd in rounds),
         "stopped": meta.get("stopped"),
         "material": config.material,
         "params": user,

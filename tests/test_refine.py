@@ -126,3 +126,40 @@ def test_refine_with_a_study_or_below_zero_is_refused_before_anything_runs(tmp_p
     r = run_cli(["calibrate", "--config", str(config), "--out", str(tmp_path / "o"), "--refine", "-1"])
     assert r.returncode == 2 and "--refine must be >= 0" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_job_stopped_during_its_confirmation_gives_no_verdict_and_runs_no_round(tmp_path):
+    """SIGTERM (a scheduler's time limit) while the confirmation runs: exit 130, calibration.json marked
+    interrupted and incomplete, no verdict printed, and no refinement round computed from the unfinished
+    heaps (session 39: a job stopped this way printed 'within std' for fills 1.5 s into a 6 s run)."""
+    import shlex
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    text = TINY.replace("{ value = 30.0, std = 2.0 }", "{ value = 30.0, std = 0.1 }").replace(
+        "iterations = 2", "iterations = 1"
+    )
+    config = write(tmp_path, text)
+    out = tmp_path / "job"
+    args = [sys.executable, "-m", "jaxdem.cli", "calibrate", "--config", str(config), "--out", str(out)]
+    command = "trap '' INT; exec " + " ".join(shlex.quote(a) for a in [*args, "--no-progress", "--refine", "1"])
+    proc = subprocess.Popen(["sh", "-c", command], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 600
+        # the confirmation's first chunk is checkpointed: from then on it is mid-run
+        while not (out / "confirm" / "checkpoint.npz").exists() and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+        assert (out / "confirm" / "checkpoint.npz").exists(), "the confirmation never checkpointed"
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "interrupted during a confirmation" in stderr and "within std" not in stdout + stderr
+    result = json.loads((out / "calibration.json").read_text())
+    assert result["interrupted"] is True and result["complete"] is False
+    assert [rd["round"] for rd in result["refinement"]["rounds"]] == [0]
+    assert "did not finish" in result["refinement"]["stopped"]
+    assert not (out / "refine1").exists()
