@@ -95,7 +95,9 @@ def _confirmed_loss(targets, candidate: dict) -> float:
     return sum(((candidate["observables"][t.name]["mean"] - t.value) / t.std) ** 2 for t in targets)
 
 
-def _round(config, problem, confirm_problem, folder, description, progress, index, start_points=None) -> dict:
+def _round(
+    config, problem, confirm_problem, folder, description, progress, index, start_points=None, offset=None
+) -> dict:
     """One round: optimise ``problem`` (round 0: the config's; later rounds: shifted targets) into
     ``folder``, confirm its best ``confirm.top`` candidates on fills of the round's own, and pick the one
     whose confirmation is nearest the measured targets (``config.targets``, never the shifted ones)."""
@@ -125,10 +127,11 @@ def _round(config, problem, confirm_problem, folder, description, progress, inde
         "best": confirmed["candidates"][k],
         "proxy": candidates[k]["observables"],
         "loss": float(losses[k]),
+        "offset": offset,  # the shift of this round's targets (None: round 0, the measured ones)
     }
 
 
-def _round_summary(rd: dict, offset: dict | None) -> dict:
+def _round_summary(rd: dict) -> dict:
     best = rd["best"]
     return {
         "round": rd["index"],
@@ -140,7 +143,7 @@ def _round_summary(rd: dict, offset: dict | None) -> dict:
         "confirmed_loss": rd["loss"],
         "within_std": best["within_std"],
         "seeds": best["seeds"],
-        "offset": offset,
+        "offset": rd["offset"],
         "particle_steps": rd["meta"]["cost"]["particle_steps"] + rd["confirmed"]["particle_steps"],
     }
 
@@ -152,19 +155,19 @@ def _run_calibration(config, out, overwrite, progress):
     problem = from_config(config)
     confirm_problem = from_config(config, full=config.confirm.full)
     rounds = [_round(config, problem, confirm_problem, out, description, progress, 0)]
-    offsets_of, refine_stop = [], None
+    refine_stop = None
     for r in range(1, config.confirm.refine + 1):
         prev = rounds[-1]
-        if not prev["confirmed"][
-            "complete"
-        ]:  # stopped mid-run (Ctrl-C, SIGTERM): its means are of a heap still forming
-            refine_stop = "the last confirmation did not finish (interrupted); rerun the same command to resume"
-            break
         offset = offsets(config.targets, prev["best"]["observables"], prev["proxy"])
-        refine_stop = stop_reason(config.targets, prev["best"]["within_std"], offset, prev["meta"].get("stopped"))
+        refine_stop = stop_reason(
+            config.targets,
+            prev["best"]["within_std"],
+            offset,
+            prev["meta"].get("stopped"),
+            complete=prev["confirmed"]["complete"],
+        )
         if refine_stop:
             break
-        offsets_of.append(offset)
         shifted = dataclasses.replace(problem.tasks[0], targets=shifted_targets(config.targets, offset))
         # every start of the round begins where a start of the last round did best, best first
         starts = [h["theta"] for h in best_points(prev["meta"]["history"], config.optimizer.starts)]
@@ -179,6 +182,7 @@ def _run_calibration(config, out, overwrite, progress):
                 progress,
                 r,
                 start_points=np.asarray(starts, float),
+                offset=offset,
             )
         )
     else:
@@ -262,7 +266,7 @@ def _run_calibration(config, out, overwrite, progress):
             "asked": config.confirm.refine,
             "chosen_round": chosen["index"],
             "stopped": refine_stop,
-            "rounds": [_round_summary(rd, offsets_of[rd["index"] - 1] if rd["index"] else None) for rd in rounds],
+            "rounds": [_round_summary(rd) for rd in rounds],
         },
         "config": config.to_dict(),
         **provenance(),

@@ -62,11 +62,14 @@ def shifted_targets(targets, offset: dict) -> tuple:
     return tuple(Target(t.name, t.value - offset[t.name], t.std) for t in targets)
 
 
-def stop_reason(targets, within_std: dict, offset: dict, optimiser_stopped) -> str | None:
-    """Why another round is not run, or None. Within every std: nothing left to correct. A non-finite
+def stop_reason(targets, within_std: dict, offset: dict, optimiser_stopped, complete: bool = True) -> str | None:
+    """Why another round is not run, or None. A confirmation that did not finish (Ctrl-C, SIGTERM): its
+    means are of heaps still forming, not an offset. Within every std: nothing left to correct. A non-finite
     offset (a heap without a fitted flank, a candidate whose fills all failed): no correction to make.
     An optimisation that stopped (non-finite loss, a parameter run onto its bound): its candidate is the
     last good iterate, not a converged one, and the user is told why in ``stopped`` instead."""
+    if not complete:
+        return "the last confirmation did not finish (interrupted); rerun the same command to resume"
     if all(within_std.get(t.name, False) for t in targets):
         return "confirmed within the std of every target"
     if optimiser_stopped:

@@ -49,6 +49,9 @@ def test_stop_rule_within_every_std_or_after_a_stopped_optimisation():
     )
     # one target outside: another round is worth running
     assert stop_reason(TARGETS, {"aor_image_deg": True, "aor_formula_deg": False}, finite, None) is None
+    assert "did not finish" in stop_reason(
+        TARGETS, {"aor_image_deg": False, "aor_formula_deg": False}, finite, None, complete=False
+    )
     assert "stopped early (iteration 3: x)" in stop_reason(
         TARGETS, {"aor_image_deg": False, "aor_formula_deg": False}, finite, "iteration 3: x"
     )
