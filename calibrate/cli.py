@@ -203,6 +203,9 @@ def _print_rounds(result: dict) -> None:
             if rd["offset"] is None
             else "  targets shifted by " + ", ".join(f"{n} {-v:+.2f}" for n, v in rd["offset"].items())
         )
+        gains = rd.get("gain") or {}
+        if any(g["gain"] != 1.0 for g in gains.values()):
+            shift += " (gain " + ", ".join(f"{n} {g['gain']:.2f}" for n, g in gains.items()) + ")"
         mark = "  <- chosen" if rd["round"] == ref["chosen_round"] else ""
         print(f"  round {rd['round']}: confirmed {values}, loss {rd['confirmed_loss']:.2f}{shift}{mark}")
     if ref.get("stopped"):

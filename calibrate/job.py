@@ -18,10 +18,12 @@ over fresh seeds (:mod:`calibrate.confirm`), estimates what the data constrain
 With ``confirm.refine = R`` (``--refine R``) up to R refinement rounds follow
 (:mod:`calibrate.refine`): each optimises again on the proxy, from the last
 round's best points, against the targets shifted by the offset the last
-confirmation measured between the paper's scene (or fresh fills) and the proxy,
-and confirms on fills of its own in ``refine<r>/`` (same files as the first
-round's). They stop once a confirmation is within every target's std. The
-result is the round whose confirmation is nearest the measured targets;
+confirmation measured between the paper's scene (or fresh fills) and the proxy
+(from the second refinement on, scaled by the gain the last two confirmed
+candidates measured, :func:`calibrate.refine.scene_gains`), and confirms on
+fills of its own in ``refine<r>/`` (same files as the first round's). They
+stop once a confirmation is within every target's std. The result is the
+round whose confirmation is nearest the measured targets;
 ``calibration.json`` gains ``refinement`` (every round's targets, offsets,
 candidate, confirmation and cost, the chosen round, why the rounds stopped), and
 the cost counts every round.
@@ -50,7 +52,7 @@ from .optimize import best_points, optimize, zero_cost
 from .plots import plot_loss, plot_parameters, plot_tradeoff
 from .problem import from_config
 from .progress import Progress
-from .refine import offsets, round_seed0, shifted_targets, stop_reason
+from .refine import next_targets, round_seed0, scene_gains, stop_reason
 from .space import SI_TO_USER
 
 
@@ -96,7 +98,16 @@ def _confirmed_loss(targets, candidate: dict) -> float:
 
 
 def _round(
-    config, problem, confirm_problem, folder, description, progress, index, start_points=None, offset=None
+    config,
+    problem,
+    confirm_problem,
+    folder,
+    description,
+    progress,
+    index,
+    start_points=None,
+    offset=None,
+    gain=None,
 ) -> dict:
     """One round: optimise ``problem`` (round 0: the config's; later rounds: shifted targets) into
     ``folder``, confirm its best ``confirm.top`` candidates on fills of the round's own, and pick the one
@@ -128,7 +139,13 @@ def _round(
         "proxy": candidates[k]["observables"],
         "loss": float(losses[k]),
         "offset": offset,  # the shift of this round's targets (None: round 0, the measured ones)
+        "gain": gain,  # the scene's gain per observable the shift used (None: 1, the constant offset)
     }
+
+
+def _secant_point(rd: dict) -> dict:
+    """A round's candidate as calibrate.refine.scene_gains reads it: its proxy values and confirmed means."""
+    return {"proxy": rd["proxy"], "confirm": rd["best"]["observables"]}
 
 
 def _round_summary(rd: dict) -> dict:
@@ -144,6 +161,7 @@ def _round_summary(rd: dict) -> dict:
         "within_std": best["within_std"],
         "seeds": best["seeds"],
         "offset": rd["offset"],
+        "gain": rd["gain"],
         "particle_steps": rd["meta"]["cost"]["particle_steps"] + rd["confirmed"]["particle_steps"],
     }
 
@@ -158,7 +176,10 @@ def _run_calibration(config, out, overwrite, progress):
     refine_stop = None
     for r in range(1, config.confirm.refine + 1):
         prev = rounds[-1]
-        offset = offsets(config.targets, prev["best"]["observables"], prev["proxy"])
+        # from the second refinement on, the last two confirmed candidates say how far the scene moves per
+        # degree of the proxy (calibrate.refine.scene_gains); round 1 has one point: the constant offset
+        gain = scene_gains(config.targets, _secant_point(rounds[-2]), _secant_point(prev)) if r >= 2 else None
+        targets_r, offset = next_targets(config.targets, prev["best"]["observables"], prev["proxy"], gain)
         refine_stop = stop_reason(
             config.targets,
             prev["best"]["within_std"],
@@ -168,7 +189,7 @@ def _run_calibration(config, out, overwrite, progress):
         )
         if refine_stop:
             break
-        shifted = dataclasses.replace(problem.tasks[0], targets=shifted_targets(config.targets, offset))
+        shifted = dataclasses.replace(problem.tasks[0], targets=targets_r)
         # every start of the round begins where a start of the last round did best, best first
         starts = [h["theta"] for h in best_points(prev["meta"]["history"], config.optimizer.starts)]
         starts += [starts[0]] * (config.optimizer.starts - len(starts))
@@ -178,11 +199,13 @@ def _run_calibration(config, out, overwrite, progress):
                 dataclasses.replace(problem, tasks=(shifted,)),
                 confirm_problem,
                 out / f"refine{r}",
-                {**description, "refine_round": r, "offset": offset},
+                # a gain is part of a later round's identity; round 1's key is what it was before gains
+                {**description, "refine_round": r, "offset": offset, **({"gain": gain} if gain else {})},
                 progress,
                 r,
                 start_points=np.asarray(starts, float),
                 offset=offset,
+                gain=gain,
             )
         )
     else:

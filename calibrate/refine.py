@@ -29,6 +29,22 @@ random numbers), so their part of the offset is the same wherever the next
 round looks near the candidate and cancels; the confirmation's part does not,
 which is why each round confirms on fills of its own (:func:`round_seed0`)
 instead of on those its targets were corrected with.
+
+From the second refinement round on, two candidates have been confirmed, and
+:func:`scene_gains` measures how much the confirmed scene moved per degree the
+proxy moved between them (a secant, per observable). The constant offset
+assumes a gain of 1; session 39's mixture measured 1.98 on the formula angle
+(the paper's scene moved 3.24 deg where the proxy moved 1.64), which is why its
+one constant-offset round overshot. :func:`next_targets` then aims the proxy at
+
+    target'_k = proxy_k(last) + (target_k - confirmed_k(last)) / gain_k,
+
+which is the constant-offset form for a gain of 1 and the secant through both
+confirmed candidates otherwise. A gain is used only where its confirmed change
+is resolved (at least ``GAIN_SIGNIFICANCE`` standard errors of the difference of
+the two means) and positive; it is clipped to ``GAIN_BOUNDS``, so that one noisy
+round cannot make the next step four times larger or smaller than the offset's.
+Elsewhere the gain stays 1, and the reason is recorded.
 """
 
 from __future__ import annotations
@@ -62,6 +78,61 @@ def shifted_targets(targets, offset: dict) -> tuple:
     return tuple(Target(t.name, t.value - offset[t.name], t.std) for t in targets)
 
 
+GAIN_BOUNDS = (0.25, 4.0)  # a secant outside: clipped (a step at most 4x, at least 1/4 of the offset's)
+GAIN_SIGNIFICANCE = 2.0  # the confirmed change between two rounds, in standard errors, before a gain is used
+
+
+def _standard_error(confirmed: dict) -> float:
+    n = confirmed.get("n_seeds", 0)
+    return confirmed.get("std", math.nan) / math.sqrt(n) if n and n > 1 else math.nan
+
+
+def scene_gains(targets, earlier: dict, last: dict) -> dict:
+    """Per target: ``{"gain", "why"}``, the confirmed scene's change per unit change of the proxy between two
+    rounds' candidates. ``earlier`` and ``last``: ``{"proxy": name -> mean, "confirm": name -> {"mean",
+    "std", "n_seeds"}}`` of the two rounds. A gain of 1 (the constant offset) where the secant is not usable,
+    with the reason."""
+    out = {}
+    lo, hi = GAIN_BOUNDS
+    for t in targets:
+        a_c, b_c = earlier["confirm"].get(t.name, {}), last["confirm"].get(t.name, {})
+        dy = b_c.get("mean", math.nan) - a_c.get("mean", math.nan)
+        dp = last["proxy"].get(t.name, math.nan) - earlier["proxy"].get(t.name, math.nan)
+        se = math.hypot(_standard_error(a_c), _standard_error(b_c))
+        if not (math.isfinite(dy) and math.isfinite(dp) and math.isfinite(se)) or dp == 0.0:
+            out[t.name] = {"gain": 1.0, "why": "no secant (a mean, a standard error or a proxy change missing)"}
+        elif abs(dy) < GAIN_SIGNIFICANCE * se:
+            out[t.name] = {
+                "gain": 1.0,
+                "why": f"confirmed change {dy:+.3g} not resolved (SE {se:.2g}); constant offset",
+            }
+        elif dy / dp <= 0.0:
+            out[t.name] = {
+                "gain": 1.0,
+                "why": f"the scene moved {dy:+.3g} where the proxy moved {dp:+.3g}; constant offset",
+            }
+        else:
+            g = dy / dp
+            clipped = min(max(g, lo), hi)
+            why = f"secant {dy:+.3g} / {dp:+.3g} = {g:.3g}" + (f", clipped to {clipped:g}" if clipped != g else "")
+            out[t.name] = {"gain": clipped, "why": why}
+    return out
+
+
+def next_targets(targets, confirmed: dict, proxy: dict, gain: dict | None = None) -> tuple[tuple, dict]:
+    """The next round's proxy targets and their shift (``target - target'``) from the last round's confirmed
+    means and proxy values; ``gain``: :func:`scene_gains`'s, None for the constant offset (gain 1). For a
+    gain of 1 the shift is exactly :func:`offsets`'s, so a round run before gains existed keeps its identity."""
+    shift = offsets(targets, confirmed, proxy)
+    for t in targets:
+        g = 1.0 if gain is None else gain[t.name]["gain"]
+        if g != 1.0:
+            # target' = p + (target - y) / g, i.e. shift = (y - p) + (target - y) (1 - 1/g)
+            y = confirmed[t.name]["mean"]
+            shift[t.name] = shift[t.name] + (t.value - y) * (1.0 - 1.0 / g)
+    return shifted_targets(targets, shift), shift
+
+
 def stop_reason(targets, within_std: dict, offset: dict, optimiser_stopped, complete: bool = True) -> str | None:
     """Why another round is not run, or None. A confirmation that did not finish (Ctrl-C, SIGTERM): its
     means are of heaps still forming, not an offset. Within every std: nothing left to correct. A non-finite
@@ -80,4 +151,14 @@ def stop_reason(targets, within_std: dict, offset: dict, optimiser_stopped, comp
     return None
 
 
-__all__ = ["ROUND_SEED_STRIDE", "offsets", "round_seed0", "shifted_targets", "stop_reason"]
+__all__ = [
+    "GAIN_BOUNDS",
+    "GAIN_SIGNIFICANCE",
+    "ROUND_SEED_STRIDE",
+    "next_targets",
+    "offsets",
+    "round_seed0",
+    "scene_gains",
+    "shifted_targets",
+    "stop_reason",
+]

@@ -15,7 +15,16 @@ import pytest
 from test_calibrate import TINY, run_cli, write
 
 from calibrate.config import Target, load_config
-from calibrate.refine import ROUND_SEED_STRIDE, offsets, round_seed0, shifted_targets, stop_reason
+from calibrate.refine import (
+    GAIN_BOUNDS,
+    ROUND_SEED_STRIDE,
+    next_targets,
+    offsets,
+    round_seed0,
+    scene_gains,
+    shifted_targets,
+    stop_reason,
+)
 
 TARGETS = (Target("aor_image_deg", 40.08, 1.03), Target("aor_formula_deg", 37.55, 0.59))
 
@@ -33,6 +42,75 @@ def test_offsets_and_shifted_targets_from_session_38s_mixture_candidate():
     assert [t.name for t in shifted] == [t.name for t in TARGETS]
     assert shifted[0].value == pytest.approx(36.33, abs=1e-12) and shifted[0].std == 1.03
     assert shifted[1].value == pytest.approx(37.98, abs=1e-12) and shifted[1].std == 0.59
+
+
+# session 39's mixture: round 0 (session 38's candidate) and round 1 (its constant-offset round), 9 fills each
+ROUND0 = {
+    "proxy": {"aor_image_deg": 35.46114675688541, "aor_formula_deg": 36.94268030122229},
+    "confirm": {
+        "aor_image_deg": {"mean": 39.20583106596547, "std": 1.9709245391362296, "n_seeds": 9},
+        "aor_formula_deg": {"mean": 36.51409393061877, "std": 1.857371959869836, "n_seeds": 9},
+    },
+}
+ROUND1 = {
+    "proxy": {"aor_image_deg": 36.66796383549732, "aor_formula_deg": 38.579638865514056},
+    "confirm": {
+        "aor_image_deg": {"mean": 41.09509809760381, "std": 2.5035840767501223, "n_seeds": 9},
+        "aor_formula_deg": {"mean": 39.749602305901675, "std": 2.6062931638044047, "n_seeds": 9},
+    },
+}
+
+
+def test_scene_gains_from_session_39s_two_mixture_rounds():
+    """The formula angle's confirmed change, 3.24 deg, is 3.0 standard errors of the difference (SE 1.07):
+    its gain is the secant 3.24 / 1.64 = 1.98. The image angle's, 1.89 deg, is 1.78 SE: not resolved, so
+    it keeps the constant offset (gain 1). Hand arithmetic to 3 digits, the code's to 1e-12."""
+    g = scene_gains(TARGETS, ROUND0, ROUND1)
+    dy = 39.749602305901675 - 36.51409393061877
+    dp = 38.579638865514056 - 36.94268030122229
+    assert g["aor_formula_deg"]["gain"] == pytest.approx(dy / dp, rel=1e-12)
+    assert g["aor_formula_deg"]["gain"] == pytest.approx(1.98, abs=0.005)
+    assert "secant" in g["aor_formula_deg"]["why"]
+    assert g["aor_image_deg"]["gain"] == 1.0 and "not resolved" in g["aor_image_deg"]["why"]
+    # the next targets: proxy(last) + (target - confirmed(last)) / gain
+    targets, shift = next_targets(TARGETS, ROUND1["confirm"], ROUND1["proxy"], g)
+    formula = 38.579638865514056 + (37.55 - 39.749602305901675) / (dy / dp)
+    image = 36.66796383549732 + (40.08 - 41.09509809760381)
+    assert targets[1].value == pytest.approx(formula, abs=1e-12) and targets[1].value == pytest.approx(37.47, abs=0.01)
+    assert targets[0].value == pytest.approx(image, abs=1e-12) and targets[0].std == 1.03
+    assert shift["aor_formula_deg"] == pytest.approx(37.55 - formula, abs=1e-12)
+    # the secant passes through both confirmed candidates: the same targets from round 0 as the base
+    from_round0, _ = next_targets(TARGETS, ROUND0["confirm"], ROUND0["proxy"], g)
+    assert from_round0[1].value == pytest.approx(formula, abs=1e-9)
+
+
+def test_a_gain_of_one_is_exactly_the_constant_offset_so_round_1_keeps_its_identity():
+    """Bit-for-bit (==, not approx): round 1's folder key holds its offset, and a finished round 1 must be
+    read back, not run again, by the code that knows gains."""
+    off = offsets(TARGETS, ROUND0["confirm"], ROUND0["proxy"])
+    for gain in (None, {t.name: {"gain": 1.0, "why": ""} for t in TARGETS}):
+        targets, shift = next_targets(TARGETS, ROUND0["confirm"], ROUND0["proxy"], gain)
+        assert shift == off and targets == shifted_targets(TARGETS, off)
+
+
+def test_a_gain_against_the_proxy_or_beyond_its_bounds_is_not_used_as_measured():
+    steep = {
+        "proxy": {"aor_image_deg": 35.5, "aor_formula_deg": 37.0},
+        "confirm": {
+            "aor_image_deg": {"mean": 30.0, "std": 0.3, "n_seeds": 9},  # -9.2 deg against the proxy's +0.01
+            "aor_formula_deg": {"mean": 46.0, "std": 0.3, "n_seeds": 9},  # +9.5 deg for the proxy's +0.01
+        },
+    }
+    base = {**steep, "proxy": {"aor_image_deg": 35.49, "aor_formula_deg": 36.99}}
+    base["confirm"] = {
+        "aor_image_deg": {"mean": 39.2, "std": 0.3, "n_seeds": 9},
+        "aor_formula_deg": {"mean": 36.5, "std": 0.3, "n_seeds": 9},
+    }
+    g = scene_gains(TARGETS, base, steep)
+    assert g["aor_image_deg"]["gain"] == 1.0 and "where the proxy moved" in g["aor_image_deg"]["why"]
+    assert g["aor_formula_deg"]["gain"] == GAIN_BOUNDS[1] and "clipped" in g["aor_formula_deg"]["why"]
+    one_fill = {**steep, "confirm": {k: {**v, "n_seeds": 1} for k, v in steep["confirm"].items()}}
+    assert all(v["gain"] == 1.0 and "no secant" in v["why"] for v in scene_gains(TARGETS, base, one_fill).values())
 
 
 def test_a_missing_observable_gives_no_offset_and_stops_the_rounds():
@@ -120,6 +198,23 @@ def test_a_refinement_round_on_a_finished_job_shifts_its_targets_and_confirms_on
     for rd in ref["rounds"]:
         z = (rd["confirm"]["aor_formula_deg"]["mean"] - 30.0) / 0.1
         assert rd["confirmed_loss"] == pytest.approx(z * z, rel=1e-12)
+    assert r1["gain"] is None  # one confirmed point: the constant offset
+
+    # a second round reads rounds 0 and 1 back and shifts by the gain their two confirmations measured
+    round1_mtime = (out / "refine1" / "confirm" / "result.json").stat().st_mtime_ns
+    r = run_cli(["calibrate", "--config", str(config), "--out", str(out), "--no-progress", "--refine", "2"])
+    assert r.returncode in (0, 1), r.stderr
+    second = json.loads((out / "calibration.json").read_text())["refinement"]
+    assert [rd["round"] for rd in second["rounds"]] == [0, 1, 2]
+    assert (out / "refine1" / "confirm" / "result.json").stat().st_mtime_ns == round1_mtime
+    s0, s1, s2 = second["rounds"]
+    assert s1["offset"] == r1["offset"] and s1["confirm"] == r1["confirm"]
+    tiny_target = (Target("aor_formula_deg", 30.0, 0.1),)
+    gain = scene_gains(tiny_target, s0, s1)
+    assert s2["gain"] == gain
+    expected, _ = next_targets(tiny_target, s1["confirm"], s1["proxy"], gain)
+    assert s2["optimised_targets"]["aor_formula_deg"]["value"] == pytest.approx(expected[0].value, rel=1e-12)
+    assert s2["seeds"] == [3000, 3001] and (out / "refine2" / "log.h5").exists()
 
 
 def test_refine_with_a_study_or_below_zero_is_refused_before_anything_runs(tmp_path):
