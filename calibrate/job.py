@@ -143,11 +143,6 @@ def _round(
     }
 
 
-def _secant_point(rd: dict) -> dict:
-    """A round's candidate as calibrate.refine.scene_gains reads it: its proxy values and confirmed means."""
-    return {"proxy": rd["proxy"], "confirm": rd["best"]["observables"]}
-
-
 def _round_summary(rd: dict) -> dict:
     best = rd["best"]
     return {
@@ -177,8 +172,9 @@ def _run_calibration(config, out, overwrite, progress):
     for r in range(1, config.confirm.refine + 1):
         prev = rounds[-1]
         # from the second refinement on, the last two confirmed candidates say how far the scene moves per
-        # degree of the proxy (calibrate.refine.scene_gains); round 1 has one point: the constant offset
-        gain = scene_gains(config.targets, _secant_point(rounds[-2]), _secant_point(prev)) if r >= 2 else None
+        # degree of the proxy (calibrate.refine.scene_gains reads the rounds' summaries: their "proxy" and
+        # "confirm"); round 1 has one point: the constant offset
+        gain = scene_gains(config.targets, _round_summary(rounds[-2]), _round_summary(prev)) if r >= 2 else None
         targets_r, offset = next_targets(config.targets, prev["best"]["observables"], prev["proxy"], gain)
         refine_stop = stop_reason(
             config.targets,
