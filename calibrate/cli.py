@@ -206,6 +206,11 @@ def _print_rounds(result: dict) -> None:
         gains = rd.get("gain") or {}
         if any(g["gain"] != 1.0 for g in gains.values()):
             shift += " (gain " + ", ".join(f"{n} {g['gain']:.2f}" for n, g in gains.items()) + ")"
+        seg = rd.get("segment")
+        if seg:
+            a, b = seg["between"]
+            predicted = ", ".join(f"{n} {v:.2f}" for n, v in seg["predicted"].items())
+            shift = f"  between rounds {a} and {b} at t = {seg['t']:.2f} (predicted {predicted})"
         mark = "  <- chosen" if rd["round"] == ref["chosen_round"] else ""
         print(f"  round {rd['round']}: confirmed {values}, loss {rd['confirmed_loss']:.2f}{shift}{mark}")
     if ref.get("stopped"):
@@ -273,8 +278,9 @@ def add_commands(sub) -> None:
         type=int,
         metavar="ROUNDS",
         help="after the confirmation, up to ROUNDS rounds that shift the proxy's targets by the offset the last "
-        "confirmation measured, optimise again and confirm on fresh fills (overrides [confirm] refine; a finished "
-        "job in the same folder keeps its first round)",
+        "confirmation measured, optimise again and confirm on fresh fills; from the second round on, where two "
+        "confirmed candidates bracket the measurements, confirm the point between them instead (overrides [confirm] "
+        "refine; a finished job in the same folder keeps its rounds)",
     )
     c.add_argument("--overwrite", action="store_true", help="replace a folder holding another job")
     c.add_argument("--no-progress", action="store_true")

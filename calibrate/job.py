@@ -21,8 +21,13 @@ round's best points, against the targets shifted by the offset the last
 confirmation measured between the paper's scene (or fresh fills) and the proxy
 (from the second refinement on, scaled by the gain the last two confirmed
 candidates measured, :func:`calibrate.refine.scene_gains`), and confirms on
-fills of its own in ``refine<r>/`` (same files as the first round's). They
-stop once a confirmation is within every target's std. The result is the
+fills of its own in ``refine<r>/`` (same files as the first round's). From the
+second refinement on, where the two best confirmed candidates bracket the
+measurements (:func:`calibrate.refine.confirmed_segment`), the round is a
+segment round instead: no optimisation, the point the line between their
+confirmations puts nearest the measurements, confirmed on fills of its own in
+``segment<r>/confirm/``. They stop once a confirmation is within every
+target's std. The result is the
 round whose confirmation is nearest the measured targets;
 ``calibration.json`` gains ``refinement`` (every round's targets, offsets,
 candidate, confirmation and cost, the chosen round, why the rounds stopped), and
@@ -52,7 +57,7 @@ from .optimize import best_points, optimize, zero_cost
 from .plots import plot_loss, plot_parameters, plot_tradeoff
 from .problem import from_config
 from .progress import Progress
-from .refine import next_targets, round_seed0, scene_gains, stop_reason
+from .refine import confirmed_segment, next_targets, round_seed0, scene_gains, stop_reason
 from .space import SI_TO_USER
 
 
@@ -143,6 +148,42 @@ def _round(
     }
 
 
+def _segment_round(config, confirm_problem, folder, progress, index, segment, first_meta) -> dict:
+    """A segment round: confirm the one point ``segment`` (:func:`calibrate.refine.confirmed_segment`) on
+    the round's own fills, with no optimisation (its cost is the confirmation's alone)."""
+    theta = np.array([segment["params_si"][n] for n in config.space.names], float)
+    confirmed = confirm(
+        confirm_problem,
+        [theta],
+        folder / "confirm",
+        full=config.confirm.full,
+        progress=progress,
+        seed0=round_seed0(CONFIRM_SEED0, index),
+    )
+    best = confirmed["candidates"][0]
+    meta = {
+        "history": [],
+        "iteration": 0,
+        "cost": zero_cost(),
+        "stopped": None,
+        "dt_s": first_meta.get("dt_s"),
+        "n_particles": first_meta.get("n_particles"),
+    }
+    return {
+        "index": index,
+        "folder": folder,
+        "meta": meta,
+        "targets": config.targets,
+        "confirmed": confirmed,
+        "best": best,
+        "proxy": None,
+        "loss": _confirmed_loss(config.targets, best),
+        "offset": None,
+        "gain": None,
+        "segment": segment,
+    }
+
+
 def _round_summary(rd: dict) -> dict:
     best = rd["best"]
     return {
@@ -150,13 +191,17 @@ def _round_summary(rd: dict) -> dict:
         "folder": str(rd["folder"]),
         "optimised_targets": {t.name: {"value": t.value, "std": t.std} for t in rd["targets"]},
         "params_si": best["params"],
-        "proxy": {t.name: rd["proxy"].get(t.name) for t in rd["targets"]},
+        # a segment round has no proxy evaluation: its candidate was placed by the confirmations
+        "kind": "segment" if rd.get("segment") else "proxy",
+        "proxy": None if rd["proxy"] is None else {t.name: rd["proxy"].get(t.name) for t in rd["targets"]},
         "confirm": {t.name: best["observables"][t.name] for t in rd["targets"]},
         "confirmed_loss": rd["loss"],
         "within_std": best["within_std"],
         "seeds": best["seeds"],
         "offset": rd["offset"],
         "gain": rd["gain"],
+        "segment": rd.get("segment"),
+        "segment_declined": rd.get("segment_declined"),
         "particle_steps": rd["meta"]["cost"]["particle_steps"] + rd["confirmed"]["particle_steps"],
     }
 
@@ -171,11 +216,18 @@ def _run_calibration(config, out, overwrite, progress):
     refine_stop = None
     for r in range(1, config.confirm.refine + 1):
         prev = rounds[-1]
-        # from the second refinement on, the last two confirmed candidates say how far the scene moves per
-        # degree of the proxy (calibrate.refine.scene_gains reads the rounds' summaries: their "proxy" and
-        # "confirm"); round 1 has one point: the constant offset
-        gain = scene_gains(config.targets, _round_summary(rounds[-2]), _round_summary(prev)) if r >= 2 else None
-        targets_r, offset = next_targets(config.targets, prev["best"]["observables"], prev["proxy"], gain)
+        # the proxy's targets are corrected from the rounds that evaluated the proxy (a segment round did not);
+        # from the second of them on, the last two say how far the scene moves per degree of the proxy
+        # (calibrate.refine.scene_gains reads the rounds' summaries: their "proxy" and "confirm"); round 1
+        # has one point: the constant offset
+        proxied = [rd for rd in rounds if rd["proxy"] is not None]
+        base = proxied[-1]
+        gain = (
+            scene_gains(config.targets, _round_summary(proxied[-2]), _round_summary(base))
+            if len(proxied) >= 2
+            else None
+        )
+        targets_r, offset = next_targets(config.targets, base["best"]["observables"], base["proxy"], gain)
         refine_stop = stop_reason(
             config.targets,
             prev["best"]["within_std"],
@@ -185,9 +237,20 @@ def _run_calibration(config, out, overwrite, progress):
         )
         if refine_stop:
             break
+        declined = None
+        if r >= 2:
+            segment, why = confirmed_segment(config.targets, [_round_summary(rd) for rd in rounds])
+            if segment is not None:
+                rounds.append(
+                    _segment_round(
+                        config, confirm_problem, out / f"segment{r}", progress, r, segment, rounds[0]["meta"]
+                    )
+                )
+                continue
+            declined = why
         shifted = dataclasses.replace(problem.tasks[0], targets=targets_r)
-        # every start of the round begins where a start of the last round did best, best first
-        starts = [h["theta"] for h in best_points(prev["meta"]["history"], config.optimizer.starts)]
+        # every start of the round begins where a start of the last optimising round did best, best first
+        starts = [h["theta"] for h in best_points(base["meta"]["history"], config.optimizer.starts)]
         starts += [starts[0]] * (config.optimizer.starts - len(starts))
         rounds.append(
             _round(
@@ -204,12 +267,17 @@ def _run_calibration(config, out, overwrite, progress):
                 gain=gain,
             )
         )
+        rounds[-1]["segment_declined"] = declined
     else:
         if config.confirm.refine:
             refine_stop = f"the {config.confirm.refine} refinement round(s) asked for were run"
     # the round whose confirmation is nearest the measurements (each round's on fills of its own)
     chosen = min(rounds, key=lambda rd: rd["loss"])
     meta, confirmed, best, history = chosen["meta"], chosen["confirmed"], chosen["best"], chosen["meta"]["history"]
+    if not history:
+        # a segment round optimised nothing: its point's sensitivities come from every round's proxy
+        # evaluations (the same proxy scene and seeds in every round; only their losses' targets differ)
+        history = [h for rd in rounds for h in rd["meta"]["history"]]
     space = config.space
     theta_best = np.array([best["params"][n] for n in space.names])
     ident = identifiability(

@@ -1,4 +1,5 @@
-"""Refinement rounds: correct the proxy's targets by the offset a confirmation measured, optimise again.
+"""Refinement rounds: correct the proxy's targets by what the confirmations measured and optimise again, or
+confirm the point between two confirmed candidates that bracket the measurements.
 
 Contract: a calibration job optimises on a proxy scene and confirms on another
 (the paper's scene with ``--full``; fresh fills of the proxy otherwise). Where
@@ -45,6 +46,23 @@ is resolved (at least ``GAIN_SIGNIFICANCE`` standard errors of the difference of
 the two means) and positive; it is clipped to ``GAIN_BOUNDS``, so that one noisy
 round cannot make the next step four times larger or smaller than the offset's.
 Elsewhere the gain stays 1, and the reason is recorded.
+
+Once two confirmed candidates bracket the measurements, the proxy is not needed
+to find a point between them: :func:`confirmed_segment` fits the confirmed
+observables linearly along the segment from the best confirmed candidate to the
+second best, ``y(t) = y_a + t (y_b - y_a)``, takes the ``t`` that minimises
+``sum_k ((y_k(t) - target_k) / std_k)^2`` and confirms that point directly (a
+segment round: no optimisation, one candidate on fills of its own). Why:
+session 40's mixture round 2 let the proxy choose, and its best point lay 0.28
+of the search range from both confirmed candidates (confirmed 35.65 / 31.93
+deg, loss 108.6), while rounds 0 and 1 (0.08 of the range apart) had
+confirmed 39.21 / 36.51 and 41.10 / 39.75 deg against 40.08 / 37.55: a
+bracket on both angles, with the line's best point at t = 0.34. A segment round
+is run only where the best point lies inside the segment (``SEGMENT_ENDS`` from
+either end: otherwise it would extrapolate, or confirm a point already
+confirmed) and at least one confirmed change along it is resolved at
+``GAIN_SIGNIFICANCE`` standard errors (otherwise the line is noise); elsewhere
+the round optimises on the proxy as above, and the reason is recorded.
 """
 
 from __future__ import annotations
@@ -133,6 +151,57 @@ def next_targets(targets, confirmed: dict, proxy: dict, gain: dict | None = None
     return shifted_targets(targets, shift), shift
 
 
+SEGMENT_ENDS = 0.05  # a best point within 5 % of the segment's length of an end: no bracket, a proxy round
+
+
+def _confirmed_means(summary: dict, targets) -> bool:
+    return all(math.isfinite(summary["confirm"].get(t.name, {}).get("mean", math.nan)) for t in targets)
+
+
+def confirmed_segment(targets, summaries: list) -> tuple[dict | None, str]:
+    """The point between the two best confirmed candidates that the line through their confirmations puts
+    nearest the measurements, or None, and why. ``summaries``: the rounds' summaries (``round``,
+    ``params_si``, ``confirm``: name -> {"mean", "std", "n_seeds"}, ``confirmed_loss``). The point:
+    ``{"between": [a, b], "t", "params_si", "predicted", "predicted_loss", "resolved"}``, its parameters
+    ``a + t (b - a)`` in SI, ``predicted`` the line's observables there."""
+    usable = [s for s in summaries if _confirmed_means(s, targets) and math.isfinite(s["confirmed_loss"])]
+    if len(usable) < 2:
+        return None, "fewer than two candidates confirmed on every target"
+    a, b = sorted(usable, key=lambda s: s["confirmed_loss"])[:2]
+    num = den = 0.0
+    resolved = []
+    for t in targets:
+        ca, cb = a["confirm"][t.name], b["confirm"][t.name]
+        dy = cb["mean"] - ca["mean"]
+        w = 1.0 / t.std**2
+        num += w * dy * (t.value - ca["mean"])
+        den += w * dy * dy
+        se = math.hypot(_standard_error(ca), _standard_error(cb))
+        if math.isfinite(se) and abs(dy) >= GAIN_SIGNIFICANCE * se:
+            resolved.append(t.name)
+    pair = f"rounds {a['round']} and {b['round']}"
+    if not resolved:
+        return None, f"no confirmed change between {pair} is resolved at {GAIN_SIGNIFICANCE:g} SE"
+    t_best = num / den  # den > 0: a resolved change is not zero
+    if not SEGMENT_ENDS <= t_best <= 1.0 - SEGMENT_ENDS:
+        return None, f"the line through {pair} is nearest the measurements at t = {t_best:.3g}: no bracket"
+    names = list(a["params_si"])
+    params = {n: a["params_si"][n] + t_best * (b["params_si"][n] - a["params_si"][n]) for n in names}
+    predicted = {
+        t.name: a["confirm"][t.name]["mean"] + t_best * (b["confirm"][t.name]["mean"] - a["confirm"][t.name]["mean"])
+        for t in targets
+    }
+    point = {
+        "between": [a["round"], b["round"]],
+        "t": t_best,
+        "params_si": params,
+        "predicted": predicted,
+        "predicted_loss": sum(((predicted[t.name] - t.value) / t.std) ** 2 for t in targets),
+        "resolved": resolved,
+    }
+    return point, f"{pair} bracket the measurements (t = {t_best:.3g})"
+
+
 def stop_reason(targets, within_std: dict, offset: dict, optimiser_stopped, complete: bool = True) -> str | None:
     """Why another round is not run, or None. A confirmation that did not finish (Ctrl-C, SIGTERM): its
     means are of heaps still forming, not an offset. Within every std: nothing left to correct. A non-finite
@@ -155,6 +224,8 @@ __all__ = [
     "GAIN_BOUNDS",
     "GAIN_SIGNIFICANCE",
     "ROUND_SEED_STRIDE",
+    "SEGMENT_ENDS",
+    "confirmed_segment",
     "next_targets",
     "offsets",
     "round_seed0",

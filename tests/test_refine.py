@@ -18,6 +18,8 @@ from calibrate.config import Target, load_config
 from calibrate.refine import (
     GAIN_BOUNDS,
     ROUND_SEED_STRIDE,
+    SEGMENT_ENDS,
+    confirmed_segment,
     next_targets,
     offsets,
     round_seed0,
@@ -111,6 +113,85 @@ def test_a_gain_against_the_proxy_or_beyond_its_bounds_is_not_used_as_measured()
     assert g["aor_formula_deg"]["gain"] == GAIN_BOUNDS[1] and "clipped" in g["aor_formula_deg"]["why"]
     one_fill = {**steep, "confirm": {k: {**v, "n_seeds": 1} for k, v in steep["confirm"].items()}}
     assert all(v["gain"] == 1.0 and "no secant" in v["why"] for v in scene_gains(TARGETS, base, one_fill).values())
+
+
+# session 40's mixture round 2 (the proxy's choice, far from both): the worst of the three
+ROUND2 = {
+    "proxy": {"aor_image_deg": 35.0, "aor_formula_deg": 37.0},
+    "confirm": {
+        "aor_image_deg": {"mean": 35.6469377758755, "std": 2.9145284839388994, "n_seeds": 9},
+        "aor_formula_deg": {"mean": 31.929414691334653, "std": 2.75268255282237, "n_seeds": 9},
+    },
+}
+PARAMS = (
+    {"static_friction": 0.6186077748989436, "rolling_friction": 0.17138303266990923, "restitution": 0.0848},
+    {"static_friction": 0.6568373954628022, "rolling_friction": 0.20817146049137247, "restitution": 0.0967},
+    {"static_friction": 0.6686480089192189, "rolling_friction": 0.0762229232278874, "restitution": 0.0657},
+)
+
+
+def _summaries(rounds, targets=TARGETS):
+    out = []
+    for k, (rd, params) in enumerate(zip(rounds, PARAMS, strict=False)):
+        loss = sum(((rd["confirm"][t.name]["mean"] - t.value) / t.std) ** 2 for t in targets)
+        out.append({**rd, "round": k, "params_si": params, "confirmed_loss": loss})
+    return out
+
+
+def test_a_segment_between_session_39s_two_mixture_rounds_is_placed_by_their_confirmations():
+    """Rounds 0 (39.21 / 36.51 deg) and 1 (41.10 / 39.75 deg) bracket the measurements (40.08 / 37.55 deg)
+    on both angles. The weighted least-squares t along the line is sum w dy (target - y0) / sum w dy^2 =
+    0.335 by hand (w = 1/std^2); the line predicts 39.84 / 37.60 deg there, inside both stds. Round 2 (loss
+    108.6) is the worst of three, so it takes no part. Tolerances: 0.001 on t and 0.01 deg on the
+    hand-rounded figures; the parameters are the segment's to 1e-12."""
+    point, why = confirmed_segment(TARGETS, _summaries((ROUND0, ROUND1, ROUND2)))
+    assert point is not None and "rounds 0 and 1 bracket" in why
+    assert point["between"] == [0, 1]
+    assert point["t"] == pytest.approx(0.335, abs=0.001)
+    assert point["predicted"]["aor_image_deg"] == pytest.approx(39.84, abs=0.01)
+    assert point["predicted"]["aor_formula_deg"] == pytest.approx(37.60, abs=0.01)
+    assert point["predicted_loss"] < 0.1
+    t = point["t"]
+    for name in PARAMS[0]:
+        assert point["params_si"][name] == pytest.approx(
+            PARAMS[0][name] + t * (PARAMS[1][name] - PARAMS[0][name]), rel=1e-12
+        )
+    # only the formula angle's change (3.0 SE) is resolved; the image angle's (1.78 SE) is not
+    assert point["resolved"] == ["aor_formula_deg"]
+    # the order the rounds come in does not matter: the best confirmed candidate is the segment's start
+    again, _ = confirmed_segment(TARGETS, _summaries((ROUND0, ROUND1, ROUND2))[::-1])
+    assert again == point
+
+
+def test_no_segment_without_a_bracket_a_resolved_change_or_two_candidates():
+    # both confirmations above both targets: the line's best point lies before its start
+    high = {
+        "confirm": {
+            "aor_image_deg": {"mean": 42.0, "std": 1.0, "n_seeds": 9},
+            "aor_formula_deg": {"mean": 39.0, "std": 1.0, "n_seeds": 9},
+        }
+    }
+    higher = {"confirm": {k: {**v, "mean": v["mean"] + 3.0} for k, v in high["confirm"].items()}}
+    point, why = confirmed_segment(TARGETS, _summaries((high, higher)))
+    assert point is None and "no bracket" in why and "t = -" in why
+    # a bracket on paper, but the change (0.5 deg) is under 2 SE of the difference (SE 0.94 for std 2, 9 fills)
+    lo = {
+        "confirm": {
+            k: {"mean": v.value - 0.25, "std": 2.0, "n_seeds": 9}
+            for k, v in zip(("aor_image_deg", "aor_formula_deg"), TARGETS, strict=True)
+        }
+    }
+    hi = {"confirm": {k: {**v, "mean": v["mean"] + 0.5} for k, v in lo["confirm"].items()}}
+    point, why = confirmed_segment(TARGETS, _summaries((lo, hi)))
+    assert point is None and "not resolved" not in why and "is resolved at 2 SE" in why
+    # one candidate, or a second whose confirmation has no value
+    assert confirmed_segment(TARGETS, _summaries((ROUND0,)))[0] is None
+    blank = {"confirm": {k: {**v, "mean": math.nan} for k, v in ROUND1["confirm"].items()}}
+    summaries = _summaries((ROUND0, blank))
+    summaries[1]["confirmed_loss"] = math.nan
+    point, why = confirmed_segment(TARGETS, summaries)
+    assert point is None and "fewer than two" in why
+    assert 0.0 < SEGMENT_ENDS < 0.5
 
 
 def test_a_missing_observable_gives_no_offset_and_stops_the_rounds():
@@ -210,11 +291,24 @@ def test_a_refinement_round_on_a_finished_job_shifts_its_targets_and_confirms_on
     s0, s1, s2 = second["rounds"]
     assert s1["offset"] == r1["offset"] and s1["confirm"] == r1["confirm"]
     tiny_target = (Target("aor_formula_deg", 30.0, 0.1),)
-    gain = scene_gains(tiny_target, s0, s1)
-    assert s2["gain"] == gain
-    expected, _ = next_targets(tiny_target, s1["confirm"], s1["proxy"], gain)
-    assert s2["optimised_targets"]["aor_formula_deg"]["value"] == pytest.approx(expected[0].value, rel=1e-12)
-    assert s2["seeds"] == [3000, 3001] and (out / "refine2" / "log.h5").exists()
+    segment, why = confirmed_segment(tiny_target, [s0, s1])
+    assert s2["seeds"] == [3000, 3001]
+    if segment is not None:
+        # rounds 0 and 1 bracket the target: round 2 confirms the point between them, with no optimisation
+        assert s2["kind"] == "segment" and s2["proxy"] is None and s2["segment"] == segment
+        assert s2["params_si"] == pytest.approx(segment["params_si"], rel=1e-12)
+        assert (out / "segment2" / "confirm" / "result.json").exists() and not (out / "refine2").exists()
+        assert "between rounds" in r.stdout
+    else:
+        # no bracket: round 2 optimises again, shifted by the gain the two confirmations measured
+        assert s2["kind"] == "proxy" and s2["segment_declined"] == why
+        gain = scene_gains(tiny_target, s0, s1)
+        assert s2["gain"] == gain
+        expected, _ = next_targets(tiny_target, s1["confirm"], s1["proxy"], gain)
+        assert s2["optimised_targets"]["aor_formula_deg"]["value"] == pytest.approx(expected[0].value, rel=1e-12)
+        assert (out / "refine2" / "log.h5").exists()
+    third = json.loads((out / "calibration.json").read_text())
+    assert third["cost"]["particle_steps"] == sum(rd["particle_steps"] for rd in second["rounds"])
 
 
 def test_refine_with_a_study_or_below_zero_is_refused_before_anything_runs(tmp_path):
@@ -261,3 +355,50 @@ def test_a_job_stopped_during_its_confirmation_gives_no_verdict_and_runs_no_roun
     assert [rd["round"] for rd in result["refinement"]["rounds"]] == [0]
     assert "did not finish" in result["refinement"]["stopped"]
     assert not (out / "refine1").exists()
+
+
+def test_a_segment_round_confirms_its_one_point_on_fills_of_its_own_without_optimising(tmp_path):
+    """The job's segment round on the tiny funnel: one candidate (the segment's point) on the round's own
+    fills (round 2: seeds 3000, 3001) in ``segment2/confirm``, no optimiser cost, its summary marked as a
+    segment with no proxy, and its loss against the measured target."""
+    from calibrate.job import _round_summary, _segment_round
+    from calibrate.problem import from_config
+
+    config = load_config(write(tmp_path, TINY))
+    confirm_problem = from_config(config, full=config.confirm.full)
+    segment = {
+        "between": [0, 1],
+        "t": 0.5,
+        "params_si": {"static_friction": 0.5, "rolling_friction": 0.1},
+        "predicted": {"aor_formula_deg": 30.0},
+        "predicted_loss": 0.0,
+        "resolved": ["aor_formula_deg"],
+    }
+    rd = _segment_round(config, confirm_problem, tmp_path / "segment2", False, 2, segment, {"dt_s": 1e-5})
+    rows = json.loads((tmp_path / "segment2" / "confirm" / "result.json").read_text())["members"]
+    assert [m["seed"] for m in rows] == [3000, 3001]
+    assert all(m["params"]["static_friction"] == 0.5 and m["params"]["rolling_friction"] == 0.1 for m in rows)
+    summary = _round_summary(rd)
+    assert summary["kind"] == "segment" and summary["proxy"] is None and summary["segment"] == segment
+    assert summary["params_si"] == {"static_friction": 0.5, "rolling_friction": 0.1}
+    assert (
+        summary["particle_steps"] == rd["confirmed"]["particle_steps"] > 0
+        and rd["meta"]["cost"]["n_gradient_evals"] == 0
+    )
+    z = (summary["confirm"]["aor_formula_deg"]["mean"] - 30.0) / 2.0
+    assert summary["confirmed_loss"] == pytest.approx(z * z, rel=1e-12)
+
+
+def test_the_round_lines_name_a_segment_rounds_two_ends_and_its_prediction(capsys):
+    from calibrate.cli import _print_rounds
+
+    confirm = {"aor_image_deg": {"mean": 39.9}, "aor_formula_deg": {"mean": 37.4}}
+    seg = {"between": [0, 1], "t": 0.3345, "predicted": {"aor_image_deg": 39.838, "aor_formula_deg": 37.597}}
+    rounds = [
+        {"round": 0, "confirm": confirm, "confirmed_loss": 3.78, "offset": None, "gain": None},
+        {"round": 2, "confirm": confirm, "confirmed_loss": 0.1, "offset": None, "gain": None, "segment": seg},
+    ]
+    _print_rounds({"refinement": {"rounds": rounds, "chosen_round": 2, "asked": 2, "stopped": None}})
+    line = capsys.readouterr().out.splitlines()[1]
+    assert "round 2: confirmed aor_image_deg 39.90" in line and line.endswith("<- chosen")
+    assert "between rounds 0 and 1 at t = 0.33 (predicted aor_image_deg 39.84, aor_formula_deg 37.60)" in line
