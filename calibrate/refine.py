@@ -154,17 +154,14 @@ def next_targets(targets, confirmed: dict, proxy: dict, gain: dict | None = None
 SEGMENT_ENDS = 0.05  # a best point within 5 % of the segment's length of an end: no bracket, a proxy round
 
 
-def _confirmed_means(summary: dict, targets) -> bool:
-    return all(math.isfinite(summary["confirm"].get(t.name, {}).get("mean", math.nan)) for t in targets)
-
-
 def confirmed_segment(targets, summaries: list) -> tuple[dict | None, str]:
     """The point between the two best confirmed candidates that the line through their confirmations puts
     nearest the measurements, or None, and why. ``summaries``: the rounds' summaries (``round``,
     ``params_si``, ``confirm``: name -> {"mean", "std", "n_seeds"}, ``confirmed_loss``). The point:
     ``{"between": [a, b], "t", "params_si", "predicted", "predicted_loss", "resolved"}``, its parameters
     ``a + t (b - a)`` in SI, ``predicted`` the line's observables there."""
-    usable = [s for s in summaries if _confirmed_means(s, targets) and math.isfinite(s["confirmed_loss"])]
+    # a finite confirmed loss is a finite confirmed mean on every target (the loss is made of them)
+    usable = [s for s in summaries if math.isfinite(s["confirmed_loss"])]
     if len(usable) < 2:
         return None, "fewer than two candidates confirmed on every target"
     a, b = sorted(usable, key=lambda s: s["confirmed_loss"])[:2]
