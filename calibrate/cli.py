@@ -210,7 +210,9 @@ def _print_rounds(result: dict) -> None:
         if seg:
             a, b = seg["between"]
             predicted = ", ".join(f"{n} {v:.2f}" for n, v in seg["predicted"].items())
-            shift = f"  between rounds {a} and {b} at t = {seg['t']:.2f} (predicted {predicted})"
+            fitted = seg.get("fitted", [a, b])  # a segment round from before lines were fitted to more points
+            along = f", line fitted to rounds {', '.join(map(str, fitted))}" if len(fitted) > 2 else ""
+            shift = f"  between rounds {a} and {b} at t = {seg['t']:.2f} (predicted {predicted}{along})"
         mark = "  <- chosen" if rd["round"] == ref["chosen_round"] else ""
         print(f"  round {rd['round']}: confirmed {values}, loss {rd['confirmed_loss']:.2f}{shift}{mark}")
     if ref.get("stopped"):

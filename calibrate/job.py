@@ -25,9 +25,9 @@ fills of its own in ``refine<r>/`` (same files as the first round's). From the
 second refinement on, where the two best confirmed candidates bracket the
 measurements (:func:`calibrate.refine.confirmed_segment`), the round is a
 segment round instead: no optimisation, the point the line between their
-confirmations puts nearest the measurements, confirmed on fills of its own in
-``segment<r>/confirm/``. They stop once a confirmation is within every
-target's std. The result is the
+confirmations (and every earlier segment round's on the same line) puts nearest
+the measurements, confirmed on fills of its own in ``segment<r>/confirm/``.
+They stop once a confirmation is within every target's std. The result is the
 round whose confirmation is nearest the measured targets;
 ``calibration.json`` gains ``refinement`` (every round's targets, offsets,
 candidate, confirmation and cost, the chosen round, why the rounds stopped), and

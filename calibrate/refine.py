@@ -63,6 +63,18 @@ either end: otherwise it would extrapolate, or confirm a point already
 confirmed) and at least one confirmed change along it is resolved at
 ``GAIN_SIGNIFICANCE`` standard errors (otherwise the line is noise); elsewhere
 the round optimises on the proxy as above, and the reason is recorded.
+
+A segment round's point lies on the line it was placed on, so a later round
+fits that line to every confirmation on it, not to its two ends alone: least
+squares in ``t``, weighted by the fills, with the scatter of one fill pooled
+over the points, and the slope's standard error from it. Why: at nine fills a
+confirmed mean is uncertain by 0.4-0.7 deg, as much as the measurement std of
+the mixture's formula angle (0.59), so the two ends' secant is noise-limited;
+session 41's segment point (t = 0.335, confirmed 38.52 / 36.65 deg, predicted
+39.84 / 37.60) is 1.5 standard errors from the secant on each angle, and the
+line through all three confirmations (27 fills) moves the best point to
+t = 0.448. A point nearly on the line but not placed there (another round's
+candidate) is left out: ``LINE_TOLERANCE``.
 """
 
 from __future__ import annotations
@@ -152,51 +164,105 @@ def next_targets(targets, confirmed: dict, proxy: dict, gain: dict | None = None
 
 
 SEGMENT_ENDS = 0.05  # a best point within 5 % of the segment's length of an end: no bracket, a proxy round
+LINE_TOLERANCE = 1e-9  # a candidate this far off the line (relative, per-parameter scaled): not on it
+
+
+def _line_position(params: dict, a: dict, b: dict) -> float | None:
+    """Where ``params`` lies on the line ``a + t (b - a)``, or None where it is off the line. Each
+    parameter is scaled by its larger magnitude at the two ends, so that a friction of 0.6 and a surface
+    energy of 0.008 J/m^2 count alike; a segment round's point is ``a + t (b - a)`` to rounding."""
+    names = list(a)
+    scale = [max(abs(a[n]), abs(b[n])) or 1.0 for n in names]
+    d = [(b[n] - a[n]) / s for n, s in zip(names, scale, strict=True)]
+    p = [(params[n] - a[n]) / s for n, s in zip(names, scale, strict=True)]
+    dd = sum(x * x for x in d)
+    t = sum(x * y for x, y in zip(p, d, strict=True)) / dd
+    off = math.sqrt(sum((y - t * x) ** 2 for x, y in zip(d, p, strict=True)) / dd)
+    return t if off <= LINE_TOLERANCE else None
+
+
+def _line_fit(points: list, name: str) -> dict:
+    """The straight line through the confirmed means of one observable at the positions ``t`` of
+    ``points`` (``(t, summary)``), and the standard error of its slope. Two points: the secant (the line
+    through both means, exactly). More: least squares weighted by the number of fills, the scatter of one
+    fill pooled over the points (each point's own std over nine fills is uncertain by about 25 %, more than
+    the heap's scatter changes along a short segment). The slope's standard error is the pooled std over
+    ``sqrt(sum n (t - mean t)^2)``, which for two points of equal fills is the standard error of the
+    difference of their means."""
+    ts = [t for t, _ in points]
+    obs = [s["confirm"][name] for _, s in points]
+    ns = [o["n_seeds"] for o in obs]
+    dof = sum(n - 1 for n in ns if n > 1)
+    ss = sum((n - 1) * o["std"] ** 2 for n, o in zip(ns, obs, strict=True) if n > 1)
+    pooled = math.sqrt(ss / dof) if dof and math.isfinite(ss) else math.nan
+    n_all = sum(ns)
+    t_bar = sum(n * t for n, t in zip(ns, ts, strict=True)) / n_all
+    sxx = sum(n * (t - t_bar) ** 2 for n, t in zip(ns, ts, strict=True))
+    if len(points) == 2:
+        # the secant: exact at both ends, and the same arithmetic as before lines had more points (t = 0, 1)
+        slope = (obs[1]["mean"] - obs[0]["mean"]) / (ts[1] - ts[0])
+        intercept = obs[0]["mean"] - slope * ts[0]
+    else:
+        y_bar = sum(n * o["mean"] for n, o in zip(ns, obs, strict=True)) / n_all
+        slope = sum(n * (t - t_bar) * (o["mean"] - y_bar) for n, t, o in zip(ns, ts, obs, strict=True)) / sxx
+        intercept = y_bar - slope * t_bar
+    return {"intercept": intercept, "slope": slope, "slope_se": pooled / math.sqrt(sxx)}
 
 
 def confirmed_segment(targets, summaries: list) -> tuple[dict | None, str]:
-    """The point between the two best confirmed candidates that the line through their confirmations puts
+    """The point on the line through the two best confirmed candidates that the confirmations along it put
     nearest the measurements, or None, and why. ``summaries``: the rounds' summaries (``round``,
     ``params_si``, ``confirm``: name -> {"mean", "std", "n_seeds"}, ``confirmed_loss``). The point:
-    ``{"between": [a, b], "t", "params_si", "predicted", "predicted_loss", "resolved"}``, its parameters
-    ``a + t (b - a)`` in SI, ``predicted`` the line's observables there."""
+    ``{"between": [a, b], "t", "params_si", "predicted", "predicted_loss", "resolved", "fitted"}``: ``a``
+    and ``b`` the rounds at the line's two outermost confirmed points, its parameters ``a + t (b - a)`` in
+    SI, ``predicted`` the line's observables there, ``fitted`` the rounds whose confirmations the line was
+    fitted to (the two best, and every other round confirmed on the same line: an earlier segment
+    round's point). With only the two, the line passes through both confirmed means."""
     # a finite confirmed loss is a finite confirmed mean on every target (the loss is made of them)
     usable = [s for s in summaries if math.isfinite(s["confirmed_loss"])]
     if len(usable) < 2:
         return None, "fewer than two candidates confirmed on every target"
     a, b = sorted(usable, key=lambda s: s["confirmed_loss"])[:2]
+    points = [(0.0, a), (1.0, b)]
+    for s in usable:
+        if s is a or s is b:
+            continue
+        t = _line_position(s["params_si"], a["params_si"], b["params_si"])
+        if t is not None:
+            points.append((t, s))
+    points.sort(key=lambda p: p[0])
+    (t_lo, lo), (t_hi, hi) = points[0], points[-1]
+    fits = {t.name: _line_fit(points, t.name) for t in targets}
     num = den = 0.0
     resolved = []
     for t in targets:
-        ca, cb = a["confirm"][t.name], b["confirm"][t.name]
-        dy = cb["mean"] - ca["mean"]
+        f = fits[t.name]
         w = 1.0 / t.std**2
-        num += w * dy * (t.value - ca["mean"])
-        den += w * dy * dy
-        se = math.hypot(_standard_error(ca), _standard_error(cb))
-        if math.isfinite(se) and abs(dy) >= GAIN_SIGNIFICANCE * se:
+        num += w * f["slope"] * (t.value - f["intercept"])
+        den += w * f["slope"] * f["slope"]
+        if math.isfinite(f["slope_se"]) and abs(f["slope"]) >= GAIN_SIGNIFICANCE * f["slope_se"]:
             resolved.append(t.name)
-    pair = f"rounds {a['round']} and {b['round']}"
+    pair = f"rounds {lo['round']} and {hi['round']}"
+    along = f" (fitted to rounds {', '.join(str(s['round']) for _, s in points)})" if len(points) > 2 else ""
     if not resolved:
-        return None, f"no confirmed change between {pair} is resolved at {GAIN_SIGNIFICANCE:g} SE"
+        return None, f"no confirmed change between {pair}{along} is resolved at {GAIN_SIGNIFICANCE:g} SE"
     t_best = num / den  # den > 0: a resolved change is not zero
-    if not SEGMENT_ENDS <= t_best <= 1.0 - SEGMENT_ENDS:
-        return None, f"the line through {pair} is nearest the measurements at t = {t_best:.3g}: no bracket"
+    u = (t_best - t_lo) / (t_hi - t_lo)  # the same t for two points (t_lo = 0, t_hi = 1)
+    if not SEGMENT_ENDS <= u <= 1.0 - SEGMENT_ENDS:
+        return None, f"the line through {pair}{along} is nearest the measurements at t = {u:.3g}: no bracket"
     names = list(a["params_si"])
     params = {n: a["params_si"][n] + t_best * (b["params_si"][n] - a["params_si"][n]) for n in names}
-    predicted = {
-        t.name: a["confirm"][t.name]["mean"] + t_best * (b["confirm"][t.name]["mean"] - a["confirm"][t.name]["mean"])
-        for t in targets
-    }
+    predicted = {t.name: fits[t.name]["intercept"] + t_best * fits[t.name]["slope"] for t in targets}
     point = {
-        "between": [a["round"], b["round"]],
-        "t": t_best,
+        "between": [lo["round"], hi["round"]],
+        "t": u,
         "params_si": params,
         "predicted": predicted,
         "predicted_loss": sum(((predicted[t.name] - t.value) / t.std) ** 2 for t in targets),
         "resolved": resolved,
+        "fitted": [s["round"] for _, s in points],
     }
-    return point, f"{pair} bracket the measurements (t = {t_best:.3g})"
+    return point, f"{pair} bracket the measurements (t = {u:.3g}){along}"
 
 
 def stop_reason(targets, within_std: dict, offset: dict, optimiser_stopped, complete: bool = True) -> str | None:
@@ -220,6 +286,7 @@ def stop_reason(targets, within_std: dict, offset: dict, optimiser_stopped, comp
 __all__ = [
     "GAIN_BOUNDS",
     "GAIN_SIGNIFICANCE",
+    "LINE_TOLERANCE",
     "ROUND_SEED_STRIDE",
     "SEGMENT_ENDS",
     "confirmed_segment",

@@ -130,11 +130,11 @@ PARAMS = (
 )
 
 
-def _summaries(rounds, targets=TARGETS):
+def _summaries(rounds, targets=TARGETS, params=PARAMS):
     out = []
-    for k, (rd, params) in enumerate(zip(rounds, PARAMS, strict=False)):
+    for k, (rd, theta) in enumerate(zip(rounds, params, strict=False)):
         loss = sum(((rd["confirm"][t.name]["mean"] - t.value) / t.std) ** 2 for t in targets)
-        out.append({**rd, "round": k, "params_si": params, "confirmed_loss": loss})
+        out.append({**rd, "round": k, "params_si": theta, "confirmed_loss": loss})
     return out
 
 
@@ -158,9 +158,85 @@ def test_a_segment_between_session_39s_two_mixture_rounds_is_placed_by_their_con
         )
     # only the formula angle's change (3.0 SE) is resolved; the image angle's (1.78 SE) is not
     assert point["resolved"] == ["aor_formula_deg"]
+    # session 40's round 2 is off the line: the line is the two ends' secant
+    assert point["fitted"] == [0, 1]
     # the order the rounds come in does not matter: the best confirmed candidate is the segment's start
     again, _ = confirmed_segment(TARGETS, _summaries((ROUND0, ROUND1, ROUND2))[::-1])
     assert again == point
+
+
+SEGMENT2 = {  # session 41's segment round: t = 0.3345 between rounds 0 and 1, confirmed on seeds 3000-3008
+    "confirm": {
+        "aor_image_deg": {"mean": 38.52084618696574, "std": 2.061454242838671, "n_seeds": 9},
+        "aor_formula_deg": {"mean": 36.64780561739601, "std": 1.1795258337264054, "n_seeds": 9},
+    },
+}
+T_SEGMENT2 = 0.33454679796635234
+
+
+def _on_segment(t):
+    return {n: PARAMS[0][n] + t * (PARAMS[1][n] - PARAMS[0][n]) for n in PARAMS[0]}
+
+
+def test_a_later_segment_is_fitted_to_every_confirmation_on_its_line():
+    """Session 41's three mixture confirmations on one line (rounds 0, 1 and the segment round at t = 0.3345,
+    nine fills each): the best two by loss are rounds 0 and the segment round, 0.3345 apart, whose
+    confirmations alone resolve no change (0.68 and 0.13 deg); the line is fitted to all three instead.
+    Expected values from numpy.polyfit (an independent least squares; equal fills, so unweighted) and the
+    same weighted t as for two points;
+    by hand t = 0.448, predicted 39.61 / 37.65 deg. The slopes' standard errors: the pooled std (the root
+    mean square of the three) over sqrt(9 sum (t - mean t)^2): 1.01 and 0.91 deg, so 2.14 and 3.77 SE,
+    both resolved. Session 40's round 2 (off the line) takes no part. Tolerances: 1e-9 against numpy
+    (different summation order), 0.01 on the hand-rounded figures."""
+    import numpy as np
+
+    rounds = _summaries((ROUND0, ROUND1, ROUND2, SEGMENT2), params=(*PARAMS, _on_segment(T_SEGMENT2)))
+    point, why = confirmed_segment(TARGETS, rounds)
+    assert point is not None and "rounds 0 and 1 bracket" in why and "fitted to rounds 0, 3, 1" in why
+    assert point["between"] == [0, 1] and point["fitted"] == [0, 3, 1]
+    ts = np.array([0.0, T_SEGMENT2, 1.0])
+    fits = {}
+    for t in TARGETS:
+        ys = [rd["confirm"][t.name]["mean"] for rd in (ROUND0, SEGMENT2, ROUND1)]
+        fits[t.name] = np.polyfit(ts, ys, 1)  # slope, intercept
+    num = sum(fits[t.name][0] * (t.value - fits[t.name][1]) / t.std**2 for t in TARGETS)
+    den = sum(fits[t.name][0] ** 2 / t.std**2 for t in TARGETS)
+    assert point["t"] == pytest.approx(num / den, abs=1e-9)
+    assert point["t"] == pytest.approx(0.448, abs=0.001)
+    for t in TARGETS:
+        slope, intercept = fits[t.name]
+        assert point["predicted"][t.name] == pytest.approx(intercept + slope * point["t"], abs=1e-9)
+    assert point["predicted"]["aor_image_deg"] == pytest.approx(39.61, abs=0.01)
+    assert point["predicted"]["aor_formula_deg"] == pytest.approx(37.65, abs=0.01)
+    assert point["resolved"] == ["aor_image_deg", "aor_formula_deg"]
+    for name, value in _on_segment(point["t"]).items():
+        assert point["params_si"][name] == pytest.approx(value, rel=1e-12)
+    # without the third point the two best (rounds 0 and 3) resolve no change: no segment at all
+    alone, why = confirmed_segment(TARGETS, [rounds[0], rounds[3]])
+    assert alone is None and "rounds 0 and 3 is resolved at 2 SE" in why
+
+
+def test_a_segment_round_with_two_ends_keeps_its_old_point_bit_for_bit():
+    """A folder whose segment round 2 was placed by the two ends' secant (session 41) must find the same
+    point when a later round is asked for, or its confirmation (keyed by its members' exact parameters)
+    would be run again. Exact equality."""
+    point, _ = confirmed_segment(TARGETS, _summaries((ROUND0, ROUND1)))
+    t = point["t"]
+    old = {n: PARAMS[0][n] + t * (PARAMS[1][n] - PARAMS[0][n]) for n in PARAMS[0]}
+    assert point["params_si"] == old
+
+
+def test_a_candidate_near_the_line_but_not_on_it_is_not_fitted():
+    """A round whose candidate is 1e-6 (relative) off the line: another round's optimum, not a segment
+    point, so it is not one of the line's points (LINE_TOLERANCE is 1e-9)."""
+    near = _on_segment(T_SEGMENT2)
+    near["restitution"] *= 1.0 + 1e-6
+    rounds = _summaries((ROUND0, ROUND1, SEGMENT2), params=(*PARAMS[:2], near))
+    rounds[2]["confirmed_loss"] = 1e3  # the worst: the line stays that of rounds 0 and 1
+    point, _ = confirmed_segment(TARGETS, rounds)
+    assert point["fitted"] == [0, 1]
+    rounds[2]["params_si"] = _on_segment(T_SEGMENT2)
+    assert confirmed_segment(TARGETS, rounds)[0]["fitted"] == [0, 2, 1]
 
 
 def test_no_segment_without_a_bracket_a_resolved_change_or_two_candidates():
@@ -402,3 +478,8 @@ def test_the_round_lines_name_a_segment_rounds_two_ends_and_its_prediction(capsy
     line = capsys.readouterr().out.splitlines()[1]
     assert "round 2: confirmed aor_image_deg 39.90" in line and line.endswith("<- chosen")
     assert "between rounds 0 and 1 at t = 0.33 (predicted aor_image_deg 39.84, aor_formula_deg 37.60)" in line
+    # a segment fitted to more confirmations than its two ends says which
+    rounds[1]["segment"] = {**seg, "t": 0.4477, "fitted": [0, 2, 1]}
+    _print_rounds({"refinement": {"rounds": rounds, "chosen_round": 2, "asked": 3, "stopped": None}})
+    line = capsys.readouterr().out.splitlines()[1]
+    assert "at t = 0.45 (predicted aor_image_deg 39.84, aor_formula_deg 37.60, line fitted to rounds 0, 2, 1)" in line
