@@ -281,7 +281,8 @@ def add_commands(sub) -> None:
         metavar="ROUNDS",
         help="after the confirmation, up to ROUNDS rounds that shift the proxy's targets by the offset the last "
         "confirmation measured, optimise again and confirm on fresh fills; from the second round on, where two "
-        "confirmed candidates bracket the measurements, confirm the point between them instead (overrides [confirm] "
+        "confirmed candidates bracket the measurements, confirm the point between them instead, the line fitted "
+        "to every confirmation on it (overrides [confirm] "
         "refine; a finished job in the same folder keeps its first round)",
     )
     c.add_argument("--overwrite", action="store_true", help="replace a folder holding another job")
