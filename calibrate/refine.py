@@ -214,7 +214,8 @@ def confirmed_segment(targets, summaries: list) -> tuple[dict | None, str]:
     nearest the measurements, or None, and why. ``summaries``: the rounds' summaries (``round``,
     ``params_si``, ``confirm``: name -> {"mean", "std", "n_seeds"}, ``confirmed_loss``). The point:
     ``{"between": [a, b], "t", "params_si", "predicted", "predicted_loss", "resolved", "fitted"}``: ``a``
-    and ``b`` the rounds at the line's two outermost confirmed points, its parameters ``a + t (b - a)`` in
+    and ``b`` the rounds at the line's two outermost confirmed points, the earlier first, ``t`` from ``a``
+    towards ``b``, its parameters ``a + t (b - a)`` in
     SI, ``predicted`` the line's observables there, ``fitted`` the rounds whose confirmations the line was
     fitted to (the two best, and every other round confirmed on the same line: an earlier segment
     round's point). With only the two, the line passes through both confirmed means."""
@@ -231,6 +232,10 @@ def confirmed_segment(targets, summaries: list) -> tuple[dict | None, str]:
         if t is not None:
             points.append((t, s))
     points.sort(key=lambda p: p[0])
+    if points[0][1]["round"] > points[-1][1]["round"]:
+        # the line read from its earlier-round end, whichever end confirmed best: "between rounds 0 and 1 at
+        # t = 0.41", not "between rounds 1 and 0 at t = 0.59" (the parameters do not depend on it)
+        points.reverse()
     (t_lo, lo), (t_hi, hi) = points[0], points[-1]
     fits = {t.name: _line_fit(points, t.name) for t in targets}
     num = den = 0.0
@@ -247,7 +252,7 @@ def confirmed_segment(targets, summaries: list) -> tuple[dict | None, str]:
     if not resolved:
         return None, f"no confirmed change between {pair}{along} is resolved at {GAIN_SIGNIFICANCE:g} SE"
     t_best = num / den  # den > 0: a resolved change is not zero
-    u = (t_best - t_lo) / (t_hi - t_lo)  # the same t for two points (t_lo = 0, t_hi = 1)
+    u = (t_best - t_lo) / (t_hi - t_lo)  # from the earlier end; for two points t itself or 1 - t
     if not SEGMENT_ENDS <= u <= 1.0 - SEGMENT_ENDS:
         return None, f"the line through {pair}{along} is nearest the measurements at t = {u:.3g}: no bracket"
     names = list(a["params_si"])

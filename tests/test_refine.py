@@ -216,6 +216,41 @@ def test_a_later_segment_is_fitted_to_every_confirmation_on_its_line():
     assert alone is None and "rounds 0 and 3 is resolved at 2 SE" in why
 
 
+SEGMENT3 = {  # session 42's round 3: t = 0.4477 on the same line, confirmed on seeds 4000-4008
+    "confirm": {
+        "aor_image_deg": {"mean": 40.22817184399051, "std": 1.9189238919030116, "n_seeds": 9},
+        "aor_formula_deg": {"mean": 38.09347474662749, "std": 1.3079259735630868, "n_seeds": 9},
+    },
+}
+T_SEGMENT3 = 0.4476829284675554
+
+
+def test_a_line_is_read_from_its_earlier_round_whichever_end_confirmed_best():
+    """After session 42's round 3 (loss 0.86, the best) the two best candidates are rounds 3 and 0, so the
+    line's frame starts at round 3 and round 1 is its far end; the point is still named from the earlier
+    round, "between rounds 0 and 1", fitted to all four confirmations in their order along the line. By
+    hand (numpy.polyfit over the four, as above): t = 0.411, predicted 39.69 / 37.63 deg. Tolerance 0.001
+    on the hand-rounded t, 0.01 deg on the angles; the parameters on the segment to 1e-12."""
+    params = (*PARAMS[:2], _on_segment(T_SEGMENT2), _on_segment(T_SEGMENT3))
+    rounds = _summaries((ROUND0, ROUND1, SEGMENT2, SEGMENT3), params=params)
+    point, why = confirmed_segment(TARGETS, rounds)
+    assert "rounds 0 and 1 bracket" in why and point["between"] == [0, 1]
+    assert point["fitted"] == [0, 2, 3, 1]
+    assert point["t"] == pytest.approx(0.411, abs=0.001)
+    assert point["predicted"]["aor_image_deg"] == pytest.approx(39.69, abs=0.01)
+    assert point["predicted"]["aor_formula_deg"] == pytest.approx(37.63, abs=0.01)
+    for name, value in _on_segment(point["t"]).items():
+        assert point["params_si"][name] == pytest.approx(value, rel=1e-12)
+    # two points, the later round the better: t from round 0 all the same, the point unchanged
+    swapped = _summaries((ROUND0, ROUND1))
+    swapped[1]["confirmed_loss"] = 0.5 * swapped[0]["confirmed_loss"]
+    p2, _ = confirmed_segment(TARGETS, swapped)
+    p1, _ = confirmed_segment(TARGETS, _summaries((ROUND0, ROUND1)))
+    assert p2["between"] == [0, 1] and p2["t"] == pytest.approx(p1["t"], abs=1e-12)
+    for name in PARAMS[0]:
+        assert p2["params_si"][name] == pytest.approx(p1["params_si"][name], rel=1e-12)
+
+
 def test_a_segment_round_with_two_ends_keeps_its_old_point_bit_for_bit():
     """A folder whose segment round 2 was placed by the two ends' secant (session 41) must find the same
     point when a later round is asked for, or its confirmation (keyed by its members' exact parameters)
