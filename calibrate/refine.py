@@ -232,12 +232,13 @@ def confirmed_segment(targets, summaries: list) -> tuple[dict | None, str]:
         if t is not None:
             points.append((t, s))
     points.sort(key=lambda p: p[0])
+    # fitted in the a -> b frame, in order of t: two points are then (0, a), (1, b), the old secant's arithmetic
+    fits = {t.name: _line_fit(points, t.name) for t in targets}
     if points[0][1]["round"] > points[-1][1]["round"]:
         # the line read from its earlier-round end, whichever end confirmed best: "between rounds 0 and 1 at
         # t = 0.41", not "between rounds 1 and 0 at t = 0.59" (the parameters do not depend on it)
         points.reverse()
     (t_lo, lo), (t_hi, hi) = points[0], points[-1]
-    fits = {t.name: _line_fit(points, t.name) for t in targets}
     num = den = 0.0
     resolved = []
     for t in targets:
