@@ -237,6 +237,14 @@ def _fidelity(args) -> int:
     except ParameterError as e:
         print(f"jaxdem fidelity: {e}", file=sys.stderr)
         return 2
+    if args.full and not args.out:
+        print(
+            "jaxdem fidelity: --full runs the ± steps in the --out folder (to resume them); give --out", file=sys.stderr
+        )
+        return 2
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
     result = gradient_fidelity(
         problem,
         n_points=args.points,
@@ -245,11 +253,11 @@ def _fidelity(args) -> int:
         seed=args.seed,
         points=points,
         progress=not args.no_progress,
+        fd_problem=from_config(cfg, full=True) if args.full else None,
+        out=out if args.full else None,
     )
     print(format_report(result))
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+    if out is not None:
         write_json(out / "fidelity.json", {**result, "config": cfg.to_dict(), **provenance()})
         print(f"-> {out / 'fidelity.json'}")
     return 0
@@ -348,6 +356,12 @@ def add_commands(sub) -> None:
         "e.g. static_friction=0.74,rolling_friction=0.16,jkr_surface_energy_J_m2=0.03,restitution=0.39); repeatable",
     )
     f.add_argument("--out", help="folder for fidelity.json")
+    f.add_argument(
+        "--full",
+        action="store_true",
+        help="finite differences of the paper's scene (its particle count and geometry, 6 s), as jaxdem aor batches "
+        "in --out/fd, one per point and parameter, resumed when rerun; the surrogate stays the optimiser's (the proxy)",
+    )
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     f.set_defaults(func=_fidelity)
 

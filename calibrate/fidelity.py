@@ -32,9 +32,20 @@ of the heap's angle (session 33, the default proxy at μ_s 0.6,
 69-71 % of the sample in the funnel and built 11-14 mm heaps, the third kept 22 % and
 built 37.5 mm, against 28-32 mm for the three emptied fills at μ_r − h). The console
 names such parameters.
+
+With a folder (``jaxdem fidelity --full --out DIR``) the ± steps run instead as ``jaxdem aor``
+batches on another scene, the paper's (its particle count and geometry, 6 s), one batch per
+point and parameter in ``DIR/fd``, each resumed from its checkpoint or read back when the
+command is rerun; the surrogate stays the optimiser's, on the proxy. Why: the issue's target
+is the surrogate against the slope of the full 6 s angle, and the proxy's own runs (the
+default) say only whether the surrogate follows the proxy.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
 
 import numpy as np
 
@@ -74,21 +85,29 @@ def parse_point(space, text: str) -> np.ndarray:
     return theta
 
 
-def gradient_fidelity(problem, *, n_points=2, n_seeds=3, step=0.1, seed=1, points=None, progress=False) -> dict:
+def gradient_fidelity(
+    problem, *, n_points=2, n_seeds=3, step=0.1, seed=1, points=None, progress=False, fd_problem=None, out=None
+) -> dict:
     """See the module docstring; ``problem`` must have one task. ``points`` ([n, P], SI), if
     given, replaces the Latin-hypercube points (each moved inside the bounds by one step).
     ``progress``: a bar over the three phases (the complete runs at the points, their
-    gradient windows, the complete runs at the ± steps), each with its completion."""
+    gradient windows, the complete runs at the ± steps), each with its completion.
+
+    ``out`` (a folder): the ± steps run as ``jaxdem aor`` batches in it, one per point and parameter
+    (``fd/point{j}-{parameter}``: ``result.json``, heap images, checkpoint), on ``fd_problem``'s scene
+    (default ``problem``'s): with :func:`calibrate.problem.from_config` ``(config, full=True)`` that is
+    the paper's scene, 6 s, the slope the issue asks the surrogate to follow. A killed command rerun
+    with the same ``out`` reads the finished batches and resumes the unfinished one from its checkpoint."""
     from .progress import Progress
 
     bar = Progress(3, progress, "fidelity")
     try:
-        return _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar)
+        return _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar, fd_problem, out, progress)
     finally:
         bar.close()
 
 
-def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> dict:
+def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar, fd_problem, out, progress) -> dict:
     space = problem.space
     task = problem.tasks[0]
     P = space.size
@@ -122,10 +141,16 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
                 y = x.copy()
                 y[p] += sign * h[p]
                 shifted.append(y)
-    fd_scene = build_scene(problem, task, len(shifted), seeds)
-    fwd_fd = forward(fd_scene, member_theta(np.array(shifted), n_seeds), progress=bar.sub(None, "runs at the ± steps"))
+    if out is None:
+        fd_scene = build_scene(problem, task, len(shifted), seeds)
+        fwd_fd = forward(
+            fd_scene, member_theta(np.array(shifted), n_seeds), progress=bar.sub(None, "runs at the ± steps")
+        )
+        fd_observables, fd_cost = fwd_fd.observables, fwd_fd.particle_steps
+    else:
+        fd_observables, fd_cost = _folder_runs(fd_problem or problem, shifted, P, seeds, out, bar, progress)
     bar.bar.update(1)
-    cost = fwd_c.particle_steps + len(d_soft) * window.particle_steps() + fwd_fd.particle_steps
+    cost = fwd_c.particle_steps + len(d_soft) * window.particle_steps() + fd_cost
 
     def undischarged(observables, k0):  # the seeds of members k0 ... k0 + n_seeds - 1 that kept their sample
         return [s for i, s in enumerate(seeds) if observables[k0 + i]["fraction_left_in_funnel"] > DISCHARGED_FRACTION]
@@ -136,7 +161,7 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
         plus_at = [((j * P + p) * 2) * n_seeds for p in range(P)]
         # the same fills for every observable: counted once per point, listed in each of its rows
         arched = [
-            {"plus": undischarged(fwd_fd.observables, k), "minus": undischarged(fwd_fd.observables, k + n_seeds)}
+            {"plus": undischarged(fd_observables, k), "minus": undischarged(fd_observables, k + n_seeds)}
             for k in plus_at
         ]
         center_arched = undischarged(fwd_c.observables, j * n_seeds)
@@ -145,8 +170,8 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
             for p in range(P):
                 k_plus = plus_at[p]
                 k_minus = k_plus + n_seeds
-                plus = np.array([fwd_fd.observables[k_plus + s][name] for s in range(n_seeds)], float)
-                minus = np.array([fwd_fd.observables[k_minus + s][name] for s in range(n_seeds)], float)
+                plus = np.array([fd_observables[k_plus + s][name] for s in range(n_seeds)], float)
+                minus = np.array([fd_observables[k_minus + s][name] for s in range(n_seeds)], float)
                 slopes = (plus - minus) / (2 * h[p])
                 good = np.isfinite(slopes)
                 fd_mean[p] = slopes[good].mean() if good.any() else np.nan
@@ -177,7 +202,7 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
         for j in range(n_points)
         for i, s in enumerate(seeds)
     ]
-    for m, obs in enumerate(fwd_fd.observables):
+    for m, obs in enumerate(fd_observables):
         group, s = divmod(m, n_seeds)
         (j, p), side = divmod(group // 2, P), 1 - 2 * (group % 2)
         runs.append({"point": j, "parameter": space.names[p], "side": side, "seed": seeds[s], "observables": obs})
@@ -188,8 +213,48 @@ def _gradient_fidelity(problem, n_points, n_seeds, step, seed, points, bar) -> d
         "n_seeds": n_seeds,
         "seeds": list(seeds),
         "particle_steps": int(cost),
+        "fd_scene": "own" if out is None else _scene_name(fd_problem or problem),
+        "fd_folder": None if out is None else str(Path(out) / "fd"),
         "targets_met": bool(all(r["signs_ok"] and r["cosine"] >= 0.8 for r in report)),
     }
+
+
+def _scene_name(problem) -> str:
+    aor = problem.tasks[0].aor
+    n = "the paper's count" if aor.n_particles is None else f"{aor.n_particles} particles"
+    return f"{n}, {1e3 * aor.geometry.pad_diameter_m:g} mm pad, {aor.duration_s:g} s"
+
+
+def _folder_runs(problem, shifted, P, seeds, out, bar, progress):
+    """The ± steps' complete runs as ``jaxdem aor`` batches in ``out/fd``, one per point and parameter
+    (its + fills, then its − fills); returns their observables in the order of ``shifted`` x ``seeds``
+    and the particle-steps they cost. Why one batch per parameter: each is a whole result on disk once
+    it ends (about half an hour on the paper's scene for 2 x 3 fills on two cores), so a session that
+    ends mid-command keeps every finished slope."""
+    from jaxdem.funnel.experiment import run_aor
+
+    from .confirm import _finished, confirm_config, observables_of
+
+    observables, cost = [], 0
+    n_seeds = len(seeds)
+    for g in range(0, len(shifted), 2):
+        j, p = divmod(g // 2, P)
+        folder = Path(out) / "fd" / f"point{j}-{problem.space.names[p]}"
+        bar.sub(None, f"± steps: point {j}, {problem.space.names[p]}")(g / len(shifted))
+        name = problem.space.names[p]
+        aor = confirm_config(problem, shifted[g : g + 2], n_seeds, seeds[0])
+        # members named by their step (the heap images' titles), not "candidate0/1"
+        labels = [f"{name}+h"] * n_seeds + [f"{name}-h"] * n_seeds
+        aor = dataclasses.replace(aor, members=[{**m, "label": x} for m, x in zip(aor.members, labels, strict=True)])
+        if list(seeds) != list(range(seeds[0], seeds[0] + n_seeds)):
+            raise ValueError("the fills of a folder batch are consecutive seeds")
+        if _finished(folder, aor) is None:
+            run_aor(aor, folder, overwrite=False, progress=progress)
+        # read back from the file in both cases, so that a resumed command sees what a finished one saw
+        result = json.loads((folder / "result.json").read_text())
+        observables.extend(observables_of(m) for m in result["members"])
+        cost += int(result["steps"]) * int(result["members"][0]["n_particles"]) * len(result["members"])
+    return observables, cost
 
 
 def format_report(result: dict) -> str:
@@ -218,5 +283,7 @@ def format_report(result: dict) -> str:
     lines.append(
         f"targets (same sign where significant, cosine >= 0.8): {'met' if result['targets_met'] else 'NOT met'}"
     )
+    if result.get("fd_folder"):
+        lines.append(f"finite differences on {result['fd_scene']} (runs in {result['fd_folder']})")
     lines.append(f"cost: {result['particle_steps']:.3g} particle-steps")
     return "\n".join(lines)

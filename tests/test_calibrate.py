@@ -376,6 +376,40 @@ def test_fidelity_command_at_a_given_point(tmp_path):
     assert row["center_undischarged"] == kept(None, 0)
     bad = run_cli(["fidelity", "--config", str(config), "--at", "static_friction=0.5"])
     assert bad.returncode == 2 and "no value for rolling_friction" in bad.stderr
+    no_out = run_cli(["fidelity", "--config", str(config), "--full", "--at", at])
+    assert no_out.returncode == 2 and "give --out" in no_out.stderr
+
+
+def test_fidelity_in_a_folder_keeps_each_parameters_runs_and_reads_them_back(tmp_path, monkeypatch):
+    """With ``out`` (``jaxdem fidelity --full``) the ± steps run as one ``jaxdem aor`` batch per point and
+    parameter in ``out/fd``; the slopes are the central differences of those files' angles, paired
+    seed by seed (checked against the files to the last bit), and a second call with the same folder
+    reads every finished batch instead of simulating it (run_aor replaced by a function that fails)."""
+    import jaxdem.funnel.experiment as experiment
+    from calibrate.fidelity import gradient_fidelity
+    from calibrate.problem import from_config
+
+    problem = from_config(load_config(write(tmp_path, TINY)))
+    theta = np.array([[0.5, 0.1]])
+    first = gradient_fidelity(problem, n_seeds=2, points=theta, fd_problem=problem, out=tmp_path / "f")
+    (row,) = first["rows"]
+    h = 0.1 * (np.array([0.8, 0.3]) - np.array([0.2, 0.02]))
+    for p, name in enumerate(["static_friction", "rolling_friction"]):
+        result = json.loads((tmp_path / "f" / "fd" / f"point0-{name}" / "result.json").read_text())
+        assert result["complete"] and [m["seed"] for m in result["members"]] == [0, 1, 0, 1]
+        assert [m["label"] for m in result["members"]] == [f"{name}+h"] * 2 + [f"{name}-h"] * 2
+        plus, minus = (np.array([m["aor_formula_deg"] for m in result["members"][k : k + 2]]) for k in (0, 2))
+        assert row["fd_slope"][p] == np.mean((plus - minus) / (2 * h[p]))
+        assert result["members"][0]["params"]["static_friction"] == pytest.approx(0.5 + h[0] * (p == 0))
+    assert first["fd_folder"] == str(tmp_path / "f" / "fd") and "60 particles" in first["fd_scene"]
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("a finished batch was simulated again")
+
+    monkeypatch.setattr(experiment, "run_aor", no_simulation)
+    again = gradient_fidelity(problem, n_seeds=2, points=theta, fd_problem=problem, out=tmp_path / "f")
+    assert again["rows"][0]["fd_slope"] == row["fd_slope"]
+    assert again["runs"][2:] == first["runs"][2:]
 
 
 def test_a_second_calibration_into_a_busy_folder_is_refused(tmp_path):
