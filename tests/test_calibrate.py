@@ -386,8 +386,9 @@ def test_fidelity_in_a_folder_keeps_each_parameters_runs_and_reads_them_back(tmp
     seed by seed (checked against the files to the last bit), and a second call with the same folder
     reads every finished batch instead of simulating it (run_aor replaced by a function that fails)."""
     import jaxdem.funnel.experiment as experiment
-    from calibrate.fidelity import gradient_fidelity
+    from calibrate.fidelity import _folder_runs, gradient_fidelity
     from calibrate.problem import from_config
+    from calibrate.progress import Progress
 
     problem = from_config(load_config(write(tmp_path, TINY)))
     theta = np.array([[0.5, 0.1]])
@@ -406,10 +407,11 @@ def test_fidelity_in_a_folder_keeps_each_parameters_runs_and_reads_them_back(tmp
     def no_simulation(*args, **kwargs):
         raise AssertionError("a finished batch was simulated again")
 
+    # the ± steps' part of a rerun (the point's own proxy runs and windows are not in the folder)
     monkeypatch.setattr(experiment, "run_aor", no_simulation)
-    again = gradient_fidelity(problem, n_seeds=2, points=theta, fd_problem=problem, out=tmp_path / "f")
-    assert again["rows"][0]["fd_slope"] == row["fd_slope"]
-    assert again["runs"][2:] == first["runs"][2:]
+    shifted = [theta[0] + sign * h[p] * np.eye(2)[p] for p in range(2) for sign in (1, -1)]
+    again, cost = _folder_runs(problem, shifted, 2, (0, 1), tmp_path / "f", Progress(1, False, ""), False)
+    assert again == [r["observables"] for r in first["runs"][2:]] and cost > 0
 
 
 def test_a_second_calibration_into_a_busy_folder_is_refused(tmp_path):
