@@ -98,14 +98,22 @@ def test_the_whole_workflow_runs_on_a_tiny_design(tmp_path):
     # all of them read back the first one's chi² (equal to 14 digits on the small designs)
     assert len({t["chi2"] for t in spread["refit_points"]}) > 1, spread["refit_points"]
     assert (tmp_path / "proof" / "diagnose" / "diagnosis.png").exists()
-    # the calibration step, whatever the verdict was
-    study = load_study(tmp_path / "proof" / "study")
-    model = load_model(None).with_effect("air_drag", 0.0, (0.0, 10.0))
-    cal = calibrate_study(study, model, tmp_path / "calibrate", optimizer=optimizer, confirm_seeds=1, progress=False)
+    # the calibration step, whatever the verdict was: where the proof found the hidden drag it calibrated it
+    # itself (in the diagnosis's range, calibrate.candidates), and its files are checked instead of a second
+    # calibration of the same study (a 20-particle verdict can go either way on another machine's rounding)
+    if row["verdict"] == "air_drag":
+        folder, high = tmp_path / "proof" / "calibrate", 20.0
+        cal = json.loads((folder / "calibration.json").read_text())
+        assert row["recovered"] == cal["params"]["effects.air_drag"]
+    else:
+        folder, high = tmp_path / "calibrate", 10.0
+        study = load_study(tmp_path / "proof" / "study")
+        model = load_model(None).with_effect("air_drag", 0.0, (0.0, high))
+        cal = calibrate_study(study, model, folder, optimizer=optimizer, confirm_seeds=1, progress=False)
     assert {"chi2_dof_before", "chi2_dof_after", "params", "param_std"} <= set(cal)
-    assert 0.0 <= cal["params"]["effects.air_drag"] <= 10.0
+    assert 0.0 <= cal["params"]["effects.air_drag"] <= high
     for name in ("calibration.json", "report.md", "loss.png", "before/compare.json", "after/compare.json"):
-        assert (tmp_path / "calibrate" / name).exists(), name
+        assert (folder / name).exists(), name
 
 
 def test_a_static_verdict_is_fixed_at_its_lines_best_point_and_compared_on_fresh_fills(tmp_path):
