@@ -71,7 +71,12 @@ def confirm_config(problem, candidates: list, n_seeds: int, seed0: int = CONFIRM
     return dataclasses.replace(task.aor, members=members)
 
 
-def _finished(out: Path, aor: AorConfig) -> dict | None:
+def particle_steps(result: dict) -> int:
+    """The particle-steps a ``jaxdem aor`` result cost: steps x particles x members."""
+    return int(result["steps"]) * int(result["members"][0]["n_particles"]) * len(result["members"])
+
+
+def finished_result(out: Path, aor: AorConfig) -> dict | None:
     """The result of an earlier, complete confirmation of the same batch (a resumed job), else None."""
     path = out / "result.json"
     if not path.exists():
@@ -90,7 +95,7 @@ def confirm(
     ``seed0``, ``seed0 + 1``, ... (a refinement round passes its own, :func:`calibrate.refine.round_seed0`)."""
     n = problem.confirm.seeds
     aor = confirm_config(problem, candidates, n, seed0)
-    result = _finished(out, aor) or run_aor(aor, out, overwrite=False, progress=progress)
+    result = finished_result(out, aor) or run_aor(aor, out, overwrite=False, progress=progress)
     per_candidate = []
     for k, theta in enumerate(candidates):
         values = problem.space.as_dict(theta)
@@ -126,13 +131,12 @@ def confirm(
                 "undischarged_seeds": undischarged,
             }
         )
-    n_particles = result["members"][0]["n_particles"]
     return {
         "scene": "full" if full else "optimised",
         "folder": str(out),
         "complete": result["complete"],
         "candidates": per_candidate,
-        "particle_steps": int(result["steps"]) * n_particles * len(result["members"]),
+        "particle_steps": particle_steps(result),
         "wall_time_s": result["wall_time_s"],
         "n_full_runs": len(result["members"]),
         "dt_s": result["dt_s"],

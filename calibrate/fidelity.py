@@ -233,27 +233,27 @@ def _folder_runs(problem, shifted, P, seeds, out, bar, progress):
     ends mid-command keeps every finished slope."""
     from jaxdem.funnel.experiment import run_aor
 
-    from .confirm import _finished, confirm_config, observables_of
+    from .confirm import confirm_config, finished_result, observables_of, particle_steps
 
-    observables, cost = [], 0
     n_seeds = len(seeds)
+    if list(seeds) != list(range(seeds[0], seeds[0] + n_seeds)):
+        raise ValueError("the fills of a folder batch are consecutive seeds")
+    observables, cost = [], 0
     for g in range(0, len(shifted), 2):
         j, p = divmod(g // 2, P)
-        folder = Path(out) / "fd" / f"point{j}-{problem.space.names[p]}"
-        bar.sub(None, f"± steps: point {j}, {problem.space.names[p]}")(g / len(shifted))
         name = problem.space.names[p]
+        folder = Path(out) / "fd" / f"point{j}-{name}"
+        bar.sub(None, f"± steps: point {j}, {name}")(g / len(shifted))
         aor = confirm_config(problem, shifted[g : g + 2], n_seeds, seeds[0])
         # members named by their step (the heap images' titles), not "candidate0/1"
         labels = [f"{name}+h"] * n_seeds + [f"{name}-h"] * n_seeds
         aor = dataclasses.replace(aor, members=[{**m, "label": x} for m, x in zip(aor.members, labels, strict=True)])
-        if list(seeds) != list(range(seeds[0], seeds[0] + n_seeds)):
-            raise ValueError("the fills of a folder batch are consecutive seeds")
-        if _finished(folder, aor) is None:
+        if finished_result(folder, aor) is None:
             run_aor(aor, folder, overwrite=False, progress=progress)
         # read back from the file in both cases, so that a resumed command sees what a finished one saw
         result = json.loads((folder / "result.json").read_text())
         observables.extend(observables_of(m) for m in result["members"])
-        cost += int(result["steps"]) * int(result["members"][0]["n_particles"]) * len(result["members"])
+        cost += particle_steps(result)
     return observables, cost
 
 
